@@ -1,0 +1,186 @@
+"""The scripted demonstrator: a programmatic operator that does the repositioning task.
+
+Reach in soft mode (left hand down beside the neck, slide it along the mattress into the gap
+under the neck; right hand onto the near knee), switch to hard, lift the upper body along an
+arc about the hip. It reads true positions (``World.truth``) to plan, like a sighted human
+operator; the learned policy never does. Timing and path vary with the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+import studio  # noqa: F401
+import mujoco
+
+from studio.control.ik import ArmIK, rot_x, rot_y
+from studio.sim.types import Command, ImpedanceMode, Observation, WorldTruth
+from studio.teleop.base import CommandSource
+
+EPISODE_STEPS = 260
+CONTROL_PERIOD_S = 0.05
+
+PALM_UP = rot_x(np.pi / 2)  # fingers +y (across the bed), palm normal +z
+PALM_DOWN = rot_y(np.pi) @ rot_x(np.pi / 2)  # fingers +y, palm normal -z
+_POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
+
+
+def _quat(rot: np.ndarray) -> np.ndarray:
+    q = np.zeros(4)
+    mujoco.mju_mat2Quat(q, np.asarray(rot, dtype=np.float64).ravel())
+    return q
+
+
+def _slerp_rot(q0: np.ndarray, q1: np.ndarray, s: float) -> np.ndarray:
+    """Rotation matrix a fraction ``s`` of the way from quaternion q0 to q1."""
+    dot = float(np.dot(q0, q1))
+    if dot < 0.0:
+        q1, dot = -q1, -dot
+    theta = np.arccos(min(dot, 1.0))
+    if theta < 1e-6:
+        q = q1
+    else:
+        q = (np.sin((1 - s) * theta) * q0 + np.sin(s * theta) * q1) / np.sin(theta)
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, q / np.linalg.norm(q))
+    return mat.reshape(3, 3)
+
+
+def _min_jerk(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+
+
+@dataclass
+class DemoPlan:
+    """Timings (s) and geometry of one demonstration, drawn from the seed."""
+
+    t_left_pre: float
+    t_left_down: float
+    t_slide_end: float
+    t_switch_hard: float
+    t_lift_start: float
+    t_lift_end: float
+    t_right_above: float
+    t_right_press: float
+    lift_angle_rad: float
+    lift_sag_m: float
+    slide_depth_m: float
+    jitter_m: np.ndarray
+
+
+class ScriptedDemonstrator(CommandSource):
+    """Programmatic operator; one instance per episode.
+
+    Args:
+        world: The world whose model (for IK) and truth (for planning) it reads.
+        seed: Seeds the natural variation of timing and path.
+    """
+
+    name = "scripted"
+
+    def __init__(self, world, seed: int = 0) -> None:
+        self._world = world
+        self._rng = np.random.default_rng(seed)
+        self._ik = {side: ArmIK(world.model, side) for side in ("left", "right")}
+        self.plan = self._draw_plan()
+        self._truth: WorldTruth | None = None
+        self._q_start = np.zeros(14)
+        self._q_last = np.zeros(14)
+        self._waypoints: dict[str, np.ndarray] = {}
+        self._left_start_pos = np.zeros(3)
+        self._left_start_quat = np.array([1.0, 0, 0, 0])
+        self._q_right_above: np.ndarray | None = None
+        self.phase = "reach"
+
+    def _draw_plan(self) -> DemoPlan:
+        r = self._rng
+        scale = r.uniform(0.92, 1.08)
+        return DemoPlan(
+            t_left_pre=scale * r.uniform(2.6, 3.0),
+            t_left_down=scale * r.uniform(3.9, 4.3),
+            t_slide_end=scale * r.uniform(6.4, 6.9),
+            t_switch_hard=scale * r.uniform(7.1, 7.4),
+            t_lift_start=scale * r.uniform(7.5, 7.8),
+            t_lift_end=min(12.2, scale * r.uniform(11.0, 11.5)),
+            t_right_above=scale * r.uniform(2.4, 2.9),
+            t_right_press=scale * r.uniform(4.0, 4.6),
+            lift_angle_rad=np.deg2rad(r.uniform(36.0, 42.0)),
+            lift_sag_m=r.uniform(0.09, 0.11),
+            slide_depth_m=r.uniform(-0.01, 0.01),
+            jitter_m=r.uniform(-0.008, 0.008, size=(4, 3)),
+        )
+
+    # ------------------------------------------------------------------ plan
+    def reset(self, observation: Observation) -> None:
+        truth = self._world.truth()
+        self._truth = truth
+        self._q_start = observation.joint_angles_rad.copy()
+        self._q_last = self._q_start.copy()
+        bed_z = truth.bed_height_m
+        neck, knee, j = truth.neck_pos_m, truth.knee_near_pos_m, self.plan.jitter_m
+        side_y = neck[1] - 0.24
+        self._waypoints = {
+            "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
+            "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + 0.020]),
+            "left_under": np.array([neck[0] + j[2, 0], neck[1] + self.plan.slide_depth_m, bed_z + 0.020]),
+            "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.16]) + j[3],
+            "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - 0.025]) + j[3] * [1, 1, 0],
+        }
+        ql, qr = self._q_start[:7], self._q_start[7:]
+        self._left_start_pos, left_start_rot = self._ik["left"].forward(ql)
+        self._left_start_quat = _quat(left_start_rot)
+        self._q_right_above = self._ik["right"].solve(self._waypoints["right_above"], PALM_DOWN, qr,
+                                                      q_posture=_POSTURE, iterations=300).joint_angles_rad
+
+    def _cartesian(self, side: str, a: np.ndarray, b: np.ndarray, s: float, rot: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
+        target = a + (b - a) * _min_jerk(s)
+        return self._ik[side].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
+
+    def _left(self, t: float, q_prev: np.ndarray) -> np.ndarray:
+        p, w = self.plan, self._waypoints
+        if t < p.t_left_pre:
+            s = _min_jerk(t / p.t_left_pre)
+            rot = _slerp_rot(self._left_start_quat, _quat(PALM_UP), s)
+            target = self._left_start_pos + (w["left_via"] - self._left_start_pos) * s
+            return self._ik["left"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
+        if t < p.t_left_down:
+            return self._cartesian("left", w["left_via"], w["left_pre"],
+                                   (t - p.t_left_pre) / (p.t_left_down - p.t_left_pre), PALM_UP, q_prev)
+        if t < p.t_lift_start:
+            return self._cartesian("left", w["left_pre"], w["left_under"],
+                                   (t - p.t_left_down) / (p.t_slide_end - p.t_left_down), PALM_UP, q_prev)
+        # lift: carry the neck along an arc about the hip, aiming above it by the expected sag
+        s = _min_jerk((t - p.t_lift_start) / (p.t_lift_end - p.t_lift_start))
+        hip = self._truth.hip_pos_m
+        rel = w["left_under"] - hip
+        angle = p.lift_angle_rad * s
+        c, sn = np.cos(angle), np.sin(angle)
+        rel_rot = np.array([rel[0] * c + rel[2] * sn, rel[1], -rel[0] * sn + rel[2] * c])
+        target = hip + rel_rot + np.array([0.0, 0.0, p.lift_sag_m * s])
+        return self._ik["left"].solve(target, PALM_UP @ rot_x(0.0), q_prev, q_posture=_POSTURE,
+                                      iterations=20).joint_angles_rad
+
+    def _right(self, t: float, q_prev: np.ndarray) -> np.ndarray:
+        p, w = self.plan, self._waypoints
+        if t < p.t_right_above:
+            s = _min_jerk(t / p.t_right_above)
+            return self._q_start[7:] + (self._q_right_above - self._q_start[7:]) * s
+        return self._cartesian("right", w["right_above"], w["right_press"],
+                               (t - p.t_right_above) / (p.t_right_press - p.t_right_above), PALM_DOWN, q_prev)
+
+    # ---------------------------------------------------------------- source
+    def command(self, observation: Observation) -> Command:
+        if self._truth is None:
+            self.reset(observation)
+        t = observation.time_s + CONTROL_PERIOD_S  # plan for where the step ends
+        q = np.concatenate([self._left(t, self._q_last[:7]), self._right(t, self._q_last[7:])])
+        self._q_last = q
+        hard = t >= self.plan.t_switch_hard
+        self.phase = "lift" if t >= self.plan.t_lift_start else "reach"
+        return Command.from_array(q, ImpedanceMode.HARD if hard else ImpedanceMode.SOFT, self.name)
+
+    def done(self, observation: Observation) -> bool:
+        return observation.step >= EPISODE_STEPS
