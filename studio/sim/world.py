@@ -192,6 +192,10 @@ class World:
         n_slices = int(round(CONTROL_PERIOD_S / SLICE_S))
         for k in range(1, n_slices + 1):
             self._run_slice(start + (target - start) * (k / n_slices), SLICE_S)
+        return self.finish_step()
+
+    def finish_step(self) -> Observation:
+        """Close a control step made of slices: count it and observe (the live loop calls this)."""
         self.step_index += 1
         return self.observe()
 
