@@ -1,0 +1,217 @@
+"""`studio episodes list|show|label|delete|restore|reindex|export`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from pydantic import ValidationError
+
+from studio.cli import CommandError
+from studio.episodes.exceptions import EpisodeLibraryError
+from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
+from studio.episodes.models import EpisodeList, EpisodeListItem, EpisodeSummary
+from studio.recording.exceptions import RecordingError
+
+
+def open_library(data_dir: str, command: str = "episodes") -> EpisodeLibrary:
+    """Open (and recover) the data folder, printing its warnings and recoveries on stderr."""
+    try:
+        library = EpisodeLibrary(data_dir)
+    except (EpisodeLibraryError, OSError) as exc:
+        raise CommandError(f"cannot open data folder {data_dir}: {exc}") from exc
+    for line in library.notices:
+        print(f"studio {command}: {line}", file=sys.stderr)
+    for line in library.warnings:
+        print(f"studio {command}: warning: {line}", file=sys.stderr)
+    return library
+
+
+def one_line(exc: Exception) -> str:
+    """A pydantic error as one readable line."""
+    if isinstance(exc, ValidationError):
+        parts = []
+        for error in exc.errors():
+            where = ".".join(str(p) for p in error["loc"])
+            parts.append(f"{where}: {error['msg']}" if where else error["msg"])
+        return "; ".join(parts)
+    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--data", default=DEFAULT_DATA_DIR, metavar="DIR",
+                        help=f"data folder (default: {DEFAULT_DATA_DIR}/)")
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+
+    p = sub.add_parser("list", parents=[common], help="list episodes")
+    p.add_argument("--json", action="store_true", help='print {"episodes": [...]}')
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--deleted", action="store_true", help="list the trash instead")
+    which.add_argument("--all", action="store_true", help="list live and deleted episodes")
+    p.set_defaults(func=_list)
+
+    p = sub.add_parser("show", parents=[common], help="show one episode")
+    p.add_argument("episode", help="episode id (or its .mcap path inside the data folder)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_show)
+
+    p = sub.add_parser("label", parents=[common], help="set labels of one episode")
+    p.add_argument("episode")
+    p.add_argument("--success", choices=["yes", "no", "unset"])
+    p.add_argument("--phase-boundary", metavar="STEP", help="first step of the lift phase, or 'unset'")
+    p.add_argument("--notes")
+    p.add_argument("--split", choices=["train", "validation", "unset"])
+    p.add_argument("--tag", action="append", default=[], metavar="TAG", help="add a tag (repeatable)")
+    p.add_argument("--untag", action="append", default=[], metavar="TAG", help="remove a tag (repeatable)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_label)
+
+    for name, help_text, func in (("delete", "move episodes to the trash", _delete),
+                                  ("restore", "bring episodes back from the trash", _restore)):
+        p = sub.add_parser(name, parents=[common], help=help_text)
+        p.add_argument("episodes", nargs="+", metavar="EPISODE")
+        p.set_defaults(func=func)
+
+    p = sub.add_parser("reindex", parents=[common], help="rebuild the index from the episode files")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_reindex)
+
+    p = sub.add_parser("export", parents=[common], help="export episodes as EIPL-style arrays")
+    p.add_argument("--format", choices=["npz"], default="npz")
+    p.add_argument("--out", required=True, metavar="FILE", help="the .npz file to write")
+    p.add_argument("--ids", help="comma-separated episode ids (default: all live episodes)")
+    p.add_argument("--split", choices=["train", "validation"])
+    p.add_argument("--success-only", action="store_true", help="only episodes labelled successful")
+    p.add_argument("--steps", type=int, help="sequence length T (default: the shortest episode)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_export)
+
+
+def _run(args: argparse.Namespace, action) -> int:
+    library = open_library(args.data)
+    try:
+        return action(library)
+    except (EpisodeLibraryError, RecordingError, ValidationError, ValueError, OSError) as exc:
+        raise CommandError(one_line(exc)) from exc
+    finally:
+        library.close()
+
+
+def _list_item(library: EpisodeLibrary, s: EpisodeSummary) -> EpisodeListItem:
+    return EpisodeListItem(id=s.id, file=str((library.data_dir / s.file).resolve()), steps=s.steps,
+                           bed_height_cm=s.bed_height_cm, source=s.source, status=s.status, labels=s.labels)
+
+
+def _list(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        episodes = library.list(deleted=None if args.all else args.deleted)
+        if args.json:
+            print(EpisodeList(episodes=[_list_item(library, s) for s in episodes]).model_dump_json())
+            return 0
+        if not episodes:
+            print(f"no episodes in {library.data_dir}" + ("" if args.deleted else " (record some: studio demo --episodes 9)"))
+            return 0
+        print(f"{'id':<22} {'steps':>5} {'bed cm':>6} {'source':<10} {'status':<9} {'success':<7} {'split':<10} tags")
+        for s in episodes:
+            success = {None: "-", True: "yes", False: "no"}[s.labels.success]
+            status = s.status + ("*" if s.deleted else "")
+            print(f"{s.id:<22} {s.steps:>5} {s.bed_height_cm:>6.1f} {s.source:<10} {status:<9} {success:<7} "
+                  f"{s.labels.split or '-':<10} {','.join(s.labels.tags)}")
+        if any(s.deleted for s in episodes):
+            print("* in the trash (studio episodes restore ID)")
+        return 0
+    return _run(args, action)
+
+
+def _show(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        s = library.get(args.episode)
+        data = library.read(s.id)
+        hard = [int(step) for step, mode in zip(data.step, data.impedance_mode) if mode == "hard"]
+        phases = [(int(step), e["phase"]) for step, events in zip(data.step, data.events)
+                  for e in events if e.get("type") == "phase"]
+        info = {**json.loads(s.model_dump_json()), "path": str((library.data_dir / s.file).resolve()),
+                "first_hard_step": hard[0] if hard else None,
+                "phase_changes": [{"step": step, "phase": phase} for step, phase in phases]}
+        if args.json:
+            print(json.dumps(info))
+            return 0
+        for key, value in info.items():
+            print(f"{key + ':':<20} {value}")
+        return 0
+    return _run(args, action)
+
+
+def _label(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        current = library.get(args.episode)
+        changes: dict = {}
+        if args.success is not None:
+            changes["success"] = {"yes": True, "no": False, "unset": None}[args.success]
+        if args.phase_boundary is not None:
+            if args.phase_boundary == "unset":
+                changes["phase_boundary_step"] = None
+            else:
+                try:
+                    changes["phase_boundary_step"] = int(args.phase_boundary)
+                except ValueError as exc:
+                    raise ValueError(f"--phase-boundary must be a step number or 'unset', got {args.phase_boundary!r}") from exc
+        if args.notes is not None:
+            changes["notes"] = args.notes
+        if args.split is not None:
+            changes["split"] = None if args.split == "unset" else args.split
+        if args.tag or args.untag:
+            tags = [t for t in current.labels.tags if t not in args.untag]
+            changes["tags"] = tuple(tags + [t for t in args.tag if t not in tags])
+        s = library.label(current.id, **changes) if changes else current
+        if args.json:
+            print(s.labels.model_dump_json())
+        else:
+            print(f"{s.id}: {s.labels.model_dump()}")
+        return 0
+    return _run(args, action)
+
+
+def _delete(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        summaries = [library.get(ref) for ref in args.episodes]  # all valid before touching any
+        for s in summaries:
+            library.delete(s.id)
+            print(f"deleted {s.id} (moved to {library.trash_dir}; studio episodes restore {s.id})")
+        return 0
+    return _run(args, action)
+
+
+def _restore(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        summaries = [library.get(ref) for ref in args.episodes]
+        for s in summaries:
+            library.restore(s.id)
+            print(f"restored {s.id}")
+        return 0
+    return _run(args, action)
+
+
+def _reindex(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        count = library.reindex()
+        for line in library.warnings:
+            print(f"studio episodes: warning: {line}", file=sys.stderr)
+        print(json.dumps({"episodes": count}) if args.json else f"indexed {count} episodes in {library.data_dir}")
+        return 0
+    return _run(args, action)
+
+
+def _export(args: argparse.Namespace) -> int:
+    def action(library: EpisodeLibrary) -> int:
+        refs = [r for r in (args.ids or "").split(",") if r.strip()]
+        result = library.export_npz(args.out, refs=[r.strip() for r in refs] or None, split=args.split,
+                                    success_only=args.success_only, steps=args.steps)
+        if args.json:
+            print(json.dumps({"path": str(result.path), "episodes": list(result.episode_ids), "steps": result.steps}))
+        else:
+            print(f"wrote {result.path}: {len(result.episode_ids)} episodes x {result.steps} steps")
+        return 0
+    return _run(args, action)

@@ -1,0 +1,91 @@
+"""Episode labels and their sidecar file ``<id>.labels.json`` beside the episode.
+
+The sidecar is the labels' home on disk: the SQLite index is rebuilt from the episode
+files and their sidecars, so labels survive ``studio episodes reindex``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from datetime import datetime
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from studio.recording.metadata import utc_now
+
+LABELS_SUFFIX = ".labels.json"
+_TAG = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:-]{0,39}")
+
+Split = Literal["train", "validation"]
+
+
+class EpisodeLabels(BaseModel):
+    """What a reviewer says about an episode.
+
+    Attributes:
+        success: Did the demonstration succeed (None = not judged yet).
+        phase_boundary_step: First step of the lift phase (reach -> lift), if marked.
+        notes: Free text.
+        split: ``train`` or ``validation`` (None = not assigned).
+        tags: Short labels (letters, digits, ``_.:-``), no duplicates.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    success: bool | None = None
+    phase_boundary_step: int | None = Field(default=None, ge=0)
+    notes: str = Field(default="", max_length=10_000)
+    split: Split | None = None
+    tags: tuple[str, ...] = ()
+
+    @field_validator("tags")
+    @classmethod
+    def _clean_tags(cls, tags: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [t for t in tags if not _TAG.fullmatch(t)]
+        if bad:
+            raise ValueError(f"invalid tag(s) {bad}: use 1-40 letters, digits or _.:- (starting with a letter or digit)")
+        return tuple(dict.fromkeys(tags))
+
+
+class LabelsFile(BaseModel):
+    """The sidecar's content."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    version: Literal[1] = 1
+    episode_id: str
+    updated: datetime = Field(default_factory=utc_now)
+    labels: EpisodeLabels
+
+
+def labels_path(episode_path: Path) -> Path:
+    return episode_path.with_name(episode_path.stem + LABELS_SUFFIX)
+
+
+def read_labels(episode_path: Path) -> tuple[EpisodeLabels | None, str | None]:
+    """The sidecar's labels (None if there is none) and a warning if it cannot be read."""
+    path = labels_path(episode_path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None, None
+    except OSError as exc:
+        return None, f"cannot read {path.name}: {exc.strerror or exc}; labels ignored"
+    try:
+        return LabelsFile.model_validate_json(text).labels, None
+    except (ValidationError, ValueError) as exc:
+        first = str(exc).splitlines()[0]
+        return None, f"cannot read {path.name} ({first}); labels ignored, the file is left as it is"
+
+
+def write_labels(episode_path: Path, episode_id: str, labels: EpisodeLabels) -> None:
+    """Write the sidecar atomically (a crash leaves the old or the new labels, never half)."""
+    path = labels_path(episode_path)
+    temp = path.with_name(f".{path.name}.tmp")
+    temp.write_text(json.dumps(LabelsFile(episode_id=episode_id, labels=labels).model_dump(mode="json"), indent=2)
+                    + "\n", encoding="utf-8")
+    os.replace(temp, path)

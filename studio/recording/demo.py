@@ -1,0 +1,78 @@
+"""Scripted demonstrations, recorded exactly as teleoperation records them.
+
+The scripted demonstrator is one more :class:`~studio.teleop.base.CommandSource`; its
+commands go through :class:`~studio.control.loop.ControlLoop` into the world, and the
+loop's sink (the episode recorder) writes each step. No second path.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from studio.control.loop import ControlLoop
+from studio.episodes.library import EpisodeLibrary
+from studio.sim.world import World, WorldConfig
+from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
+
+TRAINING_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
+
+
+@dataclass(frozen=True)
+class RecordedEpisode:
+    """One episode ``studio demo`` recorded."""
+
+    id: str
+    path: Path
+    steps: int
+    bed_height_cm: float
+    seed: int
+
+
+def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
+                             bed_heights_cm: Sequence[float] = TRAINING_BED_HEIGHTS_CM, seed: int = 0,
+                             steps: int = EPISODE_STEPS, operator: str = "",
+                             on_step: Callable[[int, int], None] | None = None,
+                             world: World | None = None) -> list[RecordedEpisode]:
+    """Record ``episodes`` scripted demonstrations, cycling through ``bed_heights_cm``.
+
+    Episode ``i`` uses bed height ``bed_heights_cm[i % len]`` and demonstrator seed ``seed + i``.
+
+    Args:
+        library: Where the episodes go.
+        episodes: How many.
+        bed_heights_cm: Heights to cycle through.
+        seed: Seed of the first episode.
+        steps: Control steps per episode (260 = 13 s at 20 Hz).
+        operator: Written into the metadata.
+        on_step: Called with (episode index, step) after every recorded step.
+        world: A world to reuse (one is made otherwise).
+
+    Raises:
+        RecordingWriteError: The disk filled up (the partial episode is kept).
+    """
+    own_world = world is None
+    world = world or World(WorldConfig(bed_height_cm=bed_heights_cm[0]))
+    done: list[RecordedEpisode] = []
+    try:
+        for i in range(episodes):
+            height, episode_seed = float(bed_heights_cm[i % len(bed_heights_cm)]), seed + i
+            observation = world.reset(bed_height_cm=height)
+            source = ScriptedDemonstrator(world, seed=episode_seed)
+            source.reset(observation)
+            loop = ControlLoop(world, observation)
+            recorder = library.new_recording(bed_height_cm=height, source=source.name, seed=episode_seed,
+                                             operator=operator, image_size_px=world.config.image_size)
+            loop.sink = recorder
+            with recorder:
+                while loop.observation.step < steps and not source.done(loop.observation):
+                    loop.step(source)
+                    if on_step is not None:
+                        on_step(i, loop.observation.step)
+            done.append(RecordedEpisode(recorder.metadata.episode_id, recorder.path, recorder.steps, height,
+                                        episode_seed))
+    finally:
+        if own_world:
+            world.close()
+    return done
