@@ -16,7 +16,7 @@ _ROBOT_PARTS = {
     "right_forearm_geom": "right_forearm", "right_upper_arm_geom": "right_upper_arm",
 }
 _OTHER_PARTS = {
-    "head": "head", "neck": "neck", "torso": "back", "upper_back": "back",
+    "head": "head", "neck": "neck", "torso": "back",
     "left_arm": "arm", "right_arm": "arm", "left_lower_arm": "arm", "right_lower_arm": "arm", "pelvis": "pelvis",
     "thigh_l": "thigh", "thigh_r": "thigh", "shin_l": "shin", "shin_r": "shin",
     "foot_l": "foot", "foot_r": "foot",

@@ -33,8 +33,8 @@ _PELVIS_ABOVE_MATTRESS_M = 0.093
 
 # "Arms raised above the caregiving target": the pose every episode starts from.
 INITIAL_JOINT_ANGLES_RAD = np.array(
-    [0.0, 0.15, 0.0, 2.2, 0.0, 0.0, 0.0,
-     0.0, 0.15, 0.0, 2.2, 0.0, 0.0, 0.0]
+    [-0.15, 0.15, 0.0, 2.45, 0.0, 0.0, 0.0,
+     -0.15, 0.15, 0.0, 2.45, 0.0, 0.0, 0.0]
 )
 
 

@@ -15,14 +15,16 @@ import numpy as np
 import studio  # noqa: F401
 import mujoco
 
-from studio.control.ik import ArmIK, rot_x, rot_y
+from studio.control.ik import ArmIK, rot_x, rot_y, rot_z
 from studio.sim.types import Command, ImpedanceMode, Observation, WorldTruth
 from studio.teleop.base import CommandSource
 
 EPISODE_STEPS = 260
 CONTROL_PERIOD_S = 0.05
 
-PALM_UP = rot_x(np.pi / 2)  # fingers +y (across the bed), palm normal +z
+# left palm up, fingers across the bed and turned 15° toward the feet, so the forearm comes in
+# from the head side, clear of the shoulder
+PALM_UP = rot_z(-0.26) @ rot_x(np.pi / 2)
 PALM_DOWN = rot_y(np.pi) @ rot_x(np.pi / 2)  # fingers +y, palm normal -z
 _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
 
@@ -92,7 +94,8 @@ class ScriptedDemonstrator(CommandSource):
         self._waypoints: dict[str, np.ndarray] = {}
         self._left_start_pos = np.zeros(3)
         self._left_start_quat = np.array([1.0, 0, 0, 0])
-        self._q_right_above: np.ndarray | None = None
+        self._right_start_pos = np.zeros(3)
+        self._right_start_quat = np.array([1.0, 0, 0, 0])
         self.phase = "reach"
 
     def _draw_plan(self) -> DemoPlan:
@@ -124,28 +127,34 @@ class ScriptedDemonstrator(CommandSource):
         side_y = neck[1] - 0.24
         self._waypoints = {
             "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
-            "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + 0.020]),
-            "left_under": np.array([neck[0] + j[2, 0], neck[1] + self.plan.slide_depth_m, bed_z + 0.020]),
-            "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.16]) + j[3],
+            "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + 0.026]),
+            "left_under": np.array([neck[0] + j[2, 0], neck[1] + self.plan.slide_depth_m, bed_z + 0.026]),
+            "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.20]) + j[3],
             "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - 0.025]) + j[3] * [1, 1, 0],
         }
         ql, qr = self._q_start[:7], self._q_start[7:]
         self._left_start_pos, left_start_rot = self._ik["left"].forward(ql)
         self._left_start_quat = _quat(left_start_rot)
-        self._q_right_above = self._ik["right"].solve(self._waypoints["right_above"], PALM_DOWN, qr,
-                                                      q_posture=_POSTURE, iterations=300).joint_angles_rad
+        self._right_start_pos, right_start_rot = self._ik["right"].forward(qr)
+        self._right_start_quat = _quat(right_start_rot)
 
     def _cartesian(self, side: str, a: np.ndarray, b: np.ndarray, s: float, rot: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
         target = a + (b - a) * _min_jerk(s)
         return self._ik[side].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
 
+    def _approach(self, side: str, start_pos: np.ndarray, start_quat: np.ndarray, goal_pos: np.ndarray,
+                  goal_rot: np.ndarray, s: float, q_prev: np.ndarray) -> np.ndarray:
+        """Straight line from the start palm pose to a via point, turning the palm on the way."""
+        s = _min_jerk(s)
+        rot = _slerp_rot(start_quat, _quat(goal_rot), s)
+        target = start_pos + (goal_pos - start_pos) * s
+        return self._ik[side].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
+
     def _left(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
         if t < p.t_left_pre:
-            s = _min_jerk(t / p.t_left_pre)
-            rot = _slerp_rot(self._left_start_quat, _quat(PALM_UP), s)
-            target = self._left_start_pos + (w["left_via"] - self._left_start_pos) * s
-            return self._ik["left"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
+            return self._approach("left", self._left_start_pos, self._left_start_quat, w["left_via"],
+                                  PALM_UP, t / p.t_left_pre, q_prev)
         if t < p.t_left_down:
             return self._cartesian("left", w["left_via"], w["left_pre"],
                                    (t - p.t_left_pre) / (p.t_left_down - p.t_left_pre), PALM_UP, q_prev)
@@ -166,8 +175,8 @@ class ScriptedDemonstrator(CommandSource):
     def _right(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
         if t < p.t_right_above:
-            s = _min_jerk(t / p.t_right_above)
-            return self._q_start[7:] + (self._q_right_above - self._q_start[7:]) * s
+            return self._approach("right", self._right_start_pos, self._right_start_quat, w["right_above"],
+                                  PALM_DOWN, t / p.t_right_above, q_prev)
         return self._cartesian("right", w["right_above"], w["right_press"],
                                (t - p.t_right_above) / (p.t_right_press - p.t_right_above), PALM_DOWN, q_prev)
 

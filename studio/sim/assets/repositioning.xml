@@ -70,11 +70,11 @@
     </body>
 
     <!-- Robot: fixed torso and head (as in the paper, head and torso joints are locked). -->
-    <body name="robot_torso" pos="-0.2 -0.12 0">
-      <geom name="robot_column" type="cylinder" fromto="0 -0.08 0 0 -0.08 0.87" size="0.09" rgba="0.3 0.32 0.36 1" class="visual"/>
-      <geom name="robot_chest" type="box" pos="0 -0.05 1.01" size="0.17 0.1 0.16" rgba="0.9 0.9 0.92 1" class="visual"/>
-      <geom name="robot_neck" type="cylinder" fromto="0 -0.05 1.17 0 -0.05 1.27" size="0.04" rgba="0.3 0.32 0.36 1" class="visual"/>
-      <body name="robot_head" pos="0 -0.04 1.36">
+    <body name="robot_torso" pos="-0.2 -0.09 0">
+      <geom name="robot_column" type="cylinder" fromto="0 -0.08 0 0 -0.08 0.92" size="0.09" rgba="0.3 0.32 0.36 1" class="visual"/>
+      <geom name="robot_chest" type="box" pos="0 -0.05 1.06" size="0.17 0.1 0.16" rgba="0.9 0.9 0.92 1" class="visual"/>
+      <geom name="robot_neck" type="cylinder" fromto="0 -0.05 1.22 0 -0.05 1.32" size="0.04" rgba="0.3 0.32 0.36 1" class="visual"/>
+      <body name="robot_head" pos="0 -0.04 1.41">
         <geom name="robot_head_shell" type="box" size="0.09 0.09 0.085" rgba="0.92 0.92 0.94 1" class="visual"/>
         <geom name="eye_l_ring" type="cylinder" pos="-0.035 0.09 0.0" euler="1.5708 0 0" size="0.018 0.004" rgba="0.1 0.1 0.12 1" class="visual"/>
         <geom name="eye_r_ring" type="cylinder" pos="0.035 0.09 0.0" euler="1.5708 0 0" size="0.018 0.004" rgba="0.1 0.1 0.12 1" class="visual"/>
@@ -84,7 +84,7 @@
       </body>
 
       <!-- LEFT ARM (robot's left = -x). Zero pose: arm hanging down, palm facing forward (+y). -->
-      <body name="left_upper_arm" gravcomp="1" pos="-0.2 0 1.15">
+      <body name="left_upper_arm" gravcomp="1" pos="-0.2 0 1.20">
         <joint name="left_j1" class="arm_joint" axis="1 0 0" range="-1.2 3.0"/>
         <joint name="left_j2" class="arm_joint" axis="0 1 0" range="-0.6 1.8"/>
         <joint name="left_j3" class="arm_joint" axis="0 0 1" range="-1.8 1.8"/>
@@ -94,10 +94,10 @@
           <joint name="left_j4" class="arm_joint" axis="1 0 0" range="0 2.5"/>
           <joint name="left_j5" class="arm_joint" axis="0 0 1" range="-2.0 2.0"/>
           <inertial pos="0 0 -0.17" mass="1.2" diaginertia="0.013 0.013 0.0015"/>
-          <geom name="left_forearm_geom" class="robot_link" fromto="0 0 -0.03 0 0 -0.29" size="0.035"/>
-          <body name="left_hand" gravcomp="1" pos="0 0 -0.36">
+          <geom name="left_forearm_geom" class="robot_link" fromto="0 0 -0.03 0 0 -0.31" size="0.035"/>
+          <body name="left_hand" gravcomp="1" pos="0 0 -0.38">
             <joint name="left_j6" class="arm_joint" axis="1 0 0" range="-1.3 1.3"/>
-            <joint name="left_j7" class="arm_joint" axis="0 1 0" range="-0.6 0.6"/>
+            <joint name="left_j7" class="arm_joint" axis="0 1 0" range="-1.0 1.0"/>
             <inertial pos="0 0 -0.09" mass="0.45" diaginertia="0.0015 0.0012 0.0005"/>
             <geom name="left_palm" class="rubber" pos="0 0 -0.065" size="0.042 0.011 0.055"/>
             <geom name="left_fingers" class="rubber" pos="0 0 -0.155" size="0.038 0.009 0.035"/>
@@ -107,7 +107,7 @@
       </body>
 
       <!-- RIGHT ARM (mirror: j2 axis flipped so + is abduction for both arms) -->
-      <body name="right_upper_arm" gravcomp="1" pos="0.2 0 1.15">
+      <body name="right_upper_arm" gravcomp="1" pos="0.2 0 1.20">
         <joint name="right_j1" class="arm_joint" axis="1 0 0" range="-1.2 3.0"/>
         <joint name="right_j2" class="arm_joint" axis="0 -1 0" range="-0.6 1.8"/>
         <joint name="right_j3" class="arm_joint" axis="0 0 -1" range="-1.8 1.8"/>
@@ -117,10 +117,10 @@
           <joint name="right_j4" class="arm_joint" axis="1 0 0" range="0 2.5"/>
           <joint name="right_j5" class="arm_joint" axis="0 0 -1" range="-2.0 2.0"/>
           <inertial pos="0 0 -0.17" mass="1.2" diaginertia="0.013 0.013 0.0015"/>
-          <geom name="right_forearm_geom" class="robot_link" fromto="0 0 -0.03 0 0 -0.29" size="0.035"/>
-          <body name="right_hand" gravcomp="1" pos="0 0 -0.36">
+          <geom name="right_forearm_geom" class="robot_link" fromto="0 0 -0.03 0 0 -0.31" size="0.035"/>
+          <body name="right_hand" gravcomp="1" pos="0 0 -0.38">
             <joint name="right_j6" class="arm_joint" axis="1 0 0" range="-1.3 1.3"/>
-            <joint name="right_j7" class="arm_joint" axis="0 -1 0" range="-0.6 0.6"/>
+            <joint name="right_j7" class="arm_joint" axis="0 -1 0" range="-1.0 1.0"/>
             <inertial pos="0 0 -0.09" mass="0.45" diaginertia="0.0015 0.0012 0.0005"/>
             <geom name="right_palm" class="rubber" pos="0 0 -0.065" size="0.042 0.011 0.055"/>
             <geom name="right_fingers" class="rubber" pos="0 0 -0.155" size="0.038 0.009 0.035"/>
@@ -143,7 +143,6 @@
         <joint name="mannequin_hip" type="hinge" axis="0 1 0" range="-0.15 1.6" frictionloss="18"
                stiffness="4" damping="4" armature="0.02"/>
         <geom name="torso" class="mannequin" type="box" pos="-0.25 0 0" size="0.25 0.2 0.095" mass="2.6"/>
-        <geom name="upper_back" class="mannequin" type="capsule" fromto="-0.45 -0.16 -0.02 -0.45 0.16 -0.02" size="0.075" mass="0.01"/>
         <geom name="left_arm" class="mannequin" type="capsule" fromto="-0.44 0.215 0.0 -0.16 0.215 0.0" size="0.04" mass="0.2"/>
         <geom name="left_lower_arm" class="mannequin" type="capsule" fromto="-0.16 0.215 0.02 -0.02 0.02 0.12" size="0.035" mass="0.15"/>
         <geom name="right_arm" class="mannequin" type="capsule" fromto="-0.44 -0.215 0.0 -0.16 -0.215 0.0" size="0.04" mass="0.2"/>

@@ -1,0 +1,145 @@
+"""Closed-loop evaluation: trials over bed heights, in parallel worker processes.
+
+Each trial resets the world at one bed height with the mannequin displaced a little
+(seeded), lets the source drive it for one episode through :class:`ControlLoop` (the normal
+command path) and judges the trajectory with :func:`studio.evaluation.success.judge`.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import zlib
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel
+
+from studio.control.loop import ControlLoop
+from studio.evaluation.success import Trajectory, TrialVerdict, judge
+from studio.sim.world import MannequinPlacement, World, WorldConfig
+from studio.teleop.base import CommandSource
+
+KNOWN_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
+UNKNOWN_BED_HEIGHTS_CM = (56.0, 62.0, 68.0)
+DEFAULT_EVAL_HEIGHTS_CM = (56.0, 59.0, 62.0, 65.0, 68.0, 71.0)
+EPISODE_STEPS = 260
+PLACEMENT_XY_M = 0.03
+PLACEMENT_YAW_RAD = np.deg2rad(3.0)
+
+
+class PolicySpec(BaseModel):
+    """Which source drives the trials: the scripted demonstrator or a trained checkpoint."""
+
+    kind: Literal["scripted", "checkpoint"]
+    checkpoint: str | None = None
+
+
+class TrialResult(BaseModel):
+    policy: str
+    bed_height_cm: float
+    trial: int
+    seed: int
+    verdict: TrialVerdict
+    left_hand_height_m: list[float]
+    wrist_torque_nm: list[float]
+
+
+class HeightResult(BaseModel):
+    """One row of the success table (the JSON contract of `studio eval --json`)."""
+
+    bed_height_cm: float
+    known: bool
+    trials: int
+    reaching_success: int
+    lifting_success: int
+
+
+class EvalReport(BaseModel):
+    policy: str
+    results: list[HeightResult]
+
+
+def trial_seed(seed: int, bed_height_cm: float, trial: int) -> int:
+    return zlib.crc32(f"{seed}:{bed_height_cm:.2f}:{trial}".encode()) & 0x7FFFFFFF
+
+
+def placement_for(seed: int) -> MannequinPlacement:
+    rng = np.random.default_rng(seed)
+    dx, dy = rng.uniform(-PLACEMENT_XY_M, PLACEMENT_XY_M, size=2)
+    return MannequinPlacement(dx_m=float(dx), dy_m=float(dy),
+                              dyaw_rad=float(rng.uniform(-PLACEMENT_YAW_RAD, PLACEMENT_YAW_RAD)))
+
+
+def make_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
+    if spec.kind == "scripted":
+        from studio.teleop.scripted import ScriptedDemonstrator
+
+        return ScriptedDemonstrator(world, seed=seed)
+    from policy.infer import PolicySource
+
+    return PolicySource.from_checkpoint(spec.checkpoint)
+
+
+_WORLD: World | None = None
+
+
+def _worker_world() -> World:
+    global _WORLD
+    if _WORLD is None:
+        _WORLD = World(WorldConfig())
+    return _WORLD
+
+
+def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, steps: int = EPISODE_STEPS,
+              world: World | None = None) -> TrialResult:
+    """Run and judge one trial."""
+    world = world or _worker_world()
+    s = trial_seed(seed, bed_height_cm, trial)
+    obs = world.reset(bed_height_cm=bed_height_cm, placement=placement_for(s))
+    source = make_source(spec, world, s)
+    source.reset(obs)
+    loop = ControlLoop(world, obs)
+    traj = Trajectory()
+    for _ in range(steps):
+        record = loop.step(source)
+        traj.append(record.observation, world.truth())
+    verdict = judge(traj)
+    return TrialResult(policy=source.name, bed_height_cm=bed_height_cm, trial=trial, seed=s, verdict=verdict,
+                       left_hand_height_m=traj.left_hand_height_m, wrist_torque_nm=traj.wrist_torque_nm)
+
+
+def _run_trial_job(args: tuple) -> TrialResult:
+    return run_trial(*args)
+
+
+def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_HEIGHTS_CM, trials: int = 30,
+             seed: int = 0, workers: int | None = None, steps: int = EPISODE_STEPS,
+             on_trial: Callable[[TrialResult], None] | None = None) -> tuple[EvalReport, list[TrialResult]]:
+    """Run ``trials`` per bed height (in ``workers`` processes) and tally the success table."""
+    jobs = [(spec, float(h), k, seed, steps) for h in bed_heights_cm for k in range(trials)]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
+    results: list[TrialResult] = []
+    if workers == 1:
+        for job in jobs:
+            results.append(_run_trial_job(job))
+            if on_trial:
+                on_trial(results[-1])
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            for fut in as_completed([pool.submit(_run_trial_job, job) for job in jobs]):
+                results.append(fut.result())
+                if on_trial:
+                    on_trial(results[-1])
+    rows = []
+    for h in bed_heights_cm:
+        mine = [r for r in results if r.bed_height_cm == float(h)]
+        rows.append(HeightResult(
+            bed_height_cm=float(h), known=float(h) in KNOWN_BED_HEIGHTS_CM, trials=len(mine),
+            reaching_success=sum(r.verdict.reaching_success for r in mine),
+            lifting_success=sum(r.verdict.lifting_success for r in mine)))
+    name = results[0].policy if results else spec.kind
+    results.sort(key=lambda r: (r.bed_height_cm, r.trial))
+    return EvalReport(policy=name, results=rows), results
