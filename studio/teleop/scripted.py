@@ -22,9 +22,9 @@ from studio.teleop.base import CommandSource
 EPISODE_STEPS = 260
 CONTROL_PERIOD_S = 0.05
 
-# left palm up, fingers across the bed and turned 15° toward the feet, so the forearm comes in
+# left palm up, fingers across the bed and turned ~11° toward the feet, so the forearm comes in
 # from the head side, clear of the shoulder
-PALM_UP = rot_z(-0.26) @ rot_x(np.pi / 2)
+PALM_UP = rot_z(-0.20) @ rot_x(np.pi / 2)
 PALM_DOWN = rot_y(np.pi) @ rot_x(np.pi / 2)  # fingers +y, palm normal -z
 _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
 
@@ -124,7 +124,7 @@ class ScriptedDemonstrator(CommandSource):
         self._q_last = self._q_start.copy()
         bed_z = truth.bed_height_m
         neck, knee, j = truth.neck_pos_m, truth.knee_near_pos_m, self.plan.jitter_m
-        side_y = neck[1] - 0.24
+        side_y = neck[1] - 0.27
         self._waypoints = {
             "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
             "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + 0.026]),
