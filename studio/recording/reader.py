@@ -104,7 +104,7 @@ def _metadata_of(records: list[Metadata]) -> tuple[EpisodeMetadata, EpisodeEnd |
         elif record.name == RECOVERY_RECORD:
             recovery = RecoveryInfo.from_mcap(record.metadata)
     if episode is None:
-        raise NotAnEpisodeFile("an MCAP file without a studio.episode metadata record (not recorded by the studio)")
+        raise NotAnEpisodeFile("an MCAP file the studio did not record (no studio.episode metadata)")
     return episode, end, recovery
 
 

@@ -117,6 +117,10 @@ class EpisodeRecorder:
         self._timer = threading.Thread(target=self._timer_loop, name=f"recorder-{self.path.stem}", daemon=True)
         self._timer.start()
 
+    @property
+    def episode_id(self) -> str:
+        return self.metadata.episode_id
+
     # ------------------------------------------------------------------ sink
     def write_step(self, record: StepRecord) -> None:
         """Append one control step; raises :class:`RecordingWriteError` if the file cannot be written."""
@@ -196,10 +200,25 @@ class EpisodeRecorder:
             self._on_close(self)
         return self.path
 
+    def abort(self) -> None:
+        """Stop without a footer, keeping every step handed over so far on disk (recovered on
+        the next start). A no-op after a write error or :meth:`close`."""
+        with self._lock:
+            if self.closed:
+                return
+            try:
+                self._writer.flush()
+            except OSError as exc:
+                self._fail(exc)
+                return
+            self.closed = True
+            self._stop_timer.set()
+            self._file.close()
+
     def _fail(self, exc: OSError) -> None:
         what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else (exc.strerror or str(exc))
         self.error = RecordingWriteError(
-            f"{what} while writing {self.path.name}: recording stopped after {self.steps} steps; "
+            f"{what} while writing {self.path}: recording stopped after {self.steps} steps; "
             "the partial file is kept and is recovered on the next start",
             str(self.path), self.steps)
         self.closed = True
