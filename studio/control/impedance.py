@@ -21,7 +21,7 @@ from studio.sim.types import N_ARM_JOINTS, ImpedanceMode
 # Relative stiffness per joint j1..j7 (shoulder heavy, wrist light), scaled per mode.
 _PROFILE = np.array([1.0, 1.0, 0.45, 0.6, 0.12, 0.12, 0.10])
 # N·m/rad for profile value 1.0; calibrated (see tests/test_impedance.py and `studio bench sim`).
-STIFFNESS_SCALE_NM_PER_RAD = {ImpedanceMode.SOFT: 120.0, ImpedanceMode.HARD: 320.0}
+STIFFNESS_SCALE_NM_PER_RAD = {ImpedanceMode.SOFT: 165.0, ImpedanceMode.HARD: 440.0}
 _DAMPING_RATIO = 0.9
 # Rough joint-space inertia per joint (kg·m², arm links + armature) for the damping law.
 _INERTIA_KG_M2 = np.array([0.45, 0.45, 0.06, 0.12, 0.01, 0.012, 0.008])

@@ -140,7 +140,7 @@
       <freejoint name="mannequin_root"/>
       <geom name="pelvis" class="mannequin" type="box" size="0.1 0.17 0.09" mass="2.0"/>
       <body name="mannequin_torso" pos="-0.08 0 0">
-        <joint name="mannequin_hip" type="hinge" axis="0 1 0" range="-0.15 1.6" frictionloss="18"
+        <joint name="mannequin_hip" type="hinge" axis="0 1 0" range="-0.15 1.6" frictionloss="14" solreffriction="0.004 1" solimpfriction="0.99 0.999 0.001"
                stiffness="4" damping="4" armature="0.02"/>
         <geom name="torso" class="mannequin" type="box" pos="-0.25 0 0" size="0.25 0.2 0.095" mass="2.6"/>
         <geom name="left_arm" class="mannequin" type="capsule" fromto="-0.44 0.215 0.0 -0.16 0.215 0.0" size="0.04" mass="0.2"/>
@@ -149,9 +149,11 @@
         <geom name="right_lower_arm" class="mannequin" type="capsule" fromto="-0.16 -0.215 0.02 -0.04 -0.02 0.135" size="0.035" mass="0.15"/>
         <body name="mannequin_neck" pos="-0.5 0 0">
           <joint name="mannequin_neck_joint" type="hinge" axis="0 1 0" range="-0.6 0.6" stiffness="6" damping="0.6"/>
+          <!-- the head turns sideways easily and slides on the sheet: ~1 N at the head visibly moves it -->
+          <joint name="mannequin_neck_yaw" type="hinge" axis="0 0 1" range="-0.7 0.7" stiffness="1.0" damping="0.2"/>
           <geom name="neck" class="mannequin" type="capsule" fromto="0 0 0 -0.15 0 0" size="0.042" mass="0.15"/>
           <body name="mannequin_head" pos="-0.24 0 0.005">
-            <geom name="head" class="mannequin" type="sphere" size="0.095" mass="0.75"/>
+            <geom name="head" class="mannequin" type="sphere" size="0.095" mass="0.75" priority="2" friction="0.08 0.005 0.0005"/>
           </body>
         </body>
       </body>
