@@ -205,3 +205,12 @@ def test_demo_refuses_bed_heights_out_of_range(tmp_path, capsys):
     code, _, err = _run(capsys, "demo", "--episodes", "1", "--bed-heights", "59,90", "--data", str(tmp_path))
     assert code == 2 and "90" in err and len(err.strip().splitlines()) == 1
     assert list(tmp_path.glob("*.mcap")) == []
+
+
+def test_an_unreadable_index_is_set_aside_and_rebuilt_from_the_files(data, capsys):
+    labelled = _list_json(capsys, data)[0]["id"]
+    assert _run(capsys, "episodes", "label", labelled, "--data", str(data), "--success", "no")[0] == 0
+    (data / "episodes.sqlite").write_bytes(b"this is not a database" * 100)
+    episodes = _list_json(capsys, data)
+    assert len(episodes) == 4 and episodes[0]["labels"]["success"] is False
+    assert (data / "episodes.sqlite.unreadable").read_bytes() == b"this is not a database" * 100

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
 from studio import __version__
@@ -123,6 +124,13 @@ def test_independent_reader_decodes_foxglove_schemas_from_the_file(recorded):
     assert [j.effort for j in joints.joints] == records[0].observation.joint_torques_nm.tolist()
     assert message.sequence == records[0].observation.step
     assert message.log_time == joints.timestamp.seconds * 10**9 + joints.timestamp.nanos
+
+
+def test_every_chunk_and_the_data_section_pass_their_crcs(recorded):
+    _, path, _ = recorded
+    with open(path, "rb") as f:
+        kinds = {type(r).__name__ for r in StreamReader(f, validate_crcs=True).records}
+    assert {"Header", "Schema", "Channel", "Message", "Metadata", "DataEnd", "Footer"} <= kinds
 
 
 def test_json_channels_validate_as_plain_json(recorded):

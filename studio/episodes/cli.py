@@ -68,11 +68,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_label)
 
-    for name, help_text, func in (("delete", "move episodes to the trash", _delete),
-                                  ("restore", "bring episodes back from the trash", _restore)):
+    for name, help_text in (("delete", "move episodes to the trash"),
+                            ("restore", "bring episodes back from the trash")):
         p = sub.add_parser(name, parents=[common], help=help_text)
         p.add_argument("episodes", nargs="+", metavar="EPISODE")
-        p.set_defaults(func=func)
+        p.set_defaults(func=_delete_or_restore)
 
     p = sub.add_parser("reindex", parents=[common], help="rebuild the index from the episode files")
     p.add_argument("--json", action="store_true")
@@ -174,22 +174,16 @@ def _label(args: argparse.Namespace) -> int:
     return _run(args, action)
 
 
-def _delete(args: argparse.Namespace) -> int:
+def _delete_or_restore(args: argparse.Namespace) -> int:
     def action(library: EpisodeLibrary) -> int:
         summaries = [library.get(ref) for ref in args.episodes]  # all valid before touching any
         for s in summaries:
-            library.delete(s.id)
-            print(f"deleted {s.id} (moved to {library.trash_dir}; studio episodes restore {s.id})")
-        return 0
-    return _run(args, action)
-
-
-def _restore(args: argparse.Namespace) -> int:
-    def action(library: EpisodeLibrary) -> int:
-        summaries = [library.get(ref) for ref in args.episodes]
-        for s in summaries:
-            library.restore(s.id)
-            print(f"restored {s.id}")
+            if args.action == "delete":
+                library.delete(s.id)
+                print(f"deleted {s.id} (moved to {library.trash_dir}; studio episodes restore {s.id})")
+            else:
+                library.restore(s.id)
+                print(f"restored {s.id}")
         return 0
     return _run(args, action)
 

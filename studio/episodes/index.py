@@ -61,6 +61,8 @@ class EpisodeIndex:
         try:
             self._db = self._connect()
         except sqlite3.DatabaseError as exc:
+            if isinstance(exc, sqlite3.OperationalError):  # locked, read-only...: not ours to move
+                raise
             # a cache only: set the unreadable one aside (never delete) and start afresh
             aside = path.with_name(path.name + ".unreadable")
             path.replace(aside)

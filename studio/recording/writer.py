@@ -114,7 +114,10 @@ class EpisodeRecorder:
             self._fail(exc)
             raise self.error from exc
         self._stop_timer = threading.Event()
-        self._timer = threading.Thread(target=self._timer_loop, name=f"recorder-{self.path.stem}", daemon=True)
+        # its own descriptor (not a dup: that would share, and prolong, the writer's flock)
+        fsync_fd = os.open(self.path, os.O_WRONLY)
+        self._timer = threading.Thread(target=self._timer_loop, args=(fsync_fd,), name=f"recorder-{self.path.stem}",
+                                       daemon=True)
         self._timer.start()
 
     @property
@@ -154,21 +157,30 @@ class EpisodeRecorder:
         self._pending_since = None
         self._dirty_since_fsync = True
 
-    def _timer_loop(self) -> None:
-        while not self._stop_timer.wait(_TIMER_PERIOD_S):
-            with self._lock:
-                if self.closed or self.error is not None:
-                    return
-                now = time.monotonic()
-                try:
-                    if self._pending_since is not None and now - self._pending_since >= CHUNK_PERIOD_S:
-                        self._close_chunk()
-                    if self._dirty_since_fsync and now - self._last_fsync >= _FSYNC_PERIOD_S:
-                        self._file.fsync()
+    def _timer_loop(self, fsync_fd: int) -> None:
+        """Close a chunk a stalled loop left open, and fsync once a second, off the loop's path."""
+        try:
+            while not self._stop_timer.wait(_TIMER_PERIOD_S):
+                with self._lock:
+                    if self.closed or self.error is not None:
+                        return
+                    now = time.monotonic()
+                    try:
+                        if self._pending_since is not None and now - self._pending_since >= CHUNK_PERIOD_S:
+                            self._close_chunk()
+                    except OSError as exc:
+                        self._fail(exc)
+                        return
+                    fsync_due = self._dirty_since_fsync and now - self._last_fsync >= _FSYNC_PERIOD_S
+                    if fsync_due:
                         self._last_fsync, self._dirty_since_fsync = now, False
-                except OSError as exc:
-                    self._fail(exc)
-                    return
+                if fsync_due:  # outside the lock: a slow disk must not stall the control loop
+                    try:
+                        os.fsync(fsync_fd)
+                    except OSError:
+                        pass  # a failing disk shows up as an error on the next write
+        finally:
+            os.close(fsync_fd)
 
     # ------------------------------------------------------------- finishing
     @property
