@@ -214,3 +214,9 @@ def test_an_unreadable_index_is_set_aside_and_rebuilt_from_the_files(data, capsy
     episodes = _list_json(capsys, data)
     assert len(episodes) == 4 and episodes[0]["labels"]["success"] is False
     assert (data / "episodes.sqlite.unreadable").read_bytes() == b"this is not a database" * 100
+
+
+def test_listing_a_missing_data_folder_says_so_and_creates_nothing(tmp_path, capsys):
+    code, _, err = _run(capsys, "episodes", "list", "--data", str(tmp_path / "typo"))
+    assert code == 2 and "does not exist" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "typo").exists()

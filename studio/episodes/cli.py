@@ -15,12 +15,14 @@ from studio.episodes.models import EpisodeList, EpisodeListItem, EpisodeSummary
 from studio.recording.exceptions import RecordingError
 
 
-def open_library(data_dir: str, command: str = "episodes") -> EpisodeLibrary:
+def open_library(data_dir: str, command: str = "episodes", create: bool = False) -> EpisodeLibrary:
     """Open (and recover) the data folder, printing its warnings and recoveries on stderr."""
     try:
-        library = EpisodeLibrary(data_dir)
-    except (EpisodeLibraryError, OSError) as exc:
-        raise CommandError(f"cannot open data folder {data_dir}: {exc}") from exc
+        library = EpisodeLibrary(data_dir, create=create)
+    except EpisodeLibraryError as exc:
+        raise CommandError(str(exc)) from exc
+    except OSError as exc:
+        raise CommandError(f"cannot open data folder {data_dir}: {exc.strerror or exc}") from exc
     for line in library.notices:
         print(f"studio {command}: {line}", file=sys.stderr)
     for line in library.warnings:

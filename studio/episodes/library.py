@@ -46,16 +46,21 @@ class EpisodeLibrary:
     Args:
         data_dir: The data folder (created if missing).
         recover: Recover truncated files on opening (the default; the CLI and server always do).
+        create: Create the data folder if it does not exist (else :class:`EpisodeNotFound`).
 
     Attributes:
         warnings: One line per skipped file or problem found while opening or refreshing.
         notices: One line per file recovered.
     """
 
-    def __init__(self, data_dir: str | os.PathLike = DEFAULT_DATA_DIR, *, recover: bool = True) -> None:
+    def __init__(self, data_dir: str | os.PathLike = DEFAULT_DATA_DIR, *, recover: bool = True,
+                 create: bool = True) -> None:
         self.data_dir = Path(data_dir)
         if self.data_dir.exists() and not self.data_dir.is_dir():
             raise InvalidEpisodeRef(f"data folder {self.data_dir} is not a folder")
+        if not create and not self.data_dir.exists():
+            raise EpisodeNotFound(f"data folder {self.data_dir} does not exist "
+                                  f"(record episodes into it with: studio demo --episodes 9 --data {self.data_dir})")
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self._root = self.data_dir.resolve()
         self.warnings: list[str] = []

@@ -45,7 +45,7 @@ def _demo(args: argparse.Namespace) -> int:
     if args.steps < 1:
         raise CommandError(f"--steps must be at least 1, got {args.steps}")
     heights = parse_bed_heights(args.bed_heights)
-    library = open_library(args.data, "demo")
+    library = open_library(args.data, "demo", create=True)
     progress = bar(args.episodes * args.steps, desc="recording", json_output=args.json, unit="step")
 
     def on_step(episode: int, step: int) -> None:
