@@ -1,0 +1,479 @@
+"""The live control thread: owns the world, advances it in 10 ms slices, records at 20 Hz.
+
+Everything that changes the simulation (reset, bed height, source, recording, mode) is
+submitted here as an operation and runs between two slices, on this thread — the one that
+also renders the eye cameras (an EGL context belongs to one thread). Web layers read the
+published :class:`Snapshot`, never ``MjData``; the scene sync reads ``MjData`` under
+``world.lock`` only.
+
+Timing: slices are scheduled on an absolute clock (sleep until each deadline, so the period
+does not drift). A *missed deadline* is a 20 Hz step that finished more than one slice
+(10 ms) after its deadline, i.e. a whole slice slot was lost; after falling a full control
+period behind, the schedule is re-anchored rather than bursting to catch up.
+"""
+
+from __future__ import annotations
+
+import collections
+import concurrent.futures
+import logging
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any, TypeVar
+
+import numpy as np
+
+from studio.control.loop import ControlLoop, StepRecord
+from studio.server.exceptions import Conflict, ControlThreadStopped
+from studio.server.recorder import RecorderFactory, RecordingHandle
+from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.sim.world import CONTROL_PERIOD_S, DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD, SLICE_S, World, WorldConfig
+from studio.teleop.base import CommandSource
+from studio.teleop.gizmo import GizmoSource
+from studio.teleop.scripted import ScriptedDemonstrator
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
+
+LIVE_SOURCES = ("gizmo", "pose_stream")
+SOURCES = ("gizmo", "pose_stream", "scripted")
+
+
+@dataclass(frozen=True)
+class RecordingStatus:
+    recording: bool = False
+    episode_id: str | None = None
+    steps: int = 0
+    max_steps: int | None = None
+    last_episode_id: str | None = None
+    last_error: str | None = None
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """What the web layers may read: published by the control thread every 20 Hz step."""
+
+    observation: Observation
+    source: str
+    source_done: bool
+    operator_mode: ImpedanceMode
+    bed_height_cm: float
+    recording: RecordingStatus
+    pose_status: dict[str, Any] = field(default_factory=dict)
+    last_error: str | None = None
+    serial: int = 0
+
+
+class _Hold(CommandSource):
+    """Keeps the current targets: what a finished demonstration or a failed source leaves."""
+
+    name = "hold"
+
+    def __init__(self, world: World) -> None:
+        self._world = world
+
+    def command(self, observation: Observation) -> Command:
+        return self._world.hold()
+
+
+class ControlThread:
+    """The one owner of the live world.
+
+    Args:
+        recorder_factory: Opens episode recorders (``None``: recording unavailable).
+        bed_height_cm: Initial bed height.
+        slice_s: Length of one slice (10 ms).
+        make_pose_source: Builds the pose-stream source from the world's model (``None``: no
+            pose stream).
+    """
+
+    def __init__(self, recorder_factory: RecorderFactory | None = None,
+                 bed_height_cm: float = DEFAULT_BED_HEIGHT_CM, slice_s: float = SLICE_S,
+                 make_pose_source: Callable[[Any], CommandSource] | None = None) -> None:
+        self._recorder_factory = recorder_factory
+        self._bed_height_cm = bed_height_cm
+        self.slice_s = slice_s
+        self._make_pose_source = make_pose_source
+        self._ops: collections.deque[tuple[Callable[[], Any], concurrent.futures.Future]] = collections.deque()
+        self._ops_wakeup = threading.Event()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closer = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="recorder-close")
+        self.world: World | None = None
+        self.loop: ControlLoop | None = None
+        self.gizmo: GizmoSource | None = None
+        self.pose: CommandSource | None = None
+        self._scripted: ScriptedDemonstrator | None = None
+        self._hold: _Hold | None = None
+        self.source_name = "gizmo"
+        self._source_done = False
+        self.operator_mode = ImpedanceMode.SOFT
+        self._recording: RecordingHandle | None = None
+        self._rec_status = RecordingStatus()
+        self._next_seed = 0
+        self._scripted_seed: int | None = None
+        self._rec_max_steps: int | None = None
+        self._snapshot: Snapshot | None = None
+        self._serial = 0
+        self.last_error: str | None = None
+        self.fatal_error: str | None = None
+        # timing (written by the control thread, read by stats())
+        self._periods_s: collections.deque[float] = collections.deque(maxlen=20 * 600)
+        self._work_s: collections.deque[float] = collections.deque(maxlen=100 * 60)
+        self._latencies_s: collections.deque[float] = collections.deque(maxlen=60 * 600)
+        self.missed_deadlines = 0
+        self.control_steps = 0
+        self._stats_mutex = threading.Lock()
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Start the thread; returns once the world is built and the first snapshot is out."""
+        self._thread = threading.Thread(target=self._main, name="studio-control", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(timeout_s):
+            raise RuntimeError(f"control thread did not start within {timeout_s:.0f} s")
+        if self.fatal_error:
+            raise RuntimeError(f"control thread failed to start: {self.fatal_error}")
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the loop; an episode being recorded is closed (nothing recorded is lost)."""
+        self._stop.set()
+        self._ops_wakeup.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+        self._closer.shutdown(wait=True)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive() and not self._stop.is_set()
+
+    @property
+    def snapshot(self) -> Snapshot:
+        snap = self._snapshot
+        if snap is None:
+            raise ControlThreadStopped("the control thread has not started")
+        return snap
+
+    # ------------------------------------------------------------ operations
+    def submit(self, fn: Callable[[], T]) -> concurrent.futures.Future:
+        """Run ``fn`` on the control thread between two slices; returns a Future of its result."""
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        if not self.running:
+            future.set_exception(ControlThreadStopped(self.fatal_error or "the control thread is not running"))
+            return future
+        self._ops.append((fn, future))
+        return future
+
+    def call(self, fn: Callable[[], T], timeout_s: float = 10.0) -> T:
+        """Like :meth:`submit`, blocking for the result (for viser's callback threads)."""
+        return self.submit(fn).result(timeout_s)
+
+    def set_mode(self, mode: str) -> ImpedanceMode:
+        """Operation: set or toggle (``"toggle"``) the operator's impedance mode."""
+        if self.source_name == "scripted":
+            raise Conflict("the scripted demonstrator switches soft/hard itself; select gizmo or pose_stream to drive")
+        if mode == "toggle":
+            new = ImpedanceMode.HARD if self.operator_mode == ImpedanceMode.SOFT else ImpedanceMode.SOFT
+        else:
+            new = ImpedanceMode(mode)
+        self.operator_mode = new
+        for source in (self.gizmo, self.pose):
+            if source is not None:
+                source.mode = new
+        return new
+
+    def reset(self, bed_height_cm: float | None = None) -> Observation:
+        """Operation: stop any recording, reset robot and mannequin (optionally a new bed height)."""
+        self._stop_recording("reset")
+        obs = self.world.reset(bed_height_cm=bed_height_cm)
+        self._after_reset(obs)
+        return obs
+
+    def select_source(self, name: str, seed: int | None = None) -> str:
+        """Operation: make ``name`` drive. Live sources take over the current targets;
+        ``scripted`` resets the scene and starts a new demonstration."""
+        if name not in SOURCES:
+            raise Conflict(f"unknown source {name!r}; expected one of {SOURCES}")
+        if name == "pose_stream" and self.pose is None:
+            raise Conflict("the pose stream is not available in this build")
+        if name == "scripted":
+            self._stop_recording("source changed")
+            self.source_name = "scripted"
+            if seed is not None:
+                self._next_seed = seed
+            obs = self.world.reset()
+            self._after_reset(obs)
+            return name
+        if self.source_name == "scripted" and self._recording is not None:
+            self._stop_recording("source changed")
+        self.source_name = name
+        self._source_done = False
+        obs = self.loop.observation
+        held = replace(obs, commanded_angles_rad=self.world.joint_targets_rad)
+        self._active_source().reset(held)
+        self.loop.note_input(None)
+        return name
+
+    def record_start(self, max_steps: int | None, operator: str = "", notes: str = "",
+                     reset_scene: bool | None = None) -> RecordingStatus:
+        """Operation: start recording through the recorder (a demonstration restarts first)."""
+        if self._recorder_factory is None:
+            raise Conflict("recording is unavailable: the server has no episode library")
+        if self._recording is not None:
+            raise Conflict(f"already recording episode {self._recording.episode_id}; stop it first")
+        if reset_scene is None:
+            reset_scene = self.source_name == "scripted"
+        if reset_scene:
+            obs = self.world.reset()
+            self._after_reset(obs)
+        seed = self._scripted_seed if self.source_name == "scripted" else None
+        handle = self._recorder_factory(bed_height_cm=self.world.bed_height_cm, source=self.source_name,
+                                        seed=seed, operator=operator, notes=notes)
+        self._recording = handle
+        self._rec_max_steps = max_steps
+        self.loop.sink = handle
+        self._rec_status = RecordingStatus(True, handle.episode_id, 0, max_steps,
+                                           self._rec_status.last_episode_id, None)
+        self._publish()
+        return self._rec_status
+
+    def record_stop(self) -> concurrent.futures.Future:
+        """Operation: stop recording; returns a Future that completes once the file is indexed."""
+        if self._recording is None:
+            raise Conflict("not recording")
+        return self._stop_recording("stopped")
+
+    # ----------------------------------------------------------------- stats
+    def stats(self, reset: bool = False) -> dict[str, Any]:
+        """Timing figures on the server clock (ms); ``reset`` starts a new measurement window."""
+        with self._stats_mutex:
+            periods = np.array(self._periods_s) * 1e3
+            work = np.array(self._work_s) * 1e3
+            lat = np.array(self._latencies_s) * 1e3
+            out = {
+                "control_period_ms_p50": _pct(periods, 50),
+                "control_period_ms_p99": _pct(periods, 99),
+                "missed_deadlines": self.missed_deadlines,
+                "control_steps": self.control_steps,
+                "slice_work_ms_p99": _pct(work, 99),
+                "pose_latency_ms_p50": _pct(lat, 50),
+                "pose_latency_ms_p99": _pct(lat, 99),
+                "pose_latency_samples": int(lat.size),
+            }
+            if reset:
+                self._periods_s.clear()
+                self._work_s.clear()
+                self._latencies_s.clear()
+                self.missed_deadlines = 0
+                self.control_steps = 0
+        return out
+
+    # ------------------------------------------------------------- internals
+    def _main(self) -> None:
+        try:
+            self.world = World(WorldConfig(bed_height_cm=self._bed_height_cm))
+            obs = self.world.observe()
+            self.loop = ControlLoop(self.world, obs)
+            self.gizmo = GizmoSource(self.world.model, INITIAL_JOINT_ANGLES_RAD)
+            self._hold = _Hold(self.world)
+            if self._make_pose_source is not None:
+                self.pose = self._make_pose_source(self.world.model)
+            self._publish()
+        except Exception as exc:  # noqa: BLE001 - reported to start()
+            self.fatal_error = f"{type(exc).__name__}: {exc}"
+            log.exception("control thread failed to start")
+            self._ready.set()
+            return
+        self._ready.set()
+        try:
+            self._run()
+        except Exception as exc:  # noqa: BLE001 - a crash must not kill the server silently
+            self.fatal_error = f"{type(exc).__name__}: {exc}"
+            log.error("control thread crashed:\n%s", traceback.format_exc())
+        finally:
+            self._stop_recording("interrupted" if self.fatal_error else "server stopped", wait=True)
+            self._fail_pending_ops()
+            if self.world is not None:
+                self.world.close()
+
+    def _run(self) -> None:
+        slice_s = self.slice_s
+        t0 = time.perf_counter()
+        k = 0
+        last_step_end: float | None = None
+        while not self._stop.is_set():
+            self._drain_ops()
+            started = time.perf_counter()
+            record = self._tick()
+            ended = time.perf_counter()
+            k += 1
+            if record is not None:
+                self._after_step(record)
+                ended = time.perf_counter()
+                with self._stats_mutex:
+                    self.control_steps += 1
+                    if ended - (t0 + k * slice_s) > slice_s:
+                        self.missed_deadlines += 1
+                    if last_step_end is not None:
+                        self._periods_s.append(ended - last_step_end)
+                last_step_end = ended
+            with self._stats_mutex:
+                self._work_s.append(ended - started)
+            next_start = t0 + k * slice_s
+            now = time.perf_counter()
+            if now - next_start > CONTROL_PERIOD_S:
+                # far behind (a debugger, a stalled machine): re-anchor instead of bursting
+                t0, k = now, 0
+                continue
+            wait = next_start - now
+            if wait > 0:
+                self._stop.wait(wait)
+
+    def _active_source(self) -> CommandSource:
+        if self.source_name == "gizmo":
+            return self.gizmo
+        if self.source_name == "pose_stream" and self.pose is not None:
+            return self.pose
+        if self.source_name == "scripted" and self._scripted is not None and not self._source_done:
+            return self._scripted
+        return self._hold
+
+    def _tick(self) -> StepRecord | None:
+        source = self._active_source()
+        with self.world.lock:
+            try:
+                return self.loop.tick(source)
+            except Exception as exc:  # noqa: BLE001 - a bad source must not stop the robot
+                self.last_error = f"source {self.source_name} failed: {type(exc).__name__}: {exc}"
+                log.warning(self.last_error)
+                if source is not self._hold:
+                    self._source_done = True  # hold from now on
+                return self.loop.tick(self._hold)
+
+    def _after_step(self, record: StepRecord) -> None:
+        # teleop input for the next recorded step
+        if self.source_name == "gizmo":
+            self.loop.note_input(self.gizmo.take_input())
+        elif self.source_name == "pose_stream" and self.pose is not None:
+            self.loop.note_input(getattr(self.pose, "last_input", None))
+        if self.pose is not None and hasattr(self.pose, "pop_latencies_s"):
+            latencies = self.pose.pop_latencies_s()
+            if latencies:
+                with self._stats_mutex:
+                    self._latencies_s.extend(latencies)
+        if self.source_name == "scripted" and self._scripted is not None and not self._source_done:
+            if self._scripted.done(record.observation):
+                self._source_done = True
+        if self._recording is not None:
+            handle = self._recording
+            if handle.error is not None:
+                self._rec_status = replace(self._rec_status, last_error=str(handle.error))
+                self._stop_recording("write failed")
+            else:
+                self._rec_status = replace(self._rec_status, steps=handle.steps)
+                done = self._rec_max_steps is not None and handle.steps >= self._rec_max_steps
+                if done or (self.source_name == "scripted" and self._source_done):
+                    self._stop_recording("finished")
+        self._publish()
+
+    def _after_reset(self, obs: Observation) -> None:
+        self.loop.reset(obs)
+        self._source_done = False
+        self.gizmo.reset(obs)
+        if self.pose is not None:
+            self.pose.reset(obs)
+        if self.source_name == "scripted":
+            self._scripted_seed = self._next_seed
+            self._next_seed += 1
+            self._scripted = ScriptedDemonstrator(self.world, seed=self._scripted_seed)
+            self._scripted.reset(obs)
+        else:
+            self._scripted = None
+        self._publish()
+
+    def _stop_recording(self, reason: str, wait: bool = False) -> concurrent.futures.Future:
+        handle, self._recording = self._recording, None
+        done: concurrent.futures.Future = concurrent.futures.Future()
+        if handle is None:
+            done.set_result(self._rec_status)
+            return done
+        if self.loop is not None:
+            self.loop.sink = None
+        self._rec_status = replace(self._rec_status, recording=False, steps=handle.steps, episode_id=None,
+                                   last_episode_id=handle.episode_id)
+
+        def close() -> RecordingStatus:
+            try:
+                handle.close(reason)
+            except Exception as exc:  # noqa: BLE001 - reported to the page
+                self._rec_status = replace(self._rec_status, last_error=f"closing {handle.episode_id} failed: {exc}")
+                raise
+            return self._rec_status
+
+        if wait:
+            try:
+                done.set_result(close())
+            except Exception as exc:  # noqa: BLE001
+                done.set_exception(exc)
+            return done
+        return self._closer.submit(close)
+
+    def _drain_ops(self) -> None:
+        while self._ops:
+            fn, future = self._ops.popleft()
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                with self.world.lock:
+                    result = fn()
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                future.set_exception(exc)
+            else:
+                future.set_result(result)
+
+    def _fail_pending_ops(self) -> None:
+        while self._ops:
+            _, future = self._ops.popleft()
+            if future.set_running_or_notify_cancel():
+                future.set_exception(ControlThreadStopped("the control thread stopped"))
+
+    def _publish(self) -> None:
+        self._serial += 1
+        pose_status = {}
+        if self.pose is not None:
+            status = getattr(self.pose, "status", None)
+            pose_status = _jsonable_status(status)
+        self._snapshot = Snapshot(
+            observation=self.loop.observation,
+            source=self.source_name,
+            source_done=self._source_done,
+            operator_mode=self.operator_mode,
+            bed_height_cm=self.world.bed_height_cm,
+            recording=self._rec_status,
+            pose_status=pose_status,
+            last_error=self.last_error,
+            serial=self._serial,
+        )
+
+
+def _jsonable_status(status: Any) -> dict[str, Any]:
+    if status is None:
+        return {}
+    if hasattr(status, "model_dump"):
+        return status.model_dump(mode="json")
+    if isinstance(status, dict):
+        return dict(status)
+    if hasattr(status, "__dataclass_fields__"):
+        import dataclasses
+
+        return dataclasses.asdict(status)
+    return {"status": str(status)}
+
+
+def _pct(values: np.ndarray, q: float) -> float | None:
+    return float(np.percentile(values, q)) if values.size else None
+

@@ -1,0 +1,45 @@
+"""Errors of the studio server; each maps to one HTTP status and a one-line message."""
+
+from __future__ import annotations
+
+
+class StudioServerError(Exception):
+    """Base class; ``status_code`` is the HTTP status the API answers with."""
+
+    status_code = 400
+
+
+class ControlHeld(StudioServerError):
+    """Another browser holds the control lock; this one may only watch."""
+
+    status_code = 409
+
+
+class NotControlHolder(StudioServerError):
+    """A client tried to release a control lock it does not hold."""
+
+    status_code = 409
+
+
+class Conflict(StudioServerError):
+    """The request does not fit the studio's current state (e.g. already recording)."""
+
+    status_code = 409
+
+
+class Unauthorized(StudioServerError):
+    """A request without the access token on a server that requires one."""
+
+    status_code = 401
+
+
+class ControlThreadStopped(StudioServerError):
+    """The control thread is not running (stopped, or it crashed: see ``last_error``)."""
+
+    status_code = 503
+
+
+class RateLimited(StudioServerError):
+    """A client sent requests faster than the server accepts them."""
+
+    status_code = 429

@@ -1,0 +1,209 @@
+"""Every body that crosses the studio's HTTP and WebSocket boundary, as pydantic models.
+
+Requests are strict (no type coercion, no extra fields, no NaN/inf); responses describe what
+the page and scripts read. The pose-stream protocol itself lives with its source
+(``studio.teleop.pose_stream``); this file holds the server's own messages.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from studio.sim.world import BED_HEIGHT_RANGE_CM
+
+SourceName = Literal["gizmo", "pose_stream", "scripted"]
+ModeName = Literal["soft", "hard"]
+ClientId = Field(pattern=r"^[A-Za-z0-9_-]{4,64}$", description="Random id a browser tab picks for itself")
+
+DEFAULT_EPISODE_STEPS = 260
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class _Response(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+# ------------------------------------------------------------------ requests
+class ModeRequest(_Request):
+    """Set or toggle the operator's impedance mode (soft for reaching, hard for lifting)."""
+
+    mode: Literal["soft", "hard", "toggle"]
+
+
+class BedHeightRequest(_Request):
+    """Move the bed; the scene is reset so the mannequin lies on the new mattress."""
+
+    bed_height_cm: float = Field(ge=BED_HEIGHT_RANGE_CM[0], le=BED_HEIGHT_RANGE_CM[1])
+
+
+class ResetRequest(_Request):
+    """Put robot and mannequin back to the start pose, optionally at a new bed height."""
+
+    bed_height_cm: float | None = Field(default=None, ge=BED_HEIGHT_RANGE_CM[0], le=BED_HEIGHT_RANGE_CM[1])
+
+
+class SourceRequest(_Request):
+    """Choose who drives the robot. ``scripted`` resets the scene and starts a demonstration."""
+
+    source: SourceName
+    seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="Demonstrator seed (scripted only)")
+
+
+class RecordStartRequest(_Request):
+    """Start recording an episode through the recorder.
+
+    ``max_steps`` stops the recording by itself after that many 20 Hz steps (260 = 13 s, the
+    paper's episode length); ``null`` records until stop.
+    """
+
+    max_steps: int | None = Field(default=DEFAULT_EPISODE_STEPS, ge=1, le=72_000)
+    operator: str = Field(default="", max_length=80)
+    notes: str = Field(default="", max_length=2000)
+    reset_scene: bool | None = Field(default=None, description="Reset first; default: yes for scripted, no for live")
+
+
+class ControlRequest(_Request):
+    """Take (or, with ``force``, take over) or release the control lock."""
+
+    client_id: str = ClientId
+    label: str = Field(default="", max_length=80, description="Shown to the other browsers")
+    force: bool = False
+
+
+class StateClientMessage(_Request):
+    """What a page may send on ``/ws/state`` (a keep-alive)."""
+
+    type: Literal["ping"]
+
+
+# ----------------------------------------------------------------- responses
+class ErrorResponse(_Response):
+    """Every refused request: one line saying what was expected and what came."""
+
+    error: str
+    code: str = "bad_request"
+
+
+class HealthResponse(_Response):
+    ok: bool
+    version: str
+    uptime_s: float
+    control_running: bool
+    viser_port: int
+
+
+class KeyBinding(_Response):
+    key: str
+    action: Literal["toggle_mode", "record_start", "record_stop", "help"]
+    description: str
+    also_in_3d_view: bool
+
+
+class ServerConfigResponse(_Response):
+    """What the page needs to assemble itself."""
+
+    viser_port: int
+    viser_via_proxy: bool = Field(description="True when viser is reached through /viser/ on this port (token mode)")
+    token_required: bool
+    bed_height_range_cm: tuple[float, float]
+    sources: list[str]
+    keys: list[KeyBinding]
+    default_episode_steps: int
+
+
+class ControlLockState(_Response):
+    holder: str | None = Field(description="client_id of the browser that drives, or null")
+    holder_label: str = ""
+    held_for_s: float = 0.0
+
+
+class RecordingState(_Response):
+    recording: bool
+    episode_id: str | None = None
+    steps: int = 0
+    max_steps: int | None = None
+    last_episode_id: str | None = None
+    last_error: str | None = None
+
+
+class LoopStats(_Response):
+    """Health of the 20 Hz loop and the input path (server clock)."""
+
+    control_period_ms_p50: float | None
+    control_period_ms_p99: float | None
+    missed_deadlines: int
+    control_steps: int
+    slice_work_ms_p99: float | None
+    pose_latency_ms_p50: float | None
+    pose_latency_ms_p99: float | None
+    pose_latency_samples: int
+    scene_updates_per_s: float
+
+
+class PoseStreamState(_Response):
+    """What the pose-stream source reports (connected senders, watchdog, calibration)."""
+
+    connections: int
+    status: dict
+
+
+class StateResponse(_Response):
+    """The robot and studio now. Joint arrays are left j1..j7 then right j1..j7."""
+
+    step: int
+    time_s: float
+    joint_angles_rad: list[float]
+    joint_targets_rad: list[float]
+    joint_torques_nm: list[float]
+    impedance_mode: ModeName
+    operator_mode: ModeName
+    recording: bool
+    recording_state: RecordingState
+    source: SourceName
+    source_done: bool
+    bed_height_cm: float
+    control: ControlLockState
+    pose_stream: PoseStreamState
+    loop: LoopStats
+    last_error: str | None = None
+
+
+class ModeResponse(_Response):
+    operator_mode: ModeName
+
+
+class SourceResponse(_Response):
+    source: SourceName
+
+
+class BedHeightResponse(_Response):
+    bed_height_cm: float
+
+
+class StateMessage(StateResponse):
+    """``/ws/state`` frame: the state plus both eye images as PNG data URLs (when new)."""
+
+    type: Literal["state"] = "state"
+    images: dict[str, str] | None = None
+    you_hold_control: bool = False
+
+
+class ServerNotice(_Response):
+    """A message from the server to one WebSocket client (an error, a status, a pong)."""
+
+    type: Literal["error", "status", "pong"]
+    code: str = ""
+    error: str = ""
+    detail: dict | None = None
+
+
+def server_config_keys() -> list[KeyBinding]:
+    """The keyboard map, shown in the page's help overlay."""
+    from studio.server.keys import KEYS
+
+    return [KeyBinding(key=k.key, action=k.action, description=k.description, also_in_3d_view=k.viser_hotkey is not None) for k in KEYS]

@@ -1,0 +1,206 @@
+"""The studio as one object: control thread, episode library, viser scene, control lock, token.
+
+Both the HTTP API and the 3D view's hotkeys act through :class:`StudioService`, so a key
+pressed in the viser view and a button on the page do exactly the same thing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import ipaddress
+import os
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import viser
+
+from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
+from studio.server.control_lock import ControlLock
+from studio.server.control_thread import ControlThread, RecordingStatus
+from studio.server.exceptions import Conflict
+from studio.server.recorder import library_recorder_factory
+from studio.server.scene import DEFAULT_FPS, LiveScene
+from studio.sim.types import ImpedanceMode
+from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD
+from studio.teleop.pose_stream import PoseMessageError, PoseStreamSource
+
+TOKEN_ENV = "STUDIO_TOKEN"
+RECORD_STOP_TIMEOUT_S = 30.0
+
+
+def is_loopback(host: str) -> bool:
+    """True for 127.0.0.0/8, ::1 and ``localhost``: the hosts that need no token."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@dataclass
+class StudioConfig:
+    """How to run the studio.
+
+    Attributes:
+        host: Interface for the page and API. Anything but loopback requires the token.
+        port: HTTP port (0 = any free port).
+        viser_port: Port of the viser server (0 = any free port). Viser binds loopback
+            always; in token mode the page reaches it through the authenticated ``/viser/``
+            proxy on ``port``.
+        data_dir: The episode library's folder.
+        token: Access token; ``None`` takes ``$STUDIO_TOKEN``, or a fresh random one when the
+            host is not loopback. On loopback without either, no token is required.
+        bed_height_cm: Bed height at start.
+        scene_fps: 3D scene updates per second.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8000
+    viser_port: int = 8080
+    data_dir: Path = field(default_factory=lambda: Path(DEFAULT_DATA_DIR))
+    token: str | None = None
+    bed_height_cm: float = DEFAULT_BED_HEIGHT_CM
+    scene_fps: float = DEFAULT_FPS
+
+    def resolved_token(self) -> str | None:
+        if self.token:
+            return self.token
+        env = os.environ.get(TOKEN_ENV)
+        if env:
+            return env
+        return None if is_loopback(self.host) else secrets.token_urlsafe(24)
+
+
+class StudioService:
+    """Everything behind the API. ``start()`` builds it, ``stop()`` tears it down."""
+
+    def __init__(self, config: StudioConfig) -> None:
+        self.config = config
+        self.token = config.resolved_token()
+        self.viser_via_proxy = self.token is not None
+        self.lock = ControlLock()
+        self.library: EpisodeLibrary | None = None
+        self.control: ControlThread | None = None
+        self.viser: viser.ViserServer | None = None
+        self.scene: LiveScene | None = None
+        self.started_at = time.monotonic()
+        self.pose_connections = 0
+        self._pose_owner: object | None = None
+        self._pose_mutex = threading.Lock()
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        self.library = EpisodeLibrary(self.config.data_dir)
+        self.control = ControlThread(
+            recorder_factory=library_recorder_factory(self.library),
+            bed_height_cm=self.config.bed_height_cm,
+            make_pose_source=lambda model: PoseStreamSource(model, INITIAL_JOINT_ANGLES_RAD, watchdog_s=0.25),
+        )
+        self.control.start()
+        viser_host = self.config.host if is_loopback(self.config.host) else "127.0.0.1"
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner; ours goes to stderr
+            self.viser = viser.ViserServer(host=viser_host, port=self.config.viser_port, verbose=False)
+        self.scene = LiveScene(self.viser, self.control, self.lock, self.key_actions(), fps=self.config.scene_fps)
+        self.scene.build()
+        self.scene.start()
+        self.started_at = time.monotonic()
+
+    def stop(self) -> None:
+        if self.scene is not None:
+            self.scene.stop()
+        if self.control is not None:
+            self.control.stop()
+        if self.viser is not None:
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.viser.stop()
+        if self.library is not None:
+            self.library.close()
+
+    @property
+    def viser_port(self) -> int:
+        return self.viser.get_port() if self.viser is not None else self.config.viser_port
+
+    # -------------------------------------------------------------- actions
+    def key_actions(self) -> dict[str, Any]:
+        """Actions the 3D view's hotkeys trigger, by name; each returns a short confirmation."""
+        return {
+            "toggle_mode": lambda client: f"impedance: {self.set_mode('toggle', client).value}",
+            "record_start": lambda client: f"recording {self.record_start(client).episode_id}",
+            "record_stop": lambda client: f"stopped: {self.record_stop(client).last_episode_id}",
+        }
+
+    def set_mode(self, mode: str, client_id: str | None) -> ImpedanceMode:
+        self.lock.check(client_id)
+        return self.control.call(lambda: self.control.set_mode(mode))
+
+    def set_bed_height(self, bed_height_cm: float, client_id: str | None) -> float:
+        self.lock.check(client_id)
+
+        def move_bed() -> float:
+            self.control.reset(bed_height_cm)
+            return self.control.world.bed_height_cm
+
+        return self.control.call(move_bed)
+
+    def reset(self, bed_height_cm: float | None, client_id: str | None) -> None:
+        self.lock.check(client_id)
+        self.control.call(lambda: self.control.reset(bed_height_cm))
+
+    def select_source(self, source: str, seed: int | None, client_id: str | None) -> str:
+        self.lock.check(client_id)
+        return self.control.call(lambda: self.control.select_source(source, seed))
+
+    def record_start(self, client_id: str | None, max_steps: int | None = 260, operator: str = "",
+                     notes: str = "", reset_scene: bool | None = None) -> RecordingStatus:
+        self.lock.check(client_id)
+        if not operator:
+            holder = self.lock.holder
+            operator = holder.label if holder is not None else ""
+        return self.control.call(lambda: self.control.record_start(max_steps, operator, notes, reset_scene))
+
+    def record_stop(self, client_id: str | None) -> RecordingStatus:
+        """Stop recording; returns once the episode file is closed and indexed."""
+        self.lock.check(client_id)
+        closing = self.control.call(self.control.record_stop)
+        return closing.result(RECORD_STOP_TIMEOUT_S)
+
+    # ---------------------------------------------------------- pose stream
+    def pose_input(self, connection: object, client_id: str | None) -> PoseStreamSource:
+        """The pose source, for a connection about to submit; a new sender starts a new stream.
+
+        Raises:
+            ControlHeld: Another browser holds the control lock.
+            Conflict: The pose stream is unavailable.
+        """
+        self.lock.check(client_id)
+        pose = self.control.pose
+        if pose is None:
+            raise Conflict("the pose stream is not available")
+        with self._pose_mutex:
+            if self._pose_owner is not connection:
+                self._pose_owner = connection
+                pose.start_stream()
+        return pose
+
+    def calibrate_pose(self, client_id: str | None) -> dict:
+        """The page's calibrate button: the latest frame becomes the robot's initial pose."""
+        self.lock.check(client_id)
+        pose = self.control.pose
+        if pose is None:
+            raise Conflict("the pose stream is not available")
+        try:
+            pose.calibrate()
+        except PoseMessageError as exc:
+            raise Conflict(str(exc)) from None
+        return pose.status
+
+    def pose_disconnected(self, connection: object) -> None:
+        with self._pose_mutex:
+            if self._pose_owner is connection:
+                self._pose_owner = None

@@ -1,0 +1,131 @@
+"""Gizmo teleoperation: a palm pose per hand (dragged in the 3D view) -> IK -> 7 joint targets.
+
+The viser transform controls call :meth:`GizmoSource.set_palm_target` from viser's thread
+pool; IK runs there on the solver's private MjData (never the live simulation), and the
+control thread only reads the latest solution in :meth:`GizmoSource.command`. Targets stay
+within the joint limits (the solver clips), and the world's command-rate limit turns a fast
+drag into a smooth motion through the impedance controller.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import numpy as np
+
+import studio  # noqa: F401  (MUJOCO_GL)
+import mujoco
+
+from studio.control.ik import ArmIK, IKResult
+from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
+from studio.teleop.base import CommandSource
+
+
+class GizmoTargetError(ValueError):
+    """A palm target that cannot be used (unknown side, non-finite numbers, zero quaternion)."""
+
+
+def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion ``[w, x, y, z]``."""
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(wxyz, dtype=np.float64))
+    return mat.reshape(3, 3)
+
+
+def matrix_to_wxyz(rot: np.ndarray) -> np.ndarray:
+    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.asarray(rot, dtype=np.float64).ravel())
+    return quat if quat[0] >= 0 else -quat
+
+
+class GizmoSource(CommandSource):
+    """Hand gizmos as a command source.
+
+    Args:
+        model: The world's MjModel (read only; the IK keeps its own MjData).
+        initial_joint_angles_rad: The 14 joint targets held until the first drag.
+        mode: Impedance mode of the commands (the operator's soft/hard key sets ``mode``).
+    """
+
+    name = "gizmo"
+
+    def __init__(self, model: mujoco.MjModel, initial_joint_angles_rad: np.ndarray,
+                 mode: ImpedanceMode = ImpedanceMode.SOFT) -> None:
+        self._ik = {side: ArmIK(model, side) for side in ARM_SIDES}
+        self._mutex = threading.Lock()
+        self._q_rad = self._checked_joints(initial_joint_angles_rad)
+        self.mode = ImpedanceMode(mode)
+        self.last_result: dict[str, IKResult | None] = {side: None for side in ARM_SIDES}
+        self._pending_input: dict[str, Any] | None = None
+
+    @staticmethod
+    def _checked_joints(q_rad: np.ndarray) -> np.ndarray:
+        q = np.asarray(q_rad, dtype=np.float64).ravel().copy()
+        if q.shape != (N_JOINTS,) or not np.all(np.isfinite(q)):
+            raise GizmoTargetError(f"expected {N_JOINTS} finite joint angles, got shape {q.shape}")
+        return q
+
+    def hold(self, joint_angles_rad: np.ndarray) -> None:
+        """Hold these 14 joint targets (after a reset or when this source takes over)."""
+        q = self._checked_joints(joint_angles_rad)
+        with self._mutex:
+            self._q_rad = q
+
+    def reset(self, observation: Observation) -> None:
+        self.hold(observation.commanded_angles_rad)
+
+    def palm_pose(self, side: str) -> tuple[np.ndarray, np.ndarray]:
+        """Where the held targets put one palm: position (m) and ``wxyz``, world frame."""
+        arm = self._arm(side)
+        with self._mutex:
+            pos, rot = self._ik[side].forward(self._q_rad[arm])
+        return pos, matrix_to_wxyz(rot)
+
+    def set_palm_target(self, side: str, position_m: np.ndarray, wxyz: np.ndarray) -> IKResult:
+        """Solve IK for one palm pose and hold the result (the other arm keeps its targets).
+
+        Raises:
+            GizmoTargetError: Unknown side, non-finite position, or a zero/non-finite quaternion.
+        """
+        arm = self._arm(side)
+        pos = np.asarray(position_m, dtype=np.float64).ravel()
+        quat = np.asarray(wxyz, dtype=np.float64).ravel()
+        if pos.shape != (3,) or not np.all(np.isfinite(pos)):
+            raise GizmoTargetError(f"palm position must be 3 finite numbers (m), got {pos.tolist()}")
+        norm = float(np.linalg.norm(quat)) if quat.shape == (4,) and np.all(np.isfinite(quat)) else 0.0
+        if norm < 1e-6:
+            raise GizmoTargetError(f"palm orientation must be a non-zero quaternion [w, x, y, z], got {quat.tolist()}")
+        rot = wxyz_to_matrix(quat / norm)
+        with self._mutex:
+            result = self._ik[side].solve(pos, rot, self._q_rad[arm], iterations=30)
+            self._q_rad[arm] = result.joint_angles_rad
+            self.last_result[side] = result
+            self._pending_input = {"type": "gizmo", "side": side, "position_m": pos.tolist(),
+                                   "wxyz": (quat / norm).tolist(), "ik_converged": result.converged,
+                                   "ik_position_error_m": result.position_error_m}
+        return result
+
+    def take_input(self) -> dict[str, Any] | None:
+        """The last gizmo target since the previous call (written into the recording)."""
+        with self._mutex:
+            out, self._pending_input = self._pending_input, None
+        return out
+
+    @property
+    def joint_targets_rad(self) -> np.ndarray:
+        with self._mutex:
+            return self._q_rad.copy()
+
+    def command(self, observation: Observation) -> Command:
+        with self._mutex:
+            q = self._q_rad.copy()
+        return Command.from_array(q, self.mode, self.name)
+
+    @staticmethod
+    def _arm(side: str) -> slice:
+        if side not in ARM_SIDES:
+            raise GizmoTargetError(f"side must be one of {ARM_SIDES}, got {side!r}")
+        start = ARM_SIDES.index(side) * N_ARM_JOINTS
+        return slice(start, start + N_ARM_JOINTS)
