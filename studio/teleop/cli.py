@@ -1,0 +1,137 @@
+"""`studio stream-bvh FILE`: replay a BVH motion file as an IMU-style pose stream.
+
+Connects to the studio's ``/ws/pose`` WebSocket, sends frame 0, calibrates on it (the shipped
+file starts in the robot's initial pose; so must yours), then streams the rest at the file's
+frame rate times ``--rate-scale``. Server error replies are printed on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import sys
+from pathlib import Path
+from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
+
+from studio.cli import CommandError
+from studio.progress import bar
+
+DEFAULT_URL = "ws://127.0.0.1:8000/ws/pose"
+CONNECT_TIMEOUT_S = 5.0
+_CALIBRATE = json.dumps({"type": "calibrate"})
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    from studio.teleop.bvh import shipped_bvh_path
+
+    parser.add_argument("file", type=Path, nargs="?", default=None, metavar="FILE",
+                        help=f"BVH file with LeftArm/LeftForeArm/LeftHand/RightArm/RightForeArm/RightHand joints, "
+                             f"frame 0 in the robot's initial pose (default: the shipped {shipped_bvh_path().name})")
+    parser.add_argument("--url", default=DEFAULT_URL, help=f"pose-stream WebSocket (default {DEFAULT_URL})")
+    parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
+    parser.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
+                        help="play X times as fast as the file's frame rate (default 1)")
+    parser.add_argument("--token", default=None, help="the server's access token (needed off loopback)")
+    parser.add_argument("--client-id", default=None, metavar="ID",
+                        help="the control-lock holder's client id, when a browser holds control")
+    parser.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from studio.teleop.bvh import BvhError, load_bvh, shipped_bvh_path
+
+    if not (math.isfinite(args.rate_scale) and args.rate_scale > 0):
+        raise CommandError(f"--rate-scale must be a positive number, got {args.rate_scale}")
+    path = args.file if args.file is not None else shipped_bvh_path()
+    try:
+        motion = load_bvh(path)
+        if not motion.segments:
+            raise BvhError(f"{path}: none of the joints is a pose-stream segment (LeftArm ... RightHand)")
+    except BvhError as exc:
+        raise CommandError(str(exc)) from None
+    url = _with_query(args.url, token=args.token, client_id=args.client_id)
+    sent = asyncio.run(_stream(motion, url, args.url, args.token, args.loop, args.rate_scale))
+    print(f"streamed {sent} frames ({sent * motion.frame_time_s:.1f} s of motion, segments "
+          f"{', '.join(motion.segments)}) to {args.url}")
+    return 0
+
+
+def _with_query(url: str, **params: str | None) -> str:
+    """``url`` with the given query parameters set (those that are not None)."""
+    given = {k: v for k, v in params.items() if v}
+    if not given:
+        return url
+    parts = urlsplit(url)
+    query = [(k, v) for k, v in parse_qsl(parts.query) if k not in given] + list(given.items())
+    return urlunsplit(parts._replace(query=urlencode(query)))
+
+
+def _describe_reply(raw: str | bytes) -> str | None:
+    """A line for a server reply worth showing (errors), None for status chatter."""
+    try:
+        reply = json.loads(raw)
+    except (ValueError, TypeError):
+        return f"server: {raw!r}"
+    if isinstance(reply, dict) and (reply.get("type") == "error" or "error" in reply and reply["error"]):
+        code = f" [{reply['code']}]" if reply.get("code") else ""
+        return f"server error{code}: {reply.get('error') or reply}"
+    return None
+
+
+async def _stream(motion, url: str, shown_url: str, token: str | None, loop: bool, rate_scale: float) -> int:
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus, InvalidURI
+
+    headers = {"Authorization": f"Bearer {token}"} if token else None
+    try:
+        ws = await connect(url, additional_headers=headers, open_timeout=CONNECT_TIMEOUT_S, proxy=None)
+    except InvalidURI:
+        raise CommandError(f"not a WebSocket URL: {shown_url} (expected ws://HOST:PORT/ws/pose)") from None
+    except InvalidStatus as exc:
+        status = exc.response.status_code
+        hint = " (wrong or missing --token?)" if status in (401, 403) else ""
+        raise CommandError(f"server at {shown_url} refused the connection: HTTP {status}{hint}") from None
+    except (OSError, TimeoutError, InvalidHandshake) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else (str(exc) or type(exc).__name__)
+        raise CommandError(f"cannot connect to {shown_url}: {reason}") from None
+
+    async def print_replies() -> None:
+        try:
+            async for raw in ws:
+                line = _describe_reply(raw)
+                if line:
+                    print(line, file=sys.stderr, flush=True)
+        except ConnectionClosed:
+            pass
+
+    receiver = asyncio.create_task(print_replies())
+    sent = 0
+    progress = bar(total=None if loop else motion.n_frames, desc="stream-bvh", unit="frame")
+    clock = asyncio.get_running_loop().time
+    try:
+        start = clock()
+        for msg in motion.pose_messages(loop=loop):
+            delay = start + msg.t / rate_scale - clock()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            await ws.send(msg.model_dump_json(exclude={"type"}))
+            if sent == 0:
+                await ws.send(_CALIBRATE)
+            sent += 1
+            progress.update(1)
+        await asyncio.sleep(0.2)  # let the last replies arrive
+    except ConnectionClosed as exc:
+        rcvd = exc.rcvd
+        why = f"code {rcvd.code}" + (f": {rcvd.reason}" if rcvd.reason else "") if rcvd else "no close frame"
+        raise CommandError(f"server closed the connection after {sent} frames ({why})") from None
+    finally:
+        progress.close()
+        await ws.close()
+        receiver.cancel()
+        try:
+            await receiver
+        except asyncio.CancelledError:
+            pass
+    return sent
