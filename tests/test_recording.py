@@ -126,7 +126,7 @@ def test_independent_reader_decodes_foxglove_schemas_from_the_file(recorded):
     assert message.log_time == joints.timestamp.seconds * 10**9 + joints.timestamp.nanos
 
 
-def test_every_chunk_and_the_data_section_pass_their_crcs(recorded):
+def test_every_chunk_passes_its_crc_check(recorded):
     _, path, _ = recorded
     with open(path, "rb") as f:
         kinds = {type(r).__name__ for r in StreamReader(f, validate_crcs=True).records}
