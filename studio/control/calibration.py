@@ -14,7 +14,7 @@ import mujoco
 
 from studio.control.ik import ArmIK, rot_x, rot_y
 from studio.sim.types import Command, ImpedanceMode
-from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, World
+from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD, World
 
 # Reference pose for the push test: each palm in free air in front of its shoulder, above the
 # mannequin (bed at its default 65 cm), palm down, elbow bent.
@@ -40,7 +40,7 @@ def hand_deflection_m(world: World, side: str, mode: ImpedanceMode, force_n: flo
     direction = direction / np.linalg.norm(direction)
     q_ref = reference_pose(world)
     cmd = Command.from_array(q_ref, mode, "calibration")
-    world.reset()
+    world.reset(bed_height_cm=DEFAULT_BED_HEIGHT_CM)
     steps = int(settle_s / 0.05)
     for _ in range(3 * steps):  # reach the pose (rate-limited) and come to rest
         world.step(cmd)

@@ -42,8 +42,7 @@ class ContactSensor:
             self._other[model.geom(geom).id] = self._other_names.index(part)
         self._knee_bodies = (model.body("mannequin_shin_l").id, model.body("mannequin_shin_r").id)
         self._knee_part = self._other_names.index("knee")
-        self._leg_parts = {self._other_names.index("thigh"), self._other_names.index("shin")}
-        self._force = np.zeros(6)
+        self._leg_array = np.array([self._other_names.index("thigh"), self._other_names.index("shin")])
         self._seen: dict[tuple[int, int], float] = {}
 
     def clear(self) -> None:
@@ -53,21 +52,27 @@ class ContactSensor:
         ncon = data.ncon
         if ncon == 0:
             return
-        g1 = data.contact.geom1[:ncon]
-        g2 = data.contact.geom2[:ncon]
+        con = data.contact
+        g1, g2 = con.geom1[:ncon], con.geom2[:ncon]
         r1, r2 = self._robot[g1], self._robot[g2]
-        hits = np.nonzero((r1 >= 0) | (r2 >= 0))[0]
-        for i in hits:
-            robot, other = (r1[i], self._other[g2[i]]) if r1[i] >= 0 else (r2[i], self._other[g1[i]])
-            if other < 0:
-                continue
-            if other in self._leg_parts:
-                pos = data.contact.pos[i]
-                if min(np.linalg.norm(pos - data.xpos[b]) for b in self._knee_bodies) < KNEE_RADIUS_M:
-                    other = self._knee_part
-            mujoco.mj_contactForce(self._model, data, int(i), self._force)
-            key = (int(robot), int(other))
-            self._seen[key] = max(self._seen.get(key, 0.0), abs(float(self._force[0])))
+        # robot contacts that are active constraints (efc_address < 0: inactive, no force)
+        hits = np.nonzero(((r1 >= 0) | (r2 >= 0)) & (con.efc_address[:ncon] >= 0))[0]
+        if hits.size == 0:
+            return
+        robot = np.where(r1[hits] >= 0, r1[hits], r2[hits])
+        other = np.where(r1[hits] >= 0, self._other[g2[hits]], self._other[g1[hits]])
+        # elliptic cones: the first constraint row of a contact is its normal force
+        force = np.abs(data.efc_force[con.efc_address[hits]])
+        legs = np.isin(other, self._leg_array)
+        if legs.any():
+            pos = con.pos[hits[legs]]
+            knees = data.xpos[list(self._knee_bodies)]
+            near = np.min(np.linalg.norm(pos[:, None, :] - knees[None, :, :], axis=2), axis=1) < KNEE_RADIUS_M
+            other[np.nonzero(legs)[0][near]] = self._knee_part
+        seen = self._seen
+        for r, o, f in zip(robot.tolist(), other.tolist(), force.tolist()):
+            if o >= 0 and f > seen.get((r, o), -1.0):
+                seen[(r, o)] = f
 
     def take(self) -> tuple[ContactReading, ...]:
         out = tuple(ContactReading(self._robot_names[r], self._other_names[o], f)

@@ -90,7 +90,7 @@ class ScriptedDemonstrator(CommandSource):
         self.plan = self._draw_plan()
         self._truth: WorldTruth | None = None
         self._q_start = np.zeros(14)
-        self._q_last = np.zeros(14)
+        self._trajectory = np.zeros((1, 14))
         self._waypoints: dict[str, np.ndarray] = {}
         self._left_start_pos = np.zeros(3)
         self._left_start_quat = np.array([1.0, 0, 0, 0])
@@ -121,7 +121,6 @@ class ScriptedDemonstrator(CommandSource):
         truth = self._world.truth()
         self._truth = truth
         self._q_start = observation.joint_angles_rad.copy()
-        self._q_last = self._q_start.copy()
         bed_z = truth.bed_height_m
         neck, knee, j = truth.neck_pos_m, truth.knee_near_pos_m, self.plan.jitter_m
         side_y = neck[1] - 0.27
@@ -137,6 +136,7 @@ class ScriptedDemonstrator(CommandSource):
         self._left_start_quat = _quat(left_start_rot)
         self._right_start_pos, right_start_rot = self._ik["right"].forward(qr)
         self._right_start_quat = _quat(right_start_rot)
+        self._plan_trajectory()
 
     def _cartesian(self, side: str, a: np.ndarray, b: np.ndarray, s: float, rot: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
         target = a + (b - a) * _min_jerk(s)
@@ -180,16 +180,25 @@ class ScriptedDemonstrator(CommandSource):
         return self._cartesian("right", w["right_above"], w["right_press"],
                                (t - p.t_right_above) / (p.t_right_press - p.t_right_above), PALM_DOWN, q_prev)
 
+    def _plan_trajectory(self) -> None:
+        """Solve the whole motion once, on the 20 Hz grid: the operator plans, then executes."""
+        q = self._q_start.copy()
+        rows = []
+        for k in range(EPISODE_STEPS + 1):
+            t = (k + 1) * CONTROL_PERIOD_S  # each command is where the step ends
+            q = np.concatenate([self._left(t, q[:7]), self._right(t, q[7:])])
+            rows.append(q)
+        self._trajectory = np.asarray(rows)
+
     # ---------------------------------------------------------------- source
     def command(self, observation: Observation) -> Command:
         if self._truth is None:
             self.reset(observation)
-        t = observation.time_s + CONTROL_PERIOD_S  # plan for where the step ends
-        q = np.concatenate([self._left(t, self._q_last[:7]), self._right(t, self._q_last[7:])])
-        self._q_last = q
+        k = min(int(round(observation.time_s / CONTROL_PERIOD_S)), len(self._trajectory) - 1)
+        t = (k + 1) * CONTROL_PERIOD_S
         hard = t >= self.plan.t_switch_hard
         self.phase = "lift" if t >= self.plan.t_lift_start else "reach"
-        return Command.from_array(q, ImpedanceMode.HARD if hard else ImpedanceMode.SOFT, self.name)
+        return Command.from_array(self._trajectory[k], ImpedanceMode.HARD if hard else ImpedanceMode.SOFT, self.name)
 
     def done(self, observation: Observation) -> bool:
         return observation.step >= EPISODE_STEPS

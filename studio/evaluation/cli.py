@@ -1,0 +1,90 @@
+"""`studio eval`: the success table (paper Table I) over bed heights, trials in parallel."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+from studio.progress import bar
+
+
+def _heights(text: str) -> tuple[float, ...]:
+    from studio.sim.world import check_bed_height
+
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"bed heights must be numbers in cm, e.g. 56,59,62 (got {text!r})") from exc
+    if not values:
+        raise argparse.ArgumentTypeError("give at least one bed height")
+    for v in values:
+        try:
+            check_bed_height(v)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from exc
+    return values
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    src = parser.add_mutually_exclusive_group(required=True)
+    src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
+    src.add_argument("--checkpoint", type=Path, help="evaluate a trained policy checkpoint (*.pt)")
+    parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
+    parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
+                        help="comma-separated cm (default 56,59,62,65,68,71; known: 59,65,71)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds mannequin placement and demonstrator variation")
+    parser.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
+    parser.add_argument("--steps", type=int, default=260, help="control steps per trial (default 260 = 13 s)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--trials-out", type=Path, default=None,
+                        help="also write every trial (verdict, reasons, hand height, wrist torque) as JSON lines")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from studio.cli import CommandError
+    from studio.evaluation.runner import PolicySpec, evaluate
+
+    if args.trials < 1:
+        raise CommandError(f"--trials must be at least 1, got {args.trials}")
+    if args.checkpoint is not None:
+        if not args.checkpoint.is_file():
+            raise CommandError(f"checkpoint not found: {args.checkpoint}")
+        spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()))
+    else:
+        spec = PolicySpec(kind="scripted")
+    total = args.trials * len(args.bed_heights)
+    progress = bar(total, desc="eval", json_output=args.json, unit="trial")
+    failures: list[str] = []
+
+    def on_trial(result) -> None:
+        progress.update(1)
+        if not (result.verdict.reaching_success and result.verdict.lifting_success):
+            failures.append(f"{result.bed_height_cm:g} cm trial {result.trial}: " + "; ".join(result.verdict.reasons))
+
+    report, trials = evaluate(spec, args.bed_heights, args.trials, seed=args.seed,
+                              workers=args.workers or os.cpu_count(), steps=args.steps, on_trial=on_trial)
+    progress.close()
+    if args.trials_out is not None:
+        with open(args.trials_out, "w") as fh:
+            for t in trials:
+                fh.write(t.model_dump_json() + "\n")
+    if args.json:
+        print(json.dumps(report.model_dump()))
+        return 0
+    print(f"policy: {report.policy}")
+    print(f"{'bed cm':>7} {'known':>6} {'reaching':>9} {'lifting':>8}")
+    for row in report.results:
+        print(f"{row.bed_height_cm:7g} {'yes' if row.known else 'no':>6} "
+              f"{row.reaching_success:>4}/{row.trials:<4} {row.lifting_success:>3}/{row.trials:<4}")
+    for group, known in (("known", True), ("unknown", False)):
+        rows = [r for r in report.results if r.known == known]
+        if rows:
+            n = sum(r.trials for r in rows)
+            print(f"{group:>8}: reaching {sum(r.reaching_success for r in rows)}/{n}, "
+                  f"lifting {sum(r.lifting_success for r in rows)}/{n}")
+    for line in failures[:20]:
+        print("  failed:", line)
+    return 0

@@ -1,0 +1,27 @@
+"""Shared fixtures: MUJOCO_GL must be set before anything imports mujoco."""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def headless_world():
+    """A world without cameras (physics-only tests); reset it before use."""
+    from studio.sim import World, WorldConfig
+
+    world = World(WorldConfig(render=False))
+    yield world
+    world.close()
+
+
+@pytest.fixture(scope="session")
+def camera_world():
+    """A world that renders both eyes; reset it before use."""
+    from studio.sim import World, WorldConfig
+
+    world = World(WorldConfig(render=True))
+    yield world
+    world.close()
