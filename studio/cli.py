@@ -70,4 +70,7 @@ def _help_parser() -> argparse.ArgumentParser:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # run the imported module's main, so its CommandError is the one subcommands raise
+    from studio.cli import main as _main
+
+    sys.exit(_main())
