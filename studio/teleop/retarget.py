@@ -45,6 +45,7 @@ streamed (a phone), only j6/j7 of the right arm move.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -166,20 +167,22 @@ class _JointGroup:
             candidates = _euler_123(m, self._canonical(q_prev_rad))
         else:
             candidates = [_swing_twist_12(m)]
-        best, best_cost = None, np.inf
+        limits = self.limits_rad.tolist()
+        prev = [float(v) for v in q_prev_rad]
+        best: list[float] = []
+        best_cost = math.inf
         for cand in candidates:
-            q = self._canonical(np.asarray(cand))
-            q = np.array([_representative(v, lo, hi, ref)
-                          for v, (lo, hi), ref in zip(q, self.limits_rad, q_prev_rad, strict=True)])
-            violation = np.sum(np.maximum(self.limits_rad[:, 0] - q, 0) + np.maximum(q - self.limits_rad[:, 1], 0))
-            cost = 1e3 * violation + float(np.sum(np.abs(q - q_prev_rad)))
+            q = [_representative(v, lo, hi, ref)
+                 for v, (lo, hi), ref in zip(self._canonical(cand), limits, prev, strict=True)]
+            violation = sum(max(lo - v, 0.0) + max(v - hi, 0.0) for v, (lo, hi) in zip(q, limits, strict=True))
+            cost = 1e3 * violation + sum(abs(v - r) for v, r in zip(q, prev, strict=True))
             if cost < best_cost:
                 best, best_cost = q, cost
-        return np.clip(best, self.limits_rad[:, 0], self.limits_rad[:, 1])
+        return np.array([min(max(v, lo), hi) for v, (lo, hi) in zip(best, limits, strict=True)])
 
-    def _canonical(self, q: np.ndarray) -> np.ndarray:
+    def _canonical(self, q) -> list[float]:
         """Joint angles <-> angles about the basis axes (the same but the last if flipped)."""
-        q = np.array(q, dtype=np.float64)
+        q = [float(v) for v in q]
         if self.flip_last:
             q[-1] = -q[-1]
         return q
@@ -212,13 +215,13 @@ def _swing_twist_12(m: np.ndarray) -> tuple[float, float]:
 
 def _representative(angle: float, lo: float, hi: float, ref: float) -> float:
     """``angle + 2πk`` inside [lo, hi] nearest ``ref``, else the one nearest the range."""
-    base = angle + 2 * np.pi * np.round((ref - angle) / (2 * np.pi))
-    options = base + 2 * np.pi * np.arange(-2, 3)
-    inside = options[(options >= lo) & (options <= hi)]
-    if inside.size:
-        return float(inside[np.argmin(np.abs(inside - ref))])
-    outside = np.maximum(lo - options, options - hi)
-    return float(options[np.argmin(outside)])
+    two_pi = 2.0 * math.pi
+    base = angle + two_pi * round((ref - angle) / two_pi)
+    options = [base + two_pi * k for k in (-2, -1, 0, 1, 2)]
+    inside = [v for v in options if lo <= v <= hi]
+    if inside:
+        return min(inside, key=lambda v: abs(v - ref))
+    return min(options, key=lambda v: max(lo - v, v - hi))
 
 
 # --------------------------------------------------------------- retargeter
@@ -301,10 +304,17 @@ class Retargeter:
     def target_rotations(self, segments_wxyz: Mapping[str, np.ndarray],
                          reference_wxyz: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """World rotation (robot axes) each robot link should take for the operator's segments."""
+        tracked = [s for s in self.groups if s in segments_wxyz and s in reference_wxyz]
+        now_rot: dict[str, np.ndarray] = {}
+        ref_rot: dict[str, np.ndarray] = {}
+        if tracked:  # one vectorised conversion for all quaternions
+            mats = quat_to_matrix(np.array([segments_wxyz[s] for s in tracked] + [reference_wxyz[s] for s in tracked]))
+            now_rot = dict(zip(tracked, mats[:len(tracked)], strict=True))
+            ref_rot = dict(zip(tracked, mats[len(tracked):], strict=True))
         out: dict[str, np.ndarray] = {}
         for segment, group in self.groups.items():
-            if segment in segments_wxyz and segment in reference_wxyz:
-                delta = quat_to_matrix(segments_wxyz[segment]) @ quat_to_matrix(reference_wxyz[segment]).T
+            if segment in now_rot:
+                delta = now_rot[segment] @ ref_rot[segment].T
                 out[segment] = mocap_to_robot(delta) @ self._initial_rot[segment]
             elif group.parent is None:
                 out[segment] = self._initial_rot[segment]
