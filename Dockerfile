@@ -9,7 +9,7 @@ COPY pyproject.toml README.md ./
 COPY studio ./studio
 COPY policy ./policy
 COPY studio_web ./studio_web
-RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
+RUN pip install --no-cache-dir torch==2.13.0 \
     && pip install --no-cache-dir -e .
 ENV MUJOCO_GL=egl STUDIO_TOKEN=change-me
 EXPOSE 8000 8080
