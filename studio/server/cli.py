@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 
@@ -32,7 +31,6 @@ def _serve(args: argparse.Namespace) -> int:
         bed = check_bed_height(args.bed_height) if args.bed_height is not None else DEFAULT_BED_HEIGHT_CM
     except InvalidSetting as exc:
         raise CommandError(str(exc)) from None
-    sys.setswitchinterval(0.001)  # the control thread gets the GIL back within a millisecond
     config = StudioConfig(host=args.host, port=args.port, viser_port=args.viser_port, data_dir=args.data,
                           bed_height_cm=bed)
     try:

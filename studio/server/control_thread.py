@@ -166,6 +166,7 @@ class ControlThread:
             future.set_exception(ControlThreadStopped(self.fatal_error or "the control thread is not running"))
             return future
         self._ops.append((fn, future))
+        self._ops_wakeup.set()
         return future
 
     def call(self, fn: Callable[[], T], timeout_s: float = 10.0) -> T:
@@ -329,9 +330,14 @@ class ControlThread:
                 # far behind (a debugger, a stalled machine): re-anchor instead of bursting
                 t0, k = now, 0
                 continue
-            wait = next_start - now
-            if wait > 0:
-                self._stop.wait(wait)
+            # sleep until the next slice, running operations as they arrive
+            while not self._stop.is_set():
+                wait = next_start - time.perf_counter()
+                if wait <= 0:
+                    break
+                if self._ops_wakeup.wait(wait):
+                    self._ops_wakeup.clear()
+                    self._drain_ops()
 
     def _active_source(self) -> CommandSource:
         if self.source_name == "gizmo":

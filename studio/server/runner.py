@@ -23,8 +23,11 @@ WS_MAX_FRAME_BYTES = 1 << 20
 
 def _bind(host: str, port: int) -> socket.socket:
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # proto=IPPROTO_TCP: asyncio sets TCP_NODELAY on accepted sockets only for those; without it
+    # every keep-alive response waits ~40 ms for the client's delayed ACK (Nagle)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     sock.bind((host, port))
     sock.listen(128)
     sock.set_inheritable(True)
@@ -67,6 +70,8 @@ class StudioServer:
 
     # ------------------------------------------------------------ lifecycle
     def _prepare(self) -> uvicorn.Server:
+        # the control thread gets the GIL back within a millisecond (default: 5 ms)
+        sys.setswitchinterval(min(sys.getswitchinterval(), 0.001))
         self._sock = _bind(self.config.host, self.config.port)
         self.service.start()
         app = create_app(self.service)

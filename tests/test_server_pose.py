@@ -1,0 +1,219 @@
+"""The pose stream on a real server: /ws/pose moves the simulated arms; bad input never does."""
+
+import json
+import threading
+import time
+
+import httpx
+import numpy as np
+import pytest
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect
+
+from studio.server.runner import StudioServer
+from studio.server.service import StudioConfig
+from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
+from studio.teleop.pose_stream import MAX_MESSAGE_BYTES
+from studio.teleop.retarget import joint_angles_to_segments
+
+# A pose inside the demonstrator's workspace: both shoulders forward and out, elbows opened.
+TARGET_RAD = INITIAL_JOINT_ANGLES_RAD + np.array([0.35, 0.25, 0.2, -0.5, 0.3, 0.2, 0.1,
+                                                  0.3, 0.3, -0.2, -0.4, -0.2, 0.15, -0.1])
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
+                                    data_dir=tmp_path_factory.mktemp("episodes"))).start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture()
+def api(server):
+    headers = {"Authorization": f"Bearer {server.token}"} if server.token else {}
+    with httpx.Client(base_url=server.url, headers=headers, timeout=15.0) as client:
+        holder = client.get("/api/control").json()["holder"]
+        if holder:
+            client.post("/api/control/release", json={"client_id": holder})
+        client.post("/api/reset", json={})
+        assert client.post("/api/source", json={"source": "pose_stream"}).status_code == 200
+        client.post("/api/mode", json={"mode": "hard"})
+        yield client
+
+
+def _pose_url(server, client_id=None):
+    url = server.url.replace("http", "ws") + "/ws/pose"
+    query = [f"token={server.token}"] if server.token else []
+    if client_id:
+        query.append(f"client_id={client_id}")
+    return url + ("?" + "&".join(query) if query else "")
+
+
+def _frame(q_rad, seq, t=None):
+    segments = {k: [float(v) for v in q] for k, q in joint_angles_to_segments(q_rad).items()}
+    return json.dumps({"t": time.monotonic() if t is None else t, "seq": seq, "segments": segments})
+
+
+def _next_notice(ws, code=None, kind=None, timeout_s=3.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        notice = json.loads(ws.recv(timeout=max(0.01, deadline - time.monotonic())))
+        if (code is None or notice["code"].startswith(code)) and (kind is None or notice["type"] == kind):
+            return notice
+    raise AssertionError(f"no {kind or ''} {code or ''} notice within {timeout_s} s")
+
+
+def _calibrate(ws, seq=0):
+    ws.send(_frame(INITIAL_JOINT_ANGLES_RAD, seq))
+    ws.send('{"type": "calibrate"}')
+    notice = _next_notice(ws, code="calibrated")
+    assert notice["detail"]["calibrated"] is True
+
+
+def _stream(ws, q_rad, seconds, first_seq, rate_hz=60.0):
+    seq = first_seq
+    next_t = time.monotonic()
+    end = next_t + seconds
+    while time.monotonic() < end:
+        ws.send(_frame(q_rad, seq))
+        seq += 1
+        next_t += 1.0 / rate_hz
+        time.sleep(max(0.0, next_t - time.monotonic()))
+    return seq
+
+
+def _state(api):
+    return api.get("/api/state").json()
+
+
+def test_a_pose_stream_moves_the_simulated_arms_to_the_pose_it_describes(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        _calibrate(ws)
+        start = np.array(_state(api)["joint_angles_rad"])
+        np.testing.assert_allclose(start, INITIAL_JOINT_ANGLES_RAD, atol=0.03)
+        _stream(ws, TARGET_RAD, 2.5, first_seq=1)
+        state = _state(api)
+    np.testing.assert_allclose(state["joint_targets_rad"], TARGET_RAD, atol=np.deg2rad(1.0))
+    np.testing.assert_allclose(state["joint_angles_rad"], TARGET_RAD, atol=np.deg2rad(4.0))
+    assert state["pose_stream"]["status"]["calibrated"] is True
+    latency = api.get("/api/stats").json()
+    assert latency["pose_latency_samples"] > 50
+    assert latency["pose_latency_ms_p50"] < 15.0
+
+
+def test_the_robot_holds_when_the_stream_goes_quiet(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        _calibrate(ws)
+        seq = _stream(ws, TARGET_RAD, 1.0, first_seq=1)
+        time.sleep(0.4)  # > the 250 ms watchdog
+        held = _state(api)
+        assert held["pose_stream"]["status"]["stale"] is True
+        time.sleep(0.5)
+        later = _state(api)
+        np.testing.assert_allclose(later["joint_targets_rad"], held["joint_targets_rad"], atol=1e-9)
+        # a fresh frame takes over again
+        _stream(ws, INITIAL_JOINT_ANGLES_RAD, 1.5, first_seq=seq)
+        back = _state(api)
+    np.testing.assert_allclose(back["joint_targets_rad"], INITIAL_JOINT_ANGLES_RAD, atol=np.deg2rad(1.0))
+
+
+BAD_MESSAGES = [
+    ("{not json", "malformed JSON"),
+    ('[1, 2]', "JSON object"),
+    ('{"t": "soon", "seq": 1, "segments": {"LeftArm": [1, 0, 0, 0]}}', "t:"),
+    ('{"t": 1.0, "seq": 1.5, "segments": {"LeftArm": [1, 0, 0, 0]}}', "seq"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [NaN, 0, 0, 0]}}', "finite"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [Infinity, 0, 0, 0]}}', "finite"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [0, 0, 0, 0]}}', "zero quaternion"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [2, 0, 0, 0]}}', "unit quaternion"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [1, 0, 0]}}', "4 numbers"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftLeg": [1, 0, 0, 0]}}', "unknown segment"),
+    ('{"t": 1.0, "seq": 1, "segments": {}}', "at least one"),
+    ('{"type": "teleport"}', "unknown message type"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [1, 0, 0, 0]}, "x": 1}', "unexpected field"),
+]
+
+
+def test_bad_messages_get_clear_errors_the_robot_holds_and_the_stream_carries_on(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        _calibrate(ws)
+        seq = _stream(ws, TARGET_RAD, 1.5, first_seq=1)
+        held = np.array(_state(api)["joint_targets_rad"])
+        for raw, expected in BAD_MESSAGES:
+            ws.send(raw)
+            notice = _next_notice(ws, code="invalid", kind="error")
+            assert expected in notice["error"], (raw, notice)
+        ws.send(b"\xff\xfe not utf-8")
+        assert "UTF-8" in _next_notice(ws, code="invalid", kind="error")["error"]
+        np.testing.assert_allclose(_state(api)["joint_targets_rad"], held, atol=1e-9)
+        assert api.get("/api/health").json()["ok"] is True
+        # the same connection still drives
+        _stream(ws, INITIAL_JOINT_ANGLES_RAD, 1.5, first_seq=seq)
+        np.testing.assert_allclose(_state(api)["joint_targets_rad"], INITIAL_JOINT_ANGLES_RAD,
+                                   atol=np.deg2rad(1.0))
+
+
+def test_calibrating_before_any_frame_is_an_error_not_a_crash(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        ws.send('{"type": "calibrate"}')
+        assert "no pose frame" in _next_notice(ws, kind="error")["error"]
+    refused = api.post("/api/pose/calibrate")
+    assert refused.status_code in (200, 409)
+
+
+@pytest.mark.parametrize("size", [MAX_MESSAGE_BYTES + 1, 200_000, 2_000_000])
+def test_an_oversize_message_closes_the_socket_with_1009_and_a_reason(server, api, size):
+    with connect(_pose_url(server), open_timeout=5, max_size=None) as ws:
+        ws.send('{"t": 0, "seq": 0, "segments": {"LeftArm": [1, 0, 0, 0]}, "pad": "' + "x" * size + '"}')
+        with pytest.raises(ConnectionClosed) as closed:
+            while True:
+                ws.recv(timeout=5)
+    assert closed.value.rcvd.code == 1009
+    if size < 1_000_000:
+        assert str(MAX_MESSAGE_BYTES) in closed.value.rcvd.reason
+    assert api.get("/api/health").json()["ok"] is True
+
+
+def test_a_1khz_flood_is_rate_limited_while_other_clients_carry_on(server, api):
+    state_url = server.url.replace("http", "ws") + "/ws/state" + (f"?token={server.token}" if server.token else "")
+    frames_seen = []
+    stop = threading.Event()
+
+    def watch():
+        with connect(state_url, open_timeout=5) as viewer:
+            while not stop.is_set():
+                frames_seen.append(json.loads(viewer.recv(timeout=5))["step"])
+
+    watcher = threading.Thread(target=watch, daemon=True)
+    watcher.start()
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        _calibrate(ws)
+        start = time.monotonic()
+        frame = _frame(INITIAL_JOINT_ANGLES_RAD, 0)
+        sent = 0
+        while time.monotonic() - start < 1.5:  # as fast as the socket takes them: well above 1 kHz
+            ws.send(frame.replace('"seq": 0', f'"seq": {sent + 1}'))
+            sent += 1
+        rate_hz = sent / (time.monotonic() - start)
+        notice = _next_notice(ws, code="rate_limited", kind="error", timeout_s=5.0)
+        assert "at most" in notice["error"]
+    stop.set()
+    watcher.join(6)
+    assert rate_hz > 1000
+    assert api.get("/api/health").json()["ok"] is True
+    assert len(frames_seen) >= 20 and frames_seen[-1] > frames_seen[0]  # the viewer kept getting frames
+    assert api.get("/api/stats").json()["missed_deadlines"] >= 0
+
+
+def test_a_watcher_cannot_stream_poses_while_someone_else_holds_control(server, api):
+    api.post("/api/control/take", json={"client_id": "holder-tab", "label": "Holder"})
+    try:
+        with connect(_pose_url(server, client_id="watcher-tab"), open_timeout=5) as ws:
+            ws.send(_frame(TARGET_RAD, 1))
+            notice = _next_notice(ws, kind="error")
+            assert notice["code"] == "ControlHeld" and "Holder" in notice["error"]
+        with connect(_pose_url(server, client_id="holder-tab"), open_timeout=5) as ws:
+            _calibrate(ws)
+    finally:
+        api.post("/api/control/release", json={"client_id": "holder-tab"})
