@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-import asyncio
 import importlib.util
 import json
 import socket
-import threading
 from http import HTTPStatus
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from loopback_ws import LoopbackServer
 
 from studio.cli import main as studio_main
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, World, WorldConfig
@@ -207,8 +207,8 @@ def test_streaming_the_shipped_file_reaches_down_to_the_bed_and_lifts(shipped):
 
 
 # ------------------------------------------------------------- studio stream-bvh
-class PoseServer:
-    """A tiny pose-stream server on 127.0.0.1 (a free port) in its own thread, feeding a PoseStreamSource.
+class PoseServer(LoopbackServer):
+    """A tiny pose-stream server on loopback feeding a PoseStreamSource.
 
     Args:
         reject_seq: Answer the frame with this seq with an error (as the studio server would).
@@ -217,62 +217,30 @@ class PoseServer:
     """
 
     def __init__(self, reject_seq: int | None = None, close_after: int | None = None, token: str | None = None):
-        from studio.sim.world import model_path
-        import mujoco
-
-        self.source = PoseStreamSource(mujoco.MjModel.from_xml_path(model_path()), INITIAL_JOINT_ANGLES_RAD)
+        super().__init__()
         self.reject_seq, self.close_after, self.token = reject_seq, close_after, token
         self.raw: list[str] = []
         self.requests: list[tuple[str, object]] = []  # (path with query, headers)
-        self._loop = asyncio.new_event_loop()
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> PoseServer:
-        self._thread.start()
-        assert self._ready.wait(10)
-        return self
+    def process_request(self, connection, request):
+        self.requests.append((request.path, request.headers))
+        if self.token and f"token={self.token}" not in request.path:
+            return connection.respond(HTTPStatus.FORBIDDEN, "token required\n")
+        return None
 
-    def __exit__(self, *exc) -> None:
-        self._loop.call_soon_threadsafe(self._stop.set_result, None)
-        self._thread.join(10)
-
-    @property
-    def url(self) -> str:
-        return f"ws://127.0.0.1:{self.port}/ws/pose"
-
-    def _run(self) -> None:
-        from websockets.asyncio.server import serve
-
-        def check(connection, request):
-            self.requests.append((request.path, request.headers))
-            if self.token and f"token={self.token}" not in request.path:
-                return connection.respond(HTTPStatus.FORBIDDEN, "token required\n")
-            return None
-
-        async def handler(ws) -> None:
-            async for raw in ws:
-                self.raw.append(raw)
-                try:
-                    msg = self.source.receive(raw)
-                    if self.reject_seq is not None and getattr(msg, "seq", None) == self.reject_seq:
-                        raise PoseMessageError(f"frame {self.reject_seq} rejected by the test server")
-                except PoseMessageError as exc:
-                    await ws.send(json.dumps({"type": "error", "code": "invalid", "error": str(exc)}))
-                await ws.send(json.dumps({"type": "status", "code": "status", "error": "", "detail": {}}))
-                if self.close_after is not None and len(self.raw) >= self.close_after:
-                    await ws.close(1008, "test server says stop")
-                    return
-
-        async def main() -> None:
-            self._stop = asyncio.get_running_loop().create_future()
-            async with serve(handler, "127.0.0.1", 0, process_request=check) as server:
-                self.port = server.sockets[0].getsockname()[1]
-                self._ready.set()
-                await self._stop
-
-        self._loop.run_until_complete(main())
-        self._loop.close()
+    async def handler(self, ws) -> None:
+        async for raw in ws:
+            self.raw.append(raw)
+            try:
+                msg = self.source.receive(raw)
+                if self.reject_seq is not None and getattr(msg, "seq", None) == self.reject_seq:
+                    raise PoseMessageError(f"frame {self.reject_seq} rejected by the test server")
+            except PoseMessageError as exc:
+                await ws.send(json.dumps({"type": "error", "code": "invalid", "error": str(exc)}))
+            await ws.send(json.dumps({"type": "status", "code": "status", "error": "", "detail": {}}))
+            if self.close_after is not None and len(self.raw) >= self.close_after:
+                await ws.close(1008, "test server says stop")
+                return
 
 
 @pytest.fixture

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import shutil
-import threading
 import time
 from http import HTTPStatus
 from pathlib import Path
@@ -13,8 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, model_path
-from studio.teleop.pose_stream import PoseMessageError, PoseStreamSource, parse_client_message
+from loopback_ws import LoopbackServer
+
+from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
+from studio.teleop.pose_stream import PoseMessageError, parse_client_message
 from studio.teleop.retarget import quat_to_matrix
 
 pytestmark = pytest.mark.browser
@@ -23,64 +23,38 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 PHONE_HTML = Path(__file__).resolve().parent.parent / "studio_web" / "phone.html"
 
 
-class PhoneServer:
+class PhoneServer(LoopbackServer):
     """Serves phone.html at /phone and a pose stream at /ws/pose on one loopback port."""
 
     def __init__(self) -> None:
-        import mujoco
-
-        self.source = PoseStreamSource(mujoco.MjModel.from_xml_path(model_path()), INITIAL_JOINT_ANGLES_RAD)
+        super().__init__()
         self.received: list[tuple[float, str]] = []
         self.ws_paths: list[str] = []
         self.error_to_send: str | None = None
-        self._ready = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
 
-    def __enter__(self) -> PhoneServer:
-        self._thread.start()
-        assert self._ready.wait(10)
-        return self
+    def process_request(self, connection, request):
+        if request.path.startswith("/ws/pose"):
+            self.ws_paths.append(request.path)
+            return None
+        if request.path.split("?")[0] == "/phone":
+            response = connection.respond(HTTPStatus.OK, PHONE_HTML.read_text())
+            response.headers["Content-Type"] = "text/html; charset=utf-8"
+            return response
+        return connection.respond(HTTPStatus.NOT_FOUND, "not found\n")
 
-    def __exit__(self, *exc) -> None:
-        self._loop.call_soon_threadsafe(self._stop.set_result, None)
-        self._thread.join(10)
-
-    def _run(self) -> None:
-        from websockets.asyncio.server import serve
-
-        def http(connection, request):
-            if request.path.startswith("/ws/pose"):
-                self.ws_paths.append(request.path)
-                return None
-            if request.path.split("?")[0] == "/phone":
-                response = connection.respond(HTTPStatus.OK, PHONE_HTML.read_text())
-                response.headers["Content-Type"] = "text/html; charset=utf-8"
-                return response
-            return connection.respond(HTTPStatus.NOT_FOUND, "not found\n")
-
-        async def handler(ws) -> None:
-            async for raw in ws:
-                self.received.append((time.monotonic(), raw))
-                try:
-                    msg = self.source.receive(raw)
-                    if getattr(msg, "type", "") == "calibrate":
-                        await ws.send(json.dumps({"type": "status", "code": "calibrated", "error": "",
-                                                  "detail": self.source.status}))
-                except PoseMessageError as exc:
-                    await ws.send(json.dumps({"type": "error", "code": "invalid", "error": str(exc)}))
-                if self.error_to_send:
-                    await ws.send(json.dumps({"type": "error", "code": "ControlHeld", "error": self.error_to_send}))
-                    self.error_to_send = None
-
-        async def main() -> None:
-            self._loop = asyncio.get_running_loop()
-            self._stop = self._loop.create_future()
-            async with serve(handler, "127.0.0.1", 0, process_request=http) as server:
-                self.port = server.sockets[0].getsockname()[1]
-                self._ready.set()
-                await self._stop
-
-        asyncio.run(main())
+    async def handler(self, ws) -> None:
+        async for raw in ws:
+            self.received.append((time.monotonic(), raw))
+            try:
+                msg = self.source.receive(raw)
+                if getattr(msg, "type", "") == "calibrate":
+                    await ws.send(json.dumps({"type": "status", "code": "calibrated", "error": "",
+                                              "detail": self.source.status}))
+            except PoseMessageError as exc:
+                await ws.send(json.dumps({"type": "error", "code": "invalid", "error": str(exc)}))
+            if self.error_to_send:
+                await ws.send(json.dumps({"type": "error", "code": "ControlHeld", "error": self.error_to_send}))
+                self.error_to_send = None
 
     def frames(self) -> list[dict]:
         return [json.loads(raw) for _, raw in self.received]
