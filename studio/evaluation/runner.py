@@ -14,7 +14,6 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Literal
 
-import numpy as np
 from pydantic import BaseModel
 
 from studio.control.loop import ControlLoop
@@ -26,8 +25,6 @@ KNOWN_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
 UNKNOWN_BED_HEIGHTS_CM = (56.0, 62.0, 68.0)
 DEFAULT_EVAL_HEIGHTS_CM = (56.0, 59.0, 62.0, 65.0, 68.0, 71.0)
 EPISODE_STEPS = 260
-PLACEMENT_XY_M = 0.03
-PLACEMENT_YAW_RAD = np.deg2rad(3.0)
 
 
 class PolicySpec(BaseModel):
@@ -66,13 +63,6 @@ def trial_seed(seed: int, bed_height_cm: float, trial: int) -> int:
     return zlib.crc32(f"{seed}:{bed_height_cm:.2f}:{trial}".encode()) & 0x7FFFFFFF
 
 
-def placement_for(seed: int) -> MannequinPlacement:
-    rng = np.random.default_rng(seed)
-    dx, dy = rng.uniform(-PLACEMENT_XY_M, PLACEMENT_XY_M, size=2)
-    return MannequinPlacement(dx_m=float(dx), dy_m=float(dy),
-                              dyaw_rad=float(rng.uniform(-PLACEMENT_YAW_RAD, PLACEMENT_YAW_RAD)))
-
-
 def make_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
     if spec.kind == "scripted":
         from studio.teleop.scripted import ScriptedDemonstrator
@@ -98,7 +88,7 @@ def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, ste
     """Run and judge one trial."""
     world = world or _worker_world()
     s = trial_seed(seed, bed_height_cm, trial)
-    obs = world.reset(bed_height_cm=bed_height_cm, placement=placement_for(s))
+    obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s))
     source = make_source(spec, world, s)
     source.reset(obs)
     loop = ControlLoop(world, obs)

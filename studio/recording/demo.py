@@ -13,7 +13,7 @@ from pathlib import Path
 
 from studio.control.loop import ControlLoop
 from studio.episodes.library import EpisodeLibrary
-from studio.sim.world import World, WorldConfig
+from studio.sim.world import MannequinPlacement, World, WorldConfig
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 TRAINING_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
@@ -37,7 +37,8 @@ def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
                              world: World | None = None) -> list[RecordedEpisode]:
     """Record ``episodes`` scripted demonstrations, cycling through ``bed_heights_cm``.
 
-    Episode ``i`` uses bed height ``bed_heights_cm[i % len]`` and demonstrator seed ``seed + i``.
+    Episode ``i`` uses bed height ``bed_heights_cm[i % len]``, demonstrator seed ``seed + i`` and a
+    seeded mannequin placement (±3 cm, ±3°) recorded in the episode metadata.
 
     Args:
         library: Where the episodes go.
@@ -58,12 +59,15 @@ def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
     try:
         for i in range(episodes):
             height, episode_seed = float(bed_heights_cm[i % len(bed_heights_cm)]), seed + i
-            observation = world.reset(bed_height_cm=height)
+            # the mannequin is laid down a little differently each time, as in evaluation
+            placement = MannequinPlacement.sample(episode_seed + 10_000)
+            observation = world.reset(bed_height_cm=height, placement=placement)
             source = ScriptedDemonstrator(world, seed=episode_seed)
             source.reset(observation)
             loop = ControlLoop(world, observation)
             recorder = library.new_recording(bed_height_cm=height, source=source.name, seed=episode_seed,
-                                             operator=operator, image_size_px=world.config.image_size)
+                                             operator=operator, image_size_px=world.config.image_size,
+                                             placement=placement)
             loop.sink = recorder
             with recorder:
                 while loop.observation.step < steps and not source.done(loop.observation):

@@ -50,6 +50,13 @@ class MannequinPlacement:
     dy_m: float = 0.0
     dyaw_rad: float = 0.0
 
+    @classmethod
+    def sample(cls, seed: int, xy_m: float = 0.03, yaw_rad: float = float(np.deg2rad(3.0))) -> "MannequinPlacement":
+        """A seeded "lay the mannequin down again" displacement: ±3 cm, ±3° by default."""
+        rng = np.random.default_rng(seed)
+        dx, dy = rng.uniform(-xy_m, xy_m, size=2)
+        return cls(dx_m=float(dx), dy_m=float(dy), dyaw_rad=float(rng.uniform(-yaw_rad, yaw_rad)))
+
 
 class WorldConfig:
     """Settings of a world instance.
