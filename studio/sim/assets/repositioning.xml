@@ -79,8 +79,8 @@
         <geom name="eye_l_ring" type="cylinder" pos="-0.035 0.09 0.0" euler="1.5708 0 0" size="0.018 0.004" rgba="0.1 0.1 0.12 1" class="visual"/>
         <geom name="eye_r_ring" type="cylinder" pos="0.035 0.09 0.0" euler="1.5708 0 0" size="0.018 0.004" rgba="0.1 0.1 0.12 1" class="visual"/>
         <!-- cameras look along -z; image right = world +x, image up tilted forward/up -->
-        <camera name="left_eye" pos="-0.035 0.095 0" xyaxes="0.981 -0.196 0.000 0.149 0.747 0.648" fovy="80"/>
-        <camera name="right_eye" pos="0.035 0.095 0" xyaxes="0.981 -0.196 0.000 0.149 0.747 0.648" fovy="80"/>
+        <camera name="left_eye" pos="-0.035 0.095 0" xyaxes="0.992 0.124 -0.000 -0.107 0.860 0.499" fovy="85"/>
+        <camera name="right_eye" pos="0.035 0.095 0" xyaxes="0.992 0.124 -0.000 -0.107 0.860 0.499" fovy="85"/>
       </body>
 
       <!-- LEFT ARM (robot's left = -x). Zero pose: arm hanging down, palm facing forward (+y). -->
@@ -101,7 +101,7 @@
             <inertial pos="0 0 -0.09" mass="0.45" diaginertia="0.0015 0.0012 0.0005"/>
             <geom name="left_palm" class="rubber" pos="0 0 -0.065" size="0.042 0.011 0.055"/>
             <geom name="left_fingers" class="rubber" pos="0 0 -0.155" size="0.038 0.009 0.035"/>
-            <site name="left_palm_site" pos="0 0.011 -0.09" size="0.01" rgba="1 0.2 0.2 1"/>
+            <site name="left_palm_site" pos="0 0.011 -0.09" size="0.01" rgba="1 0.2 0.2 1" group="4"/>
           </body>
         </body>
       </body>
@@ -124,7 +124,7 @@
             <inertial pos="0 0 -0.09" mass="0.45" diaginertia="0.0015 0.0012 0.0005"/>
             <geom name="right_palm" class="rubber" pos="0 0 -0.065" size="0.042 0.011 0.055"/>
             <geom name="right_fingers" class="rubber" pos="0 0 -0.155" size="0.038 0.009 0.035"/>
-            <site name="right_palm_site" pos="0 0.011 -0.09" size="0.01" rgba="0.2 0.2 1 1"/>
+            <site name="right_palm_site" pos="0 0.011 -0.09" size="0.01" rgba="0.2 0.2 1 1" group="4"/>
           </body>
         </body>
       </body>
