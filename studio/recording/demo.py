@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from studio.control.loop import ControlLoop
+from studio.evaluation.success import Trajectory, judge
 from studio.episodes.library import EpisodeLibrary
 from studio.sim.world import MannequinPlacement, World, WorldConfig
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
@@ -38,7 +39,8 @@ def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
     """Record ``episodes`` scripted demonstrations, cycling through ``bed_heights_cm``.
 
     Episode ``i`` uses bed height ``bed_heights_cm[i % len]``, demonstrator seed ``seed + i`` and a
-    seeded mannequin placement (±3 cm, ±3°) recorded in the episode metadata.
+    seeded mannequin placement (±3 cm, ±3°) recorded in the episode metadata. Each episode is
+    labelled by the success checker (success, phase boundary = lift onset step).
 
     Args:
         library: Where the episodes go.
@@ -69,11 +71,19 @@ def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
                                              operator=operator, image_size_px=world.config.image_size,
                                              placement=placement)
             loop.sink = recorder
+            trajectory = Trajectory()
             with recorder:
                 while loop.observation.step < steps and not source.done(loop.observation):
                     loop.step(source)
+                    trajectory.append(loop.observation, world.truth())
                     if on_step is not None:
                         on_step(i, loop.observation.step)
+            # the success checker labels what the demonstrator achieved (a reviewer can relabel)
+            verdict = judge(trajectory)
+            library.label(recorder.metadata.episode_id,
+                          success=verdict.reaching_success and verdict.lifting_success,
+                          phase_boundary_step=verdict.lift_onset_step,
+                          notes="; ".join(verdict.reasons))
             done.append(RecordedEpisode(recorder.metadata.episode_id, recorder.path, recorder.steps, height,
                                         episode_seed))
     finally:
