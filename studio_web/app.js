@@ -187,7 +187,7 @@ function render(s) {
   const f = (v, d = 1) => (v === null || v === undefined ? "–" : v.toFixed(d));
   $("loop-stats").textContent = `step ${s.step} · t ${s.time_s.toFixed(1)} s · period p99 ${f(l.control_period_ms_p99)} ms · ` +
     `missed ${l.missed_deadlines} · pose latency p50 ${f(l.pose_latency_ms_p50)} / p99 ${f(l.pose_latency_ms_p99)} ms · ` +
-    `3D ${f(l.scene_updates_per_s, 0)} fps`;
+    `3D ${f(l.scene_updates_per_s, 0)} fps · ${s.viewers.pages} page(s), ${s.viewers.views_3d} 3D view(s)`;
   if (s.last_error) $("loop-stats").textContent += ` · ${s.last_error}`;
 }
 

@@ -154,6 +154,8 @@ class _AppState:
             source=snap.source, source_done=snap.source_done, bed_height_cm=snap.bed_height_cm,
             control=control,
             pose_stream=m.PoseStreamState(connections=service.pose_connections, status=snap.pose_status),
+            viewers=m.ViewerCounts(pages=len(self.hub.queues),
+                                   views_3d=len(service.viser.get_clients()) if service.viser else 0),
             loop=self.loop_stats(),
             last_error=service.control.fatal_error or snap.last_error,
         )

@@ -152,6 +152,11 @@ class PoseStreamState(_Response):
     status: dict
 
 
+class ViewerCounts(_Response):
+    pages: int = Field(description="open /ws/state connections (studio pages, scripts)")
+    views_3d: int = Field(description="connected viser clients (embedded 3D views)")
+
+
 class StateResponse(_Response):
     """The robot and studio now. Joint arrays are left j1..j7 then right j1..j7."""
 
@@ -169,6 +174,7 @@ class StateResponse(_Response):
     bed_height_cm: float
     control: ControlLockState
     pose_stream: PoseStreamState
+    viewers: ViewerCounts
     loop: LoopStats
     last_error: str | None = None
 
