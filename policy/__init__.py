@@ -1,0 +1,7 @@
+"""The deep predictive learning policy: dataset, SARNN + SKNet model, training, inference.
+
+Rooms: :mod:`policy.data` (episodes → sequences), :mod:`policy.model` (layers, SKNet,
+SARNN), :mod:`policy.train` (CPU training into a run folder), :mod:`policy.infer` (the
+closed-loop policy), :mod:`policy.cli` (``studio train``), :mod:`policy.bench`
+(``studio bench policy``).
+"""

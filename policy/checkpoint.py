@@ -1,0 +1,84 @@
+"""Checkpoint files: weights + :class:`~policy.config.CheckpointMetadata` (config,
+normalisation bounds, data hash, software version), and for resuming the optimiser and
+random states. Written atomically; read with ``torch.load(weights_only=True)`` (no pickled code).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from pydantic import ValidationError
+
+from policy.config import CHECKPOINT_FORMAT, CheckpointMetadata
+from policy.exceptions import CheckpointError
+from policy.model.sarnn import SARNN
+
+
+@dataclass
+class Checkpoint:
+    """A checkpoint read back.
+
+    Attributes:
+        metadata: What it says about itself.
+        state_dict: The network's weights.
+        resume: Optimiser and random states (only in a run's ``last.pt``).
+    """
+
+    metadata: CheckpointMetadata
+    state_dict: dict[str, torch.Tensor]
+    resume: dict[str, Any] = field(default_factory=dict)
+
+    def build_model(self) -> SARNN:
+        """The network with these weights, in eval mode."""
+        model = SARNN(self.metadata.model)
+        try:
+            model.load_state_dict(self.state_dict)
+        except RuntimeError as exc:
+            raise CheckpointError(f"weights do not fit a {self.metadata.model.kind} model: "
+                                  f"{str(exc).splitlines()[0]}") from exc
+        return model.eval()
+
+
+def save_checkpoint(path: str | os.PathLike, model: SARNN, metadata: CheckpointMetadata,
+                    resume: dict[str, Any] | None = None) -> Path:
+    """Write the checkpoint to ``path`` atomically (a crash leaves the previous file)."""
+    path = Path(path)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "metadata_json": metadata.model_dump_json(),
+        "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "resume": resume or {},
+    }
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
+    """Read a checkpoint the studio wrote.
+
+    Raises:
+        CheckpointError: Missing, unreadable, or not a studio policy checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types for a bad file
+        raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else ''})") from exc
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise CheckpointError(f"{path} is not a studio policy checkpoint (format {found!r}, "
+                              f"expected {CHECKPOINT_FORMAT!r})")
+    try:
+        metadata = CheckpointMetadata.model_validate_json(payload["metadata_json"])
+    except (KeyError, ValidationError) as exc:
+        raise CheckpointError(f"{path}: its metadata is invalid ({str(exc).splitlines()[0]})") from exc
+    return Checkpoint(metadata=metadata, state_dict=payload["state_dict"], resume=payload.get("resume") or {})

@@ -1,0 +1,140 @@
+"""The training run's boundary types: its configuration, the checkpoint's metadata and the
+rows of its JSONL log (what the UI reads). Pydantic models, one place.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from policy.data import SEQUENCE_STEPS, Augmentation, EpisodeSelection, NormalisationBounds
+from policy.model.config import ModelConfig
+from policy.model.sarnn import LossWeights
+
+CHECKPOINT_FORMAT = "studio-policy/1"
+BEST_CHECKPOINT = "best.pt"
+LAST_CHECKPOINT = "last.pt"
+LOG_FILE = "log.jsonl"
+CONFIG_FILE = "config.json"
+
+#: Default epochs: 9 demos × 260 steps train in well under an hour on the 2-core CPU.
+DEFAULT_EPOCHS = 400
+
+
+def utc_now() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class TrainConfig(BaseModel):
+    """Everything that determines a training run.
+
+    Attributes:
+        model: The architecture (``model.kind`` = ``sknet`` or ``baseline``).
+        data_dir: The episode library's data folder.
+        selection: Which episodes train and validate.
+        epochs: Passes over the training sequences.
+        batch_size: Sequences per optimiser step.
+        learning_rate: Adam's step size.
+        grad_clip_norm: Largest gradient norm per step (None: no clipping).
+        loss_weights: Weights of image, joint and attention terms of E.
+        augmentation: Input-only augmentation.
+        sequence_steps: Steps per sequence (260).
+        validate_every: Compute the validation loss every this many epochs (and at the last).
+        seed: Seeds initialisation, shuffling and augmentation.
+        threads: CPU threads for torch (None: all cores).
+        bf16_convolutions: Run the conv stacks and image decoder in bfloat16 (AMX/AVX-512
+            CPUs); the recurrent part stays float32.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    model: ModelConfig = ModelConfig()
+    data_dir: str = "recordings"
+    selection: EpisodeSelection = EpisodeSelection()
+    epochs: int = Field(default=DEFAULT_EPOCHS, ge=1, le=1_000_000)
+    batch_size: int = Field(default=3, ge=1, le=1024)
+    learning_rate: float = Field(default=2e-3, gt=0.0, le=1.0)
+    grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
+    loss_weights: LossWeights = LossWeights()
+    augmentation: Augmentation = Augmentation()
+    sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
+    validate_every: int = Field(default=5, ge=1)
+    seed: int = 0
+    threads: int | None = Field(default=None, ge=1, le=256)
+    bf16_convolutions: bool = True
+
+
+class CheckpointMetadata(BaseModel):
+    """What a ``*.pt`` checkpoint says about itself, beside the weights.
+
+    Attributes:
+        format: ``studio-policy/1``.
+        model: The architecture (rebuilds the network).
+        bounds: Normalisation bounds and compensation of J.
+        data_hash: SHA-256 of the training sequences (images, angles, torques).
+        train_episode_ids, validation_episode_ids: The episodes used.
+        sequence_steps: Steps per training sequence.
+        software_version: ``studio.__version__`` that trained it.
+        torch_version: The torch that trained it.
+        epoch: Epochs completed when it was saved.
+        train_loss: Training loss of that epoch.
+        validation_loss: Validation loss of that epoch (None if not computed then).
+        validation_source: ``validation`` (held-out episodes) or ``train`` (no validation
+            episodes: the un-augmented training loss).
+        train_config: The run's configuration.
+        created: When it was saved (UTC).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    format: Literal["studio-policy/1"] = CHECKPOINT_FORMAT
+    model: ModelConfig
+    bounds: NormalisationBounds
+    data_hash: str
+    train_episode_ids: tuple[str, ...]
+    validation_episode_ids: tuple[str, ...] = ()
+    sequence_steps: int
+    software_version: str
+    torch_version: str
+    epoch: int
+    train_loss: float
+    validation_loss: float | None = None
+    validation_source: Literal["validation", "train"] = "validation"
+    train_config: TrainConfig
+    created: datetime = Field(default_factory=utc_now)
+
+
+class EpochLogRow(BaseModel):
+    """One line of ``log.jsonl``: appended after every epoch.
+
+    Attributes:
+        epoch: Epochs completed (1-based).
+        epochs: Planned epochs.
+        train_loss: Mean training loss E over the epoch (augmented inputs).
+        train_image_loss, train_joint_loss, train_attention_loss: Its terms (unweighted).
+        validation_loss: E on the validation sequences (None on epochs without validation).
+        validation_joint_loss: Its joint term.
+        best: This epoch's checkpoint became ``best.pt``.
+        epoch_s: Wall time of the epoch (training + validation).
+        elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.
+        eta_s: Estimated seconds to the last epoch.
+        time: When the epoch finished (UTC).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    epoch: int
+    epochs: int
+    train_loss: float
+    train_image_loss: float
+    train_joint_loss: float
+    train_attention_loss: float
+    validation_loss: float | None = None
+    validation_joint_loss: float | None = None
+    best: bool = False
+    epoch_s: float
+    elapsed_s: float
+    eta_s: float
+    time: datetime = Field(default_factory=utc_now)

@@ -1,0 +1,407 @@
+"""The training dataset (paper §IV-B): episodes → compensated, normalised 260-step sequences.
+
+Processing, the same at training and at run time:
+
+* **Compensation**: under impedance control the measured angle lags the commanded one by
+  τ/K. As in the paper, the left arm's joints 1, 4 and 6 get ``angle += c × torque``. The
+  paper's c = 0.001 rad/N·m is its robot's deviation per torque; ours is 1/K of our
+  hard-mode gains (:func:`studio.control.impedance.compensation_rad_per_nm`):
+  j1 1/320 = 0.0031, j4 1/192 = 0.0052, j6 1/38.4 = 0.026 rad/N·m. Hard mode because the
+  policy runs in hard mode throughout. The torque reading is the torque the joint exerts
+  against the contact, so q + τ/K is the angle the controller was commanded to hold.
+* **Min-max normalisation** of angles and torques per joint to [0, 1] with bounds fitted on
+  the training episodes and stored with the model (:class:`NormalisationBounds`).
+* **Images** ÷ 255; the **initial right image** I_r(0) is kept per episode.
+* **Sequences** of 260 steps (longer episodes are cut, shorter ones are an error).
+* **Augmentation** on the inputs only (targets stay clean): colour jitter and pixel noise on
+  the images, Gaussian noise on J.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from policy.exceptions import EmptySelection, MismatchedEpisodes
+from studio.sim.types import JOINT_NAMES, N_JOINTS, ImpedanceMode  # before studio.control: import cycle
+from studio.control.impedance import compensation_rad_per_nm  # noqa: I001
+
+SEQUENCE_STEPS = 260
+#: Left-arm joints (1..7) whose angle is compensated by c × torque (paper §IV-B).
+COMPENSATED_LEFT_JOINTS = (1, 4, 6)
+# Smallest span of a normalised channel: a joint that never moved (or never felt torque) in
+# the demonstrations must not turn a little run-time noise into huge inputs.
+MIN_ANGLE_SPAN_RAD = 0.01
+MIN_TORQUE_SPAN_NM = 0.1
+
+
+def compensation_coefficients_rad_per_nm() -> np.ndarray:
+    """c per joint (left j1..j7, right j1..j7): 1/K_hard at left j1, j4, j6, zero elsewhere."""
+    c = np.zeros(N_JOINTS)
+    for j in COMPENSATED_LEFT_JOINTS:
+        c[j - 1] = compensation_rad_per_nm(j, ImpedanceMode.HARD)
+    return c
+
+
+def compensate_angles(angles_rad: np.ndarray, torques_nm: np.ndarray, coefficients_rad_per_nm: np.ndarray) -> np.ndarray:
+    """``angle + c × torque`` per joint (arrays ``[..., 14]``)."""
+    return np.asarray(angles_rad, dtype=np.float64) + np.asarray(coefficients_rad_per_nm) * np.asarray(torques_nm)
+
+
+def images_to_tensor(images: np.ndarray | torch.Tensor, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """uint8 ``[..., H, W, 3]`` → ``[..., 3, H, W]`` in [0, 1] (÷ 255), channels-last in memory."""
+    x = torch.as_tensor(images)
+    return x.to(dtype).div_(255.0).movedim(-1, -3)
+
+
+class NormalisationBounds(BaseModel):
+    """Min-max bounds of J per joint and the compensation applied before them.
+
+    Stored in every checkpoint so run time normalises exactly as training did.
+
+    Attributes:
+        joint_names: Order of the 14 joints.
+        compensation_rad_per_nm: c per joint (zero where no compensation).
+        angle_min_rad, angle_max_rad: Bounds of the compensated angles.
+        torque_min_nm, torque_max_nm: Bounds of the torques.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    joint_names: tuple[str, ...] = JOINT_NAMES
+    compensation_rad_per_nm: tuple[float, ...]
+    angle_min_rad: tuple[float, ...]
+    angle_max_rad: tuple[float, ...]
+    torque_min_nm: tuple[float, ...]
+    torque_max_nm: tuple[float, ...]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "NormalisationBounds":
+        n = len(self.joint_names)
+        for name in ("compensation_rad_per_nm", "angle_min_rad", "angle_max_rad", "torque_min_nm", "torque_max_nm"):
+            values = getattr(self, name)
+            if len(values) != n:
+                raise ValueError(f"{name} has {len(values)} values for {n} joints")
+            if not all(np.isfinite(values)):
+                raise ValueError(f"{name} must be finite")
+        if any(hi <= lo for lo, hi in zip(self.angle_min_rad, self.angle_max_rad)) or \
+                any(hi <= lo for lo, hi in zip(self.torque_min_nm, self.torque_max_nm)):
+            raise ValueError("every max bound must exceed its min bound")
+        return self
+
+    @classmethod
+    def fit(cls, compensated_angles_rad: np.ndarray, torques_nm: np.ndarray, coefficients_rad_per_nm: np.ndarray,
+            joint_names: Sequence[str] = JOINT_NAMES) -> "NormalisationBounds":
+        """Bounds of ``[..., 14]`` arrays; spans narrower than a floor are widened about their centre."""
+        angles = np.asarray(compensated_angles_rad).reshape(-1, len(joint_names))
+        torques = np.asarray(torques_nm).reshape(-1, len(joint_names))
+        a_lo, a_hi = _widen(angles.min(0), angles.max(0), MIN_ANGLE_SPAN_RAD)
+        t_lo, t_hi = _widen(torques.min(0), torques.max(0), MIN_TORQUE_SPAN_NM)
+        return cls(joint_names=tuple(joint_names), compensation_rad_per_nm=_floats(coefficients_rad_per_nm),
+                   angle_min_rad=_floats(a_lo), angle_max_rad=_floats(a_hi),
+                   torque_min_nm=_floats(t_lo), torque_max_nm=_floats(t_hi))
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.array(self.angle_min_rad + self.torque_min_nm)
+        hi = np.array(self.angle_max_rad + self.torque_max_nm)
+        return lo, hi
+
+    def normalise(self, angles_rad: np.ndarray, torques_nm: np.ndarray) -> np.ndarray:
+        """Measured angles and torques ``[..., 14]`` → J ``[..., 28]`` in [0, 1] (compensation included)."""
+        compensated = compensate_angles(angles_rad, torques_nm, np.array(self.compensation_rad_per_nm))
+        lo, hi = self._arrays()
+        joints = np.concatenate([compensated, np.asarray(torques_nm, dtype=np.float64)], axis=-1)
+        return ((joints - lo) / (hi - lo)).astype(np.float32)
+
+    def denormalise(self, joints: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """J ``[..., 28]`` → (compensated angles rad ``[..., 14]``, torques N·m ``[..., 14]``)."""
+        j = joints.detach().cpu().numpy() if isinstance(joints, torch.Tensor) else np.asarray(joints)
+        lo, hi = self._arrays()
+        physical = j.astype(np.float64) * (hi - lo) + lo
+        n = len(self.joint_names)
+        return physical[..., :n], physical[..., n:]
+
+
+def _widen(lo: np.ndarray, hi: np.ndarray, min_span: float) -> tuple[np.ndarray, np.ndarray]:
+    centre, half = (lo + hi) / 2.0, np.maximum((hi - lo) / 2.0, min_span / 2.0)
+    return centre - half, centre + half
+
+
+def _floats(values: np.ndarray) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(values).ravel())
+
+
+class EpisodeLike(Protocol):
+    """What the dataset needs from an episode: :class:`studio.recording.EpisodeData` has it."""
+
+    images_left: np.ndarray
+    images_right: np.ndarray
+    joint_angles_rad: np.ndarray
+    joint_torques_nm: np.ndarray
+    metadata: object
+
+
+class Augmentation(BaseModel):
+    """Input-only augmentation, drawn anew per sequence and epoch.
+
+    Attributes:
+        brightness: Uniform shift of all pixels in ±brightness.
+        contrast: Scale about the image mean in 1 ± contrast.
+        channel_gain: Per-colour-channel gain in 1 ± channel_gain (a colour tint).
+        pixel_noise_std: Gaussian noise per pixel (in [0, 1] units).
+        joint_noise_std: Gaussian noise on normalised J.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    brightness: float = Field(default=0.08, ge=0.0, le=1.0)
+    contrast: float = Field(default=0.15, ge=0.0, le=1.0)
+    channel_gain: float = Field(default=0.05, ge=0.0, le=1.0)
+    pixel_noise_std: float = Field(default=0.02, ge=0.0, le=1.0)
+    joint_noise_std: float = Field(default=0.02, ge=0.0, le=1.0)
+
+    @classmethod
+    def none(cls) -> "Augmentation":
+        return cls(brightness=0.0, contrast=0.0, channel_gain=0.0, pixel_noise_std=0.0, joint_noise_std=0.0)
+
+    def images(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """Jitter ``[B, ..., 3, H, W]`` images, one colour transform per sequence (dimension 0)."""
+        b = images.shape[0]
+        shape = (b,) + (1,) * (images.dim() - 1)
+        out = images
+        if self.contrast:
+            scale = 1.0 + self.contrast * (2.0 * torch.rand(shape, generator=generator) - 1.0)
+            mean = images.mean(dim=tuple(range(1, images.dim())), keepdim=True)
+            out = (out - mean) * scale + mean
+        if self.channel_gain:
+            gain_shape = (b,) + (1,) * (images.dim() - 4) + (3, 1, 1)
+            out = out * (1.0 + self.channel_gain * (2.0 * torch.rand(gain_shape, generator=generator) - 1.0))
+        if self.brightness:
+            out = out + self.brightness * (2.0 * torch.rand(shape, generator=generator) - 1.0)
+        if self.pixel_noise_std:
+            out = out + self.pixel_noise_std * torch.randn(out.shape, generator=generator)
+        return out.clamp_(0.0, 1.0) if out is not images else images
+
+    def joints(self, joints: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        if not self.joint_noise_std:
+            return joints
+        return joints + self.joint_noise_std * torch.randn(joints.shape, generator=generator)
+
+
+@dataclass
+class Batch:
+    """Model inputs (steps 0..T-2) and targets (steps 1..T-1) of ``B`` sequences.
+
+    Attributes:
+        images_left: ``[B, T-1, 3, H, W]`` inputs, augmented if asked.
+        image_right0: ``[B, 3, H, W]`` I_r(0), augmented like the left images.
+        joints: ``[B, T-1, 28]`` normalised J inputs.
+        next_images: ``[B, T-1, 3, H, W]`` clean targets (float32).
+        next_joints: ``[B, T-1, 28]`` clean targets.
+    """
+
+    images_left: torch.Tensor
+    image_right0: torch.Tensor
+    joints: torch.Tensor
+    next_images: torch.Tensor
+    next_joints: torch.Tensor
+
+
+class SequenceDataset:
+    """Episodes as equal-length, normalised sequences held in memory (images as uint8).
+
+    Args:
+        episodes: Episodes (e.g. from :func:`studio.recording.read_episode`).
+        episode_ids: Their ids, for messages and the checkpoint.
+        bounds: Normalisation bounds to use (the training set's for validation); fitted
+            on these episodes when None.
+        sequence_steps: Steps per sequence (260).
+
+    Raises:
+        EmptySelection: No episodes.
+        MismatchedEpisodes: An episode is shorter than ``sequence_steps``, or its image size
+            or joints differ from the first one's (or from ``bounds``).
+    """
+
+    def __init__(self, episodes: Sequence[EpisodeLike], episode_ids: Sequence[str] | None = None,
+                 bounds: NormalisationBounds | None = None, sequence_steps: int = SEQUENCE_STEPS) -> None:
+        if not episodes:
+            raise EmptySelection("no episodes to build a dataset from")
+        if sequence_steps < 2:
+            raise ValueError(f"a sequence needs at least 2 steps, got {sequence_steps}")
+        ids = list(episode_ids) if episode_ids is not None else [
+            str(getattr(e.metadata, "episode_id", f"#{i}")) for i, e in enumerate(episodes)]
+        if len(ids) != len(episodes):
+            raise ValueError(f"{len(ids)} ids for {len(episodes)} episodes")
+        self.episode_ids = ids
+        self.sequence_steps = sequence_steps
+        self._check(episodes, bounds)
+        t = sequence_steps
+        angles = np.stack([np.asarray(e.joint_angles_rad[:t], dtype=np.float64) for e in episodes])
+        torques = np.stack([np.asarray(e.joint_torques_nm[:t], dtype=np.float64) for e in episodes])
+        if bounds is None:
+            c = compensation_coefficients_rad_per_nm()
+            bounds = NormalisationBounds.fit(compensate_angles(angles, torques, c), torques, c)
+        self.bounds = bounds
+        self.joints = torch.from_numpy(bounds.normalise(angles, torques))
+        self.images_left = torch.from_numpy(np.stack([np.asarray(e.images_left[:t], dtype=np.uint8) for e in episodes]))
+        self.images_right0 = torch.from_numpy(np.stack([np.asarray(e.images_right[0], dtype=np.uint8) for e in episodes]))
+        self.data_hash = _hash(self.images_left.numpy(), self.images_right0.numpy(), angles, torques)
+
+    def _check(self, episodes: Sequence[EpisodeLike], bounds: NormalisationBounds | None) -> None:
+        first_shape = None
+        expected_names = tuple(bounds.joint_names) if bounds is not None else None
+        for episode_id, e in zip(self.episode_ids, episodes):
+            steps = len(e.joint_angles_rad)
+            lengths = {len(e.images_left), len(e.images_right), len(e.joint_torques_nm), steps}
+            if len(lengths) != 1:
+                raise MismatchedEpisodes(f"episode {episode_id}: its arrays have different lengths {sorted(lengths)}")
+            if steps < self.sequence_steps:
+                raise MismatchedEpisodes(f"episode {episode_id} has {steps} steps; sequences need "
+                                         f"{self.sequence_steps} (record full episodes or pass a shorter length)")
+            shape = tuple(np.shape(e.images_left)[1:])
+            if len(shape) != 3 or shape[2] != 3 or shape[0] != shape[1]:
+                raise MismatchedEpisodes(f"episode {episode_id}: expected square RGB images, got shape {shape}")
+            if first_shape is None:
+                first_shape = shape
+            elif shape != first_shape or tuple(np.shape(e.images_right)[1:]) != first_shape:
+                raise MismatchedEpisodes(f"episode {episode_id}: images are {shape[0]}x{shape[1]}, "
+                                         f"the first episode's are {first_shape[0]}x{first_shape[1]}")
+            joints = np.shape(e.joint_angles_rad)[1:]
+            if joints != (N_JOINTS,) or np.shape(e.joint_torques_nm)[1:] != (N_JOINTS,):
+                raise MismatchedEpisodes(f"episode {episode_id}: expected {N_JOINTS} joint angles and torques per "
+                                         f"step, got {joints} and {np.shape(e.joint_torques_nm)[1:]}")
+            names = tuple(getattr(e.metadata, "joint_names", JOINT_NAMES))
+            if expected_names is None:
+                expected_names = names
+            elif names != expected_names:
+                raise MismatchedEpisodes(f"episode {episode_id}: joints {names[:2]}... differ from "
+                                         f"{expected_names[:2]}... of the others")
+
+    def __len__(self) -> int:
+        return len(self.episode_ids)
+
+    @property
+    def image_size_px(self) -> int:
+        return int(self.images_left.shape[2])
+
+    def batch(self, indices: Sequence[int], augmentation: Augmentation | None = None,
+              generator: torch.Generator | None = None, input_dtype: torch.dtype = torch.float32) -> Batch:
+        """Inputs and targets of the sequences at ``indices``.
+
+        Args:
+            indices: Which sequences.
+            augmentation: Applied to the inputs only (None: clean inputs).
+            generator: Random source of the augmentation.
+            input_dtype: dtype of the image inputs (bfloat16 when the convs run in it).
+        """
+        idx = torch.as_tensor(list(indices), dtype=torch.long)
+        images = images_to_tensor(self.images_left[idx])  # [B, T, 3, H, W]
+        right0 = images_to_tensor(self.images_right0[idx])  # [B, 3, H, W]
+        joints = self.joints[idx]
+        inputs, inputs_right, input_joints = images[:, :-1], right0, joints[:, :-1]
+        if augmentation is not None:
+            generator = generator or torch.Generator().manual_seed(0)
+            both = augmentation.images(torch.cat([inputs, right0[:, None]], dim=1), generator)
+            inputs, inputs_right = both[:, :-1], both[:, -1]
+            input_joints = augmentation.joints(input_joints, generator)
+        return Batch(images_left=_channels_last(inputs, input_dtype), image_right0=_channels_last(inputs_right, input_dtype),
+                     joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=joints[:, 1:].contiguous())
+
+
+def _channels_last(images: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+    """``[..., 3, H, W]`` → same values stored as ``[..., H, W, 3]`` (what the convs read fastest)."""
+    return images.movedim(-3, -1).to(dtype).contiguous().movedim(-1, -3)
+
+
+def _hash(*arrays: np.ndarray) -> str:
+    digest = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        digest.update(f"{a.dtype}{a.shape}".encode())
+        digest.update(a.data)
+    return digest.hexdigest()
+
+
+
+class EpisodeSelection(BaseModel):
+    """Which library episodes to train on.
+
+    Attributes:
+        ids: Explicit episode ids (None: every live episode).
+        validation_ids: Extra episodes to validate on (besides those labelled ``split=validation``).
+        success_only: Only episodes labelled successful. Without it, episodes labelled
+            failed are left out unless named in ``ids``.
+        tags: Only episodes with all of these tags.
+        source: Only episodes recorded from this source (``scripted``, ``gizmo``, ...).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    ids: tuple[str, ...] | None = None
+    validation_ids: tuple[str, ...] = ()
+    success_only: bool = False
+    tags: tuple[str, ...] = ()
+    source: str | None = None
+
+    def describe(self) -> str:
+        parts = [f"ids {','.join(self.ids)}" if self.ids else "all live episodes"]
+        if self.success_only:
+            parts.append("labelled successful")
+        if self.tags:
+            parts.append(f"tagged {','.join(self.tags)}")
+        if self.source:
+            parts.append(f"source {self.source}")
+        return ", ".join(parts)
+
+
+def select_episodes(library, selection: EpisodeSelection) -> tuple[list, list]:
+    """(training, validation) :class:`~studio.episodes.EpisodeSummary` lists from the library.
+
+    Episodes labelled ``split=validation`` (and ``selection.validation_ids``) validate;
+    the rest train.
+
+    Raises:
+        EmptySelection: No training episode matches.
+        studio.episodes.EpisodeNotFound / InvalidEpisodeRef: A named id is not in the library.
+    """
+    explicit = selection.ids is not None
+    candidates = [library.get(i) for i in selection.ids] if explicit else library.list()
+    in_trash = [s.id for s in candidates if s.deleted]
+    if in_trash:
+        raise EmptySelection(f"episode(s) {', '.join(in_trash)} are in the trash (studio episodes restore ID)")
+
+    def keep(s) -> bool:
+        if selection.success_only and s.labels.success is not True:
+            return False
+        if not explicit and s.labels.success is False:
+            return False
+        if selection.tags and not set(selection.tags) <= set(s.labels.tags):
+            return False
+        return selection.source is None or s.source == selection.source
+
+    chosen = [s for s in candidates if keep(s)]
+    extra = [library.get(i) for i in selection.validation_ids]
+    validation = [s for s in chosen if s.labels.split == "validation"] + [s for s in extra if s not in chosen]
+    validation_ids = {s.id for s in validation}
+    train = [s for s in chosen if s.id not in validation_ids]
+    if not train:
+        total = len(library.list())
+        raise EmptySelection(f"no training episodes match ({selection.describe()}; {len(validation)} for validation, "
+                             f"{total} live in {library.data_dir}); record some with: studio demo --episodes 9")
+    return train, validation
+
+
+def load_dataset(library, summaries: Sequence, bounds: NormalisationBounds | None = None,
+                 sequence_steps: int = SEQUENCE_STEPS) -> SequenceDataset:
+    """Read the episodes and build a :class:`SequenceDataset` (see its errors)."""
+    if not summaries:
+        raise EmptySelection("no episodes to build a dataset from")
+    episodes = [library.read(s.id) for s in summaries]
+    return SequenceDataset(episodes, [s.id for s in summaries], bounds=bounds, sequence_steps=sequence_steps)

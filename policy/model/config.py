@@ -1,0 +1,49 @@
+"""The model's configuration: a pydantic model, stored in every checkpoint."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+ModelKind = Literal["sknet", "baseline"]
+
+N_JOINTS = 14
+JOINT_CHANNELS = 2 * N_JOINTS  # angles then torques
+
+
+class ModelConfig(BaseModel):
+    """Shape of the SARNN (+ SKNet) model.
+
+    Attributes:
+        kind: ``sknet`` (the paper's model: proprioceptive attention on J) or ``baseline``
+            (EIPL's SARNN: raw J into the LSTM).
+        image_size_px: Side of the square eye images.
+        conv_channels: Channels of the first two 3×3 layers of every conv stack (the third
+            has ``attention_points`` channels) and, reversed, of the image decoder.
+        attention_points: Attention points per image (5).
+        hidden_size: LSTM state size.
+        sk_channels_per_modality: SKNet branch channels per modality (angle, torque).
+        sk_hidden_dim: Width of SKNet's F_fc.
+        temperature: Spatial softmax temperature (features are divided by it).
+        heatmap_size: Width of the inverse spatial softmax bump (squared normalised distance).
+        negative_slope: Leaky ReLU slope everywhere.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: ModelKind = "sknet"
+    image_size_px: int = Field(default=64, ge=16, le=256)
+    joints: int = Field(default=N_JOINTS, ge=1)
+    conv_channels: tuple[int, int] = (8, 16)
+    attention_points: int = Field(default=5, ge=1, le=32)
+    hidden_size: int = Field(default=64, ge=4, le=1024)
+    sk_channels_per_modality: int = Field(default=2, ge=1, le=32)
+    sk_hidden_dim: int = Field(default=8, ge=1, le=256)
+    temperature: float = Field(default=1e-3, gt=0.0)
+    heatmap_size: float = Field(default=0.1, gt=0.0)
+    negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
+
+    @property
+    def joint_channels(self) -> int:
+        return 2 * self.joints

@@ -1,0 +1,201 @@
+"""SARNN (EIPL's spatial attention RNN) with optional SKNet proprioceptive attention.
+
+Per step the model reads the left image I_l(t), the initial right image I_r(0) and
+J(t) = [angles, torques] and predicts I_l(t+1) and J(t+1):
+
+* Left Feature Extraction: conv stack → feature map (only needed for the image prediction).
+* Left / Right Attention Point Extraction: conv stack + spatial softmax → 5 points each
+  (the right one on I_r(0), once per sequence).
+* Proprioceptive attention (``kind="sknet"``): SKNet over J; ``baseline`` feeds raw J.
+* LSTM over [left points, right points, J features] → joint head (J(t+1)) and point head
+  (f̂(t+1)).
+* Inverse spatial softmax of f̂(t+1) × left feature map → transposed-conv image decoder.
+
+With teacher forcing nothing before the LSTM depends on its state, so :meth:`SARNN.forward`
+runs the conv stacks over all B×T images in one batched call, only the LSTM steps through
+time, and the decoder runs batched after it. The same method with T = 1 and a carried state
+is the closed-loop step.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from dataclasses import dataclass
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+from policy.model.config import ModelConfig
+from policy.model.layers import ConvStack, ImageDecoder, InverseSpatialSoftmax, SpatialSoftmax, conv_output_size
+from policy.model.sknet import SelectiveKernel
+
+LSTMState = tuple[torch.Tensor, torch.Tensor]
+
+
+@dataclass
+class SarnnOutput:
+    """One forward pass over ``B`` sequences of ``T`` steps.
+
+    Attributes:
+        joints: ``[B, T, 2·joints]`` predicted J(t+1) (normalised).
+        points_left: ``[B, T, K, 2]`` current attention points f̂(t) of the left image.
+        points_predicted: ``[B, T, K, 2]`` predicted points f̂(t+1).
+        points_right: ``[B, K, 2]`` attention points of I_r(0).
+        images: ``[B, T, 3, H, W]`` predicted I_l(t+1), or None when not decoded.
+        sk_a, sk_b: ``[B, T, channels]`` SKNet branch weights (None for the baseline).
+        state: LSTM (h, c) after the last step.
+    """
+
+    joints: torch.Tensor
+    points_left: torch.Tensor
+    points_predicted: torch.Tensor
+    points_right: torch.Tensor
+    images: torch.Tensor | None
+    sk_a: torch.Tensor | None
+    sk_b: torch.Tensor | None
+    state: LSTMState
+
+
+class LossWeights(BaseModel):
+    """Weights of the terms of E = Σ_t (image MSE + joint MSE) + E_a."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    image: float = Field(default=1.0, ge=0.0)
+    joint: float = Field(default=1.0, ge=0.0)
+    attention: float = Field(default=1.0, ge=0.0)
+
+
+@dataclass
+class LossTerms:
+    """The loss and its parts (each a scalar tensor)."""
+
+    total: torch.Tensor
+    image: torch.Tensor
+    joint: torch.Tensor
+    attention: torch.Tensor
+
+
+class SARNN(nn.Module):
+    """The policy network (see the module docstring).
+
+    Args:
+        config: Architecture; ``config.kind`` picks SKNet or the EIPL baseline.
+
+    Attributes:
+        bf16_convolutions: Run the conv stacks and the image decoder under bfloat16 autocast
+            (the LSTM, heads, SKNet and spatial softmax stay float32). A runtime switch, not
+            part of the architecture.
+    """
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        self.config = config
+        c1, c2 = config.conv_channels
+        k, slope = config.attention_points, config.negative_slope
+        side = conv_output_size(config.image_size_px)
+        self.left_features = ConvStack(3, (c1, c2, k), slope)
+        self.left_attention = ConvStack(3, (c1, c2, k), slope)
+        self.right_attention = ConvStack(3, (c1, c2, k), slope)
+        self.spatial_softmax = SpatialSoftmax(side, side, config.temperature)
+        self.inverse_spatial_softmax = InverseSpatialSoftmax(side, side, config.heatmap_size)
+        if config.kind == "sknet":
+            self.sknet: SelectiveKernel | None = SelectiveKernel(config.joints, config.sk_channels_per_modality,
+                                                                 config.sk_hidden_dim, slope)
+            proprio_features = self.sknet.out_features
+        else:
+            self.sknet = None
+            proprio_features = config.joint_channels
+        self.lstm = nn.LSTM(4 * k + proprio_features, config.hidden_size, batch_first=True)
+        self.joint_head = nn.Linear(config.hidden_size, config.joint_channels)
+        self.point_head = nn.Linear(config.hidden_size, 2 * k)
+        self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
+        self.bf16_convolutions = False
+
+    def _conv_precision(self):
+        return torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16_convolutions else nullcontext()
+
+    def attention_points(self, images: torch.Tensor, right: bool = False) -> torch.Tensor:
+        """Images ``[N, 3, H, W]`` → attention points ``[N, K, 2]`` (left or right stack)."""
+        stack = self.right_attention if right else self.left_attention
+        with self._conv_precision():
+            features = stack(images.contiguous(memory_format=torch.channels_last))
+        return self.spatial_softmax(features)
+
+    def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
+                state: LSTMState | None = None, decode_images: bool = True,
+                points_right: torch.Tensor | None = None) -> SarnnOutput:
+        """Predict the next step for every step of ``B`` sequences.
+
+        Args:
+            images_left: ``[B, T, 3, H, W]`` left images in [0, 1].
+            image_right0: ``[B, 3, H, W]`` the initial right image; may be None when
+                ``points_right`` (its attention points, computed once) is given.
+            joints: ``[B, T, 2·joints]`` normalised angles then torques.
+            state: LSTM state to continue from (closed loop), or None to start.
+            decode_images: Run the left feature extraction and the image decoder.
+            points_right: Precomputed points of I_r(0), ``[B, K, 2]``.
+        """
+        b, t = images_left.shape[:2]
+        k = self.config.attention_points
+        flat = images_left.reshape(b * t, *images_left.shape[2:]).contiguous(memory_format=torch.channels_last)
+        if points_right is None:
+            if image_right0 is None:
+                raise ValueError("give image_right0 or points_right")
+            points_right = self.attention_points(image_right0, right=True)
+        with self._conv_precision():
+            attention_maps = self.left_attention(flat)
+            features = self.left_features(flat) if decode_images else None
+        points_left = self.spatial_softmax(attention_maps)
+        flat_joints = joints.reshape(b * t, -1)
+        sk_a = sk_b = None
+        if self.sknet is not None:
+            sk = self.sknet(flat_joints)
+            proprio = sk.features
+            sk_a, sk_b = sk.a.reshape(b, t, -1), sk.b.reshape(b, t, -1)
+        else:
+            proprio = flat_joints
+        rnn_in = torch.cat([points_left.reshape(b, t, 2 * k),
+                            points_right.reshape(b, 1, 2 * k).expand(b, t, 2 * k),
+                            proprio.reshape(b, t, -1)], dim=-1)
+        hidden, state = self.lstm(rnn_in, state)
+        y_joints = self.joint_head(hidden)
+        points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
+        images = None
+        if decode_images:
+            heatmaps = self.inverse_spatial_softmax(points_predicted.reshape(b * t, k, 2))
+            with self._conv_precision():
+                decoded = self.image_decoder(heatmaps.to(features.dtype) * features)
+            images = decoded.float().reshape(b, t, *decoded.shape[1:])
+        return SarnnOutput(joints=y_joints, points_left=points_left.reshape(b, t, k, 2),
+                           points_predicted=points_predicted, points_right=points_right.reshape(b, k, 2),
+                           images=images, sk_a=sk_a, sk_b=sk_b, state=state)
+
+
+def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
+                    weights: LossWeights | None = None) -> LossTerms:
+    """E = w_i·MSE(y_I, I(t+1)) + w_j·MSE(y_J, J(t+1)) + w_a·E_a.
+
+    E_a = (1/K)‖f̂(t+1) − f̂(t+1)_enc‖² with K = 2 × points: the point predicted at step t
+    against the point the encoder finds at step t+1, averaged over steps. MSEs are means
+    over steps too (a Σ_t up to a constant factor).
+
+    Args:
+        output: The model's pass over inputs at steps 0..T-1.
+        next_images: ``[B, T, 3, H, W]`` images at steps 1..T.
+        next_joints: ``[B, T, 2·joints]`` J at steps 1..T.
+        weights: Term weights (all 1 by default, as in the paper's E).
+    """
+    weights = weights or LossWeights()
+    joint = torch.mean((output.joints - next_joints) ** 2)
+    if output.images is not None:
+        image = torch.mean((output.images - next_images) ** 2)
+    else:
+        image = torch.zeros((), dtype=joint.dtype)
+    if output.points_left.shape[1] > 1:
+        attention = torch.mean((output.points_predicted[:, :-1] - output.points_left[:, 1:]) ** 2)
+    else:
+        attention = torch.zeros((), dtype=joint.dtype)
+    total = weights.image * image + weights.joint * joint + weights.attention * attention
+    return LossTerms(total=total, image=image, joint=joint, attention=attention)

@@ -1,0 +1,295 @@
+"""Training on a CPU: full-sequence teacher forcing, encoders batched over all steps.
+
+A run folder holds::
+
+    RUN_DIR/
+        config.json    the TrainConfig
+        log.jsonl      one EpochLogRow per epoch (the UI tails it)
+        best.pt        the checkpoint of the best validation loss so far
+        last.pt        the latest epoch, with optimiser and random states (for --resume)
+
+Why it is fast: with teacher forcing the conv stacks never see the LSTM state, so
+:meth:`policy.model.sarnn.SARNN.forward` runs them over all B×T images at once (channels-last,
+bfloat16 where the CPU has it), only the small LSTM steps through time (``nn.LSTM`` over the
+whole sequence), and the image decoder runs batched after it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from policy.checkpoint import load_checkpoint, save_checkpoint
+from policy.config import (
+    BEST_CHECKPOINT,
+    CONFIG_FILE,
+    LAST_CHECKPOINT,
+    LOG_FILE,
+    CheckpointMetadata,
+    EpochLogRow,
+    TrainConfig,
+)
+from policy.data import SequenceDataset, load_dataset, select_episodes
+from policy.exceptions import RunDirError
+from policy.model.sarnn import SARNN, LossTerms, prediction_loss
+
+
+@dataclass
+class EpochLosses:
+    """Mean loss terms over an epoch's sequences."""
+
+    total: float
+    image: float
+    joint: float
+    attention: float
+
+    @classmethod
+    def mean(cls, terms: list[tuple[LossTerms, int]]) -> "EpochLosses":
+        n = sum(count for _, count in terms)
+        return cls(*(sum(float(getattr(t, name)) * count for t, count in terms) / n
+                     for name in ("total", "image", "joint", "attention")))
+
+
+@dataclass
+class TrainResult:
+    """What a finished (or resumed and finished) run produced."""
+
+    run_dir: Path
+    best_checkpoint: Path
+    last_checkpoint: Path
+    epochs: int
+    best_epoch: int
+    best_validation_loss: float
+
+
+def configure_threads(threads: int | None) -> int:
+    """Use ``threads`` CPU threads for torch (all cores when None); returns the number."""
+    n = threads or os.cpu_count() or 1
+    torch.set_num_threads(n)
+    return n
+
+
+def bf16_supported() -> bool:
+    """True where bfloat16 convolutions run natively (oneDNN with AVX-512 BF16 / AMX)."""
+    try:
+        return bool(torch.backends.mkldnn.is_available()) and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    except (AttributeError, RuntimeError):
+        return False
+
+
+class Trainer:
+    """One training run over in-memory datasets.
+
+    Args:
+        config: The run's configuration.
+        train_set: Training sequences (their bounds normalise everything).
+        validation_set: Held-out sequences with the training bounds, or None: then the
+            un-augmented training loss stands in for validation.
+    """
+
+    def __init__(self, config: TrainConfig, train_set: SequenceDataset,
+                 validation_set: SequenceDataset | None = None) -> None:
+        if config.model.image_size_px != train_set.image_size_px:
+            config = config.model_copy(update={"model": config.model.model_copy(
+                update={"image_size_px": train_set.image_size_px})})
+        self.config = config
+        self.train_set = train_set
+        self.validation_set = validation_set
+        torch.manual_seed(config.seed)
+        self.model = SARNN(config.model)
+        self.model.bf16_convolutions = config.bf16_convolutions and bf16_supported()
+        self.input_dtype = torch.bfloat16 if self.model.bf16_convolutions else torch.float32
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.epoch = 0
+        self.best_validation = math.inf
+        self.best_epoch = 0
+
+    # ------------------------------------------------------------- stepping
+    def train_epoch(self) -> EpochLosses:
+        """One pass over the training sequences in shuffled batches."""
+        self.model.train()
+        cfg = self.config
+        order = torch.randperm(len(self.train_set), generator=self.generator).tolist()
+        terms: list[tuple[LossTerms, int]] = []
+        for start in range(0, len(order), cfg.batch_size):
+            chunk = order[start:start + cfg.batch_size]
+            batch = self.train_set.batch(chunk, cfg.augmentation, self.generator, self.input_dtype)
+            output = self.model(batch.images_left, batch.image_right0, batch.joints)
+            loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.total.backward()
+            if cfg.grad_clip_norm is not None:
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip_norm)
+            self.optimizer.step()
+            terms.append((_detached(loss), len(chunk)))
+        self.epoch += 1
+        return EpochLosses.mean(terms)
+
+    @torch.no_grad()
+    def evaluate(self, dataset: SequenceDataset) -> EpochLosses:
+        """The loss on clean inputs (no augmentation, no gradients)."""
+        self.model.eval()
+        terms = []
+        for start in range(0, len(dataset), self.config.batch_size):
+            chunk = list(range(start, min(start + self.config.batch_size, len(dataset))))
+            batch = dataset.batch(chunk, None, None, self.input_dtype)
+            output = self.model(batch.images_left, batch.image_right0, batch.joints)
+            terms.append((prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights),
+                          len(chunk)))
+        return EpochLosses.mean(terms)
+
+    def validation_loss(self) -> EpochLosses:
+        return self.evaluate(self.validation_set if self.validation_set is not None else self.train_set)
+
+    # ---------------------------------------------------------- checkpoints
+    def metadata(self, train_loss: float, validation_loss: float | None) -> CheckpointMetadata:
+        from studio import __version__
+
+        return CheckpointMetadata(
+            model=self.config.model, bounds=self.train_set.bounds, data_hash=self.train_set.data_hash,
+            train_episode_ids=tuple(self.train_set.episode_ids),
+            validation_episode_ids=tuple(self.validation_set.episode_ids) if self.validation_set else (),
+            sequence_steps=self.train_set.sequence_steps, software_version=__version__,
+            torch_version=torch.__version__, epoch=self.epoch, train_loss=train_loss,
+            validation_loss=validation_loss,
+            validation_source="validation" if self.validation_set is not None else "train",
+            train_config=self.config)
+
+    def resume_state(self, elapsed_s: float) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(),
+                "torch_rng": torch.get_rng_state(), "epoch": self.epoch,
+                "best_validation": self.best_validation, "best_epoch": self.best_epoch, "elapsed_s": elapsed_s}
+
+    def restore(self, state_dict: dict, resume: dict) -> float:
+        """Continue from a ``last.pt``; returns the wall time the run had used."""
+        self.model.load_state_dict(state_dict)
+        self.optimizer.load_state_dict(resume["optimizer"])
+        self.generator.set_state(resume["generator"])
+        torch.set_rng_state(resume["torch_rng"])
+        self.epoch = int(resume["epoch"])
+        self.best_validation = float(resume["best_validation"])
+        self.best_epoch = int(resume["best_epoch"])
+        return float(resume.get("elapsed_s", 0.0))
+
+
+def _detached(loss: LossTerms) -> LossTerms:
+    return LossTerms(*(t.detach() for t in (loss.total, loss.image, loss.joint, loss.attention)))
+
+
+def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
+          on_epoch: Callable[[EpochLogRow], None] | None = None, library=None) -> TrainResult:
+    """Train (or resume training) into ``run_dir``.
+
+    Args:
+        config: The run's configuration (on resume, only ``epochs`` is taken from it: the
+            rest comes from the run folder).
+        run_dir: The run folder (created).
+        resume: Continue the run in ``run_dir`` from its ``last.pt``.
+        on_epoch: Called with each epoch's log row (progress bars, job streams).
+        library: An open :class:`~studio.episodes.EpisodeLibrary` (opened from
+            ``config.data_dir`` when None).
+
+    Raises:
+        RunDirError: ``run_dir`` holds a run and ``resume`` is False, or it cannot be resumed.
+        EmptySelection, MismatchedEpisodes: The episodes cannot make a dataset.
+    """
+    run_dir = Path(run_dir)
+    last_path, best_path, log_path = run_dir / LAST_CHECKPOINT, run_dir / BEST_CHECKPOINT, run_dir / LOG_FILE
+    previous = None
+    if resume:
+        if not last_path.is_file():
+            raise RunDirError(f"nothing to resume in {run_dir}: no {LAST_CHECKPOINT} (start a run with --out)")
+        previous = load_checkpoint(last_path)
+        config = previous.metadata.train_config.model_copy(update={"epochs": config.epochs})
+    elif last_path.exists() or best_path.exists():
+        raise RunDirError(f"{run_dir} holds a training run already; pass --resume to continue it "
+                          "or choose another --out")
+    configure_threads(config.threads)
+    own_library = library is None
+    if own_library:
+        from studio.episodes import EpisodeLibrary
+
+        library = EpisodeLibrary(config.data_dir)
+    try:
+        if previous is not None:
+            meta = previous.metadata
+            train_summaries = [library.get(i) for i in meta.train_episode_ids]
+            validation_summaries = [library.get(i) for i in meta.validation_episode_ids]
+        else:
+            train_summaries, validation_summaries = select_episodes(library, config.selection)
+        bounds = previous.metadata.bounds if previous is not None else None
+        train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps)
+        validation_set = (load_dataset(library, validation_summaries, bounds=train_set.bounds,
+                                       sequence_steps=config.sequence_steps) if validation_summaries else None)
+    finally:
+        if own_library:
+            library.close()
+    if previous is not None and previous.metadata.data_hash != train_set.data_hash:
+        raise RunDirError(f"cannot resume {run_dir}: its training episodes changed since (data hash "
+                          f"{previous.metadata.data_hash[:12]} then, {train_set.data_hash[:12]} now)")
+    trainer = Trainer(config, train_set, validation_set)
+    elapsed = trainer.restore(previous.state_dict, previous.resume) if previous is not None else 0.0
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
+    run_epochs(trainer, run_dir, elapsed, on_epoch)
+    return TrainResult(run_dir=run_dir, best_checkpoint=best_path, last_checkpoint=last_path,
+                       epochs=trainer.epoch, best_epoch=trainer.best_epoch,
+                       best_validation_loss=trainer.best_validation)
+
+
+def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
+               on_epoch: Callable[[EpochLogRow], None] | None = None) -> None:
+    """Epochs until ``trainer.config.epochs``: log, keep the best checkpoint, save ``last.pt``."""
+    cfg = trainer.config
+    session_times: list[float] = []
+    with open(run_dir / LOG_FILE, "a", encoding="utf-8") as log:
+        while trainer.epoch < cfg.epochs:
+            started = time.perf_counter()
+            losses = trainer.train_epoch()
+            validation = None
+            if trainer.epoch % cfg.validate_every == 0 or trainer.epoch == cfg.epochs:
+                validation = trainer.validation_loss()
+            best = validation is not None and validation.total < trainer.best_validation
+            if best:
+                trainer.best_validation, trainer.best_epoch = validation.total, trainer.epoch
+                save_checkpoint(run_dir / BEST_CHECKPOINT, trainer.model,
+                                trainer.metadata(losses.total, validation.total))
+            epoch_s = time.perf_counter() - started
+            session_times.append(epoch_s)
+            elapsed_s += epoch_s
+            save_checkpoint(run_dir / LAST_CHECKPOINT, trainer.model,
+                            trainer.metadata(losses.total, validation.total if validation else None),
+                            resume=trainer.resume_state(elapsed_s))
+            recent = session_times[-10:]
+            row = EpochLogRow(
+                epoch=trainer.epoch, epochs=cfg.epochs, train_loss=losses.total, train_image_loss=losses.image,
+                train_joint_loss=losses.joint, train_attention_loss=losses.attention,
+                validation_loss=validation.total if validation else None,
+                validation_joint_loss=validation.joint if validation else None, best=best,
+                epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent))
+            log.write(row.model_dump_json() + "\n")
+            log.flush()
+            if on_epoch is not None:
+                on_epoch(row)
+
+
+def read_log(run_dir: str | os.PathLike) -> list[EpochLogRow]:
+    """The epoch rows of a run folder's ``log.jsonl`` (a partial last line is skipped)."""
+    rows = []
+    path = Path(run_dir) / LOG_FILE
+    if not path.exists():
+        return rows
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            rows.append(EpochLogRow.model_validate(json.loads(line)))
+        except (ValueError, TypeError):
+            continue
+    return rows
