@@ -7,9 +7,12 @@ published :class:`Snapshot`, never ``MjData``; the scene sync reads ``MjData`` u
 ``world.lock`` only.
 
 Timing: slices are scheduled on an absolute clock (sleep until each deadline, so the period
-does not drift). A *missed deadline* is a 20 Hz step that finished more than one slice
-(10 ms) after its deadline, i.e. a whole slice slot was lost; after falling a full control
-period behind, the schedule is re-anchored rather than bursting to catch up.
+does not drift). The *control period* is the time between the starts of the slices that
+close two consecutive 20 Hz steps: the instant each step's observation is sampled (its
+physics takes ~0.1 ms; rendering and recording follow and do not move the sample). A
+*missed deadline* is a 20 Hz step whose work (physics, cameras, recording) finished more
+than one slice (10 ms) after its deadline, i.e. a whole slice slot was lost; after falling a
+full control period behind, the schedule is re-anchored rather than bursting to catch up.
 """
 
 from __future__ import annotations
@@ -305,7 +308,7 @@ class ControlThread:
         slice_s = self.slice_s
         t0 = time.perf_counter()
         k = 0
-        last_step_end: float | None = None
+        last_sample: float | None = None  # start of the slice that closed the last step
         while not self._stop.is_set():
             self._drain_ops()
             started = time.perf_counter()
@@ -319,9 +322,9 @@ class ControlThread:
                     self.control_steps += 1
                     if ended - (t0 + k * slice_s) > slice_s:
                         self.missed_deadlines += 1
-                    if last_step_end is not None:
-                        self._periods_s.append(ended - last_step_end)
-                last_step_end = ended
+                    if last_sample is not None:
+                        self._periods_s.append(started - last_sample)
+                last_sample = started
             with self._stats_mutex:
                 self._work_s.append(ended - started)
             next_start = t0 + k * slice_s
