@@ -9,15 +9,10 @@ from studio.sim import Command, ImpedanceMode
 
 
 @pytest.mark.parametrize("side", ["left", "right"])
-def test_soft_hand_moves_1_cm_under_3_newtons(headless_world, side):
-    cm = 100 * hand_deflection_m(headless_world, side, ImpedanceMode.SOFT, 3.0)
-    assert cm == pytest.approx(1.0, rel=0.25), f"soft {side} hand moved {cm:.2f} cm under 3 N"
-
-
-@pytest.mark.parametrize("side", ["left", "right"])
-def test_hard_hand_moves_1_cm_under_8_newtons(headless_world, side):
-    cm = 100 * hand_deflection_m(headless_world, side, ImpedanceMode.HARD, 8.0)
-    assert cm == pytest.approx(1.0, rel=0.25), f"hard {side} hand moved {cm:.2f} cm under 8 N"
+@pytest.mark.parametrize("mode,force_n", [(ImpedanceMode.SOFT, 3.0), (ImpedanceMode.HARD, 8.0)])
+def test_hand_moves_1_cm_under_3_n_soft_and_8_n_hard(headless_world, side, mode, force_n):
+    cm = 100 * hand_deflection_m(headless_world, side, mode, force_n)
+    assert cm == pytest.approx(1.0, rel=0.25), f"{mode.value} {side} hand moved {cm:.2f} cm under {force_n:g} N"
 
 
 def test_gravity_is_compensated_so_a_held_pose_does_not_sag(headless_world):

@@ -4,21 +4,13 @@ import numpy as np
 import pytest
 
 from bad_sources import HeadHitter
-from studio.control.loop import ControlLoop
+from studio.evaluation.runner import drive
 from studio.evaluation.success import Trajectory, judge
-from studio.sim import ImpedanceMode
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 
 def _run(world, source, steps=EPISODE_STEPS, bed_height_cm=65.0):
-    obs = world.reset(bed_height_cm=bed_height_cm)
-    source.reset(obs)
-    loop = ControlLoop(world, obs)
-    traj = Trajectory()
-    for _ in range(steps):
-        record = loop.step(source)
-        traj.append(record.observation, world.truth())
-    return traj
+    return drive(world, source, world.reset(bed_height_cm=bed_height_cm), steps)
 
 
 def test_hand_driven_into_the_head_fails_reaching_for_the_head_contact(headless_world):

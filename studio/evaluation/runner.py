@@ -18,6 +18,7 @@ from pydantic import BaseModel
 
 from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
+from studio.sim.types import Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
 
@@ -83,6 +84,17 @@ def _worker_world() -> World:
     return _WORLD
 
 
+def drive(world: World, source: CommandSource, observation: Observation, steps: int) -> Trajectory:
+    """Let ``source`` drive ``world`` from ``observation`` for ``steps`` control steps; the trajectory."""
+    source.reset(observation)
+    loop = ControlLoop(world, observation)
+    traj = Trajectory()
+    for _ in range(steps):
+        record = loop.step(source)
+        traj.append(record.observation, world.truth())
+    return traj
+
+
 def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, steps: int = EPISODE_STEPS,
               world: World | None = None) -> TrialResult:
     """Run and judge one trial."""
@@ -90,12 +102,7 @@ def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, ste
     s = trial_seed(seed, bed_height_cm, trial)
     obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s))
     source = make_source(spec, world, s)
-    source.reset(obs)
-    loop = ControlLoop(world, obs)
-    traj = Trajectory()
-    for _ in range(steps):
-        record = loop.step(source)
-        traj.append(record.observation, world.truth())
+    traj = drive(world, source, obs, steps)
     verdict = judge(traj)
     return TrialResult(policy=source.name, bed_height_cm=bed_height_cm, trial=trial, seed=s, verdict=verdict,
                        left_hand_height_m=traj.left_hand_height_m, wrist_torque_nm=traj.wrist_torque_nm)
