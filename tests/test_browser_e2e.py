@@ -58,7 +58,7 @@ def _wait_mode(page, mode: str, timeout_ms: int = 5000) -> None:
 
 def _focus_3d_view(page) -> None:
     box = page.locator("#viser-frame").bounding_box()
-    page.locator("#viser-frame").click(position={"x": 30, "y": box["height"] - 30})  # floor, away from the gizmos
+    page.locator("#viser-frame").click(position={"x": box["width"] * 0.5, "y": box["height"] - 20})  # the floor
     assert page.evaluate("document.activeElement.tagName") == "IFRAME"
 
 

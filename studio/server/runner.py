@@ -100,8 +100,11 @@ class StudioServer:
         self._announce()
         try:
             server.run(sockets=[self._sock])
+        except KeyboardInterrupt:
+            pass  # uvicorn re-raises the Ctrl-C it handled; stopping is the normal way out
         finally:
             self._shutdown()
+        print("studio: stopped", file=sys.stderr, flush=True)
 
     def stop(self) -> None:
         if self._uvicorn is not None:
@@ -126,6 +129,9 @@ class StudioServer:
                  f"studio: 3D view (viser) on port {self.service.viser_port}"
                  + (" via the page's /viser/ proxy (token mode)" if self.service.viser_via_proxy else ""),
                  f"studio: episodes in {self.config.data_dir}"]
+        library = self.service.library
+        for line in (library.notices + library.warnings) if library is not None else []:
+            lines.append(f"studio: {line}")
         if self.token:
             lines.append(f"studio: access token {self.token} (every request needs it; "
                          "set STUDIO_TOKEN to choose it)")
