@@ -297,3 +297,23 @@ def test_with_a_token_the_state_socket_and_the_3d_view_proxy_work(token_server):
     with connect(base + "/viser/ws/abcd1234?token=s3cret-token", open_timeout=5,
                  subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
         assert isinstance(ws.recv(timeout=5), bytes)  # the scene, relayed from the loopback viser
+
+
+def test_recording_a_demonstration_restarts_it_and_records_its_seed(server, api):
+    api.post("/api/source", json={"source": "scripted", "seed": 41})
+    time.sleep(0.5)
+    started = api.post("/api/record/start", json={"max_steps": 8}).json()
+    state = api.get("/api/state").json()
+    assert state["step"] <= 3  # the scene was reset: the episode starts at the demonstration's start
+    _wait_for(lambda: api.get("/api/state").json()["recording"] is False)
+
+    def indexed():
+        with EpisodeLibrary(server.config.data_dir) as library:
+            return [e for e in library.list() if e.id == started["episode_id"]]
+
+    episode = _wait_for(indexed)[0]
+    assert episode.source == "scripted" and episode.seed == 41 and episode.steps == 8
+    second = api.post("/api/record/start", json={"max_steps": 4}).json()
+    _wait_for(lambda: api.get("/api/state").json()["recording"] is False)
+    with EpisodeLibrary(server.config.data_dir) as library:
+        assert library.get(second["episode_id"]).seed == 42  # the next recording, the next demonstration

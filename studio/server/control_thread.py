@@ -234,7 +234,10 @@ class ControlThread:
         if reset_scene:
             obs = self.world.reset()
             self._after_reset(obs)
-        seed = self._scripted_seed if self.source_name == "scripted" else None
+        seed = None
+        if self.source_name == "scripted":
+            seed = self._scripted_seed
+            self._next_seed = seed + 1
         handle = self._recorder_factory(bed_height_cm=self.world.bed_height_cm, source=self.source_name,
                                         seed=seed, operator=operator, notes=notes)
         self._recording = handle
@@ -396,8 +399,9 @@ class ControlThread:
         if self.pose is not None:
             self.pose.reset(obs)
         if self.source_name == "scripted":
+            # the next seed advances only when a demonstration is recorded, so pressing Record
+            # after watching one records that same demonstration from its start
             self._scripted_seed = self._next_seed
-            self._next_seed += 1
             self._scripted = ScriptedDemonstrator(self.world, seed=self._scripted_seed)
             self._scripted.reset(obs)
         else:
