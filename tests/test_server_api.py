@@ -243,6 +243,7 @@ def test_the_page_and_its_assets_are_served(api):
     page = api.get("/")
     assert page.status_code == 200 and "viser-frame" in page.text
     assert api.get("/static/app.js").status_code == 200
+    assert api.get("/phone").status_code == 200
     config = api.get("/api/config").json()
     assert config["viser_port"] > 0 and config["viser_via_proxy"] is False
     assert {k["key"]: k["action"] for k in config["keys"]}["H"] == "toggle_mode"
