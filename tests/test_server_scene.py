@@ -57,7 +57,6 @@ def test_scene_instances_sit_where_the_simulation_puts_the_geoms(server):
     positions, _ = scene._poses()
     with world.lock:
         geom_pos = world.data.geom_xpos.copy()
-        geom_mat = world.data.geom_xmat.copy()
     boxes = scene._batches["box"]
     np.testing.assert_allclose(positions["box"], geom_pos[boxes.geom_ids], atol=5e-3)
     # a capsule's caps sit at its two ends along its axis
@@ -68,7 +67,6 @@ def test_scene_instances_sit_where_the_simulation_puts_the_geoms(server):
     half = world.model.geom_size[neck, 1]
     np.testing.assert_allclose(np.linalg.norm(caps[0] - caps[1]), 2 * half, atol=5e-3)
     np.testing.assert_allclose(caps.mean(axis=0), geom_pos[neck], atol=5e-3)
-    del geom_mat
 
 
 def test_the_scene_streams_at_30_fps_or_more(server):
@@ -77,10 +75,9 @@ def test_the_scene_streams_at_30_fps_or_more(server):
 
 
 def _drag(scene, side, position, wxyz, client_id=None, phase="update"):
-    handle = scene._gizmos[side]
+    """What viser hands the gizmo callback when a 3D view drags a hand (client_id None = server-side)."""
     event = SimpleNamespace(client=None, client_id=client_id, phase=phase,
                             target=SimpleNamespace(position=np.asarray(position), wxyz=np.asarray(wxyz)))
-    del handle
     scene._gizmo_callback(side)(event)
 
 

@@ -32,7 +32,6 @@ from studio.server import messages as m
 from studio.server.auth import BodyTooLarge, GuardMiddleware, TokenBucket
 from studio.server.control_thread import SOURCES, Snapshot
 from studio.server.exceptions import Conflict, StudioServerError
-from studio.server.keys import KEYS
 from studio.server.scene import viser_client_path
 from studio.server.service import StudioService
 from studio.sim.exceptions import WorldError
@@ -106,14 +105,11 @@ class _StateHub:
 
     def frame(self, snap: Snapshot) -> str:
         state = self._app.state_response(snap)
-        images = None
         obs = snap.observation
-        if obs.step != self._images_step or self._images is None:
+        if obs.step != self._images_step or self._images is None:  # encoded once per step for everyone
             self._images = {"left": _png_data_url(obs.left_image), "right": _png_data_url(obs.right_image)}
             self._images_step = obs.step
-            images = self._images
-        message = m.StateMessage(**state.model_dump(), images=images)
-        return message.model_dump_json()
+        return m.StateMessage(**state.model_dump(), images=self._images).model_dump_json()
 
 
 class _AppState:
@@ -340,18 +336,24 @@ def create_app(service: StudioService) -> FastAPI:
         limiter = TokenBucket(20.0, 40.0)
         try:
             while True:
-                raw = await ws.receive_text()
+                message = await ws.receive()
+                if message["type"] == "websocket.disconnect":
+                    break
                 if not limiter.allow():
                     continue
+                raw = message.get("text") if message.get("text") is not None else message.get("bytes") or b""
                 try:
+                    if len(raw) > 4096:
+                        raise ValueError(f"message of {len(raw)} bytes; this socket takes only small "
+                                         '{"type": "ping"} messages')
                     m.StateClientMessage.model_validate_json(raw)
                 except ValueError as exc:
                     await ws.send_text(m.ServerNotice(type="error", code="invalid_message",
                                                       error=_first_line(exc)).model_dump_json())
                     continue
                 await ws.send_text(m.ServerNotice(type="pong").model_dump_json())
-        except (WebSocketDisconnect, RuntimeError):
-            pass
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass  # the client went away
         finally:
             state.hub.queues.discard(queue)
             sender.cancel()
@@ -446,8 +448,8 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
                 detail = {**counts, "active": service.control.source_name == "pose_stream",
                           **(pose.status if pose is not None else {})}
                 await notices.send("status", "", kind="status", detail=detail, always=True)
-    except (WebSocketDisconnect, RuntimeError):
-        pass
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        pass  # the client went away
     finally:
         service.pose_connections -= 1
         service.pose_disconnected(ws)

@@ -11,6 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from studio.server.keys import KEYS
 from studio.sim.world import BED_HEIGHT_RANGE_CM
 
 SourceName = Literal["gizmo", "pose_stream", "scripted"]
@@ -195,8 +196,7 @@ class StateMessage(StateResponse):
     """``/ws/state`` frame: the state plus both eye images as PNG data URLs (when new)."""
 
     type: Literal["state"] = "state"
-    images: dict[str, str] | None = None
-    you_hold_control: bool = False
+    images: dict[str, str | None] | None = None
 
 
 class ServerNotice(_Response):
@@ -210,6 +210,4 @@ class ServerNotice(_Response):
 
 def server_config_keys() -> list[KeyBinding]:
     """The keyboard map, shown in the page's help overlay."""
-    from studio.server.keys import KEYS
-
     return [KeyBinding(key=k.key, action=k.action, description=k.description, also_in_3d_view=k.viser_hotkey is not None) for k in KEYS]
