@@ -25,3 +25,15 @@ def camera_world():
     world = World(WorldConfig(render=True))
     yield world
     world.close()
+
+
+@pytest.fixture(scope="module")
+def studio_server(tmp_path_factory):
+    """A real `studio serve` (HTTP, viser, control thread) on free loopback ports, stopped after the module."""
+    from studio.server.runner import StudioServer
+    from studio.server.service import StudioConfig
+
+    server = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
+                                       data_dir=tmp_path_factory.mktemp("episodes"))).start()
+    yield server
+    server.stop()

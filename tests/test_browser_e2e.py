@@ -9,8 +9,6 @@ import pytest
 from PIL import Image
 
 from studio.episodes.library import EpisodeLibrary
-from studio.server.runner import StudioServer
-from studio.server.service import StudioConfig
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
@@ -22,11 +20,8 @@ pytestmark = [pytest.mark.browser,
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
-                                    data_dir=tmp_path_factory.mktemp("episodes"))).start()
-    yield srv
-    srv.stop()
+def server(studio_server):
+    return studio_server
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +58,7 @@ def _focus_3d_view(page) -> None:
 
 
 def _api(server) -> httpx.Client:
-    headers = {"Authorization": f"Bearer {server.token}"} if server.token else {}
-    return httpx.Client(base_url=server.url, headers=headers, timeout=15.0)
+    return httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0)
 
 
 def test_operator_session_in_a_real_browser(server, browser, tmp_path):

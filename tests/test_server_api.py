@@ -19,17 +19,13 @@ from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
-                                    data_dir=tmp_path_factory.mktemp("episodes"))).start()
-    yield srv
-    srv.stop()
+def server(studio_server):
+    return studio_server
 
 
 @pytest.fixture()
 def api(server):
-    headers = {"Authorization": f"Bearer {server.token}"} if server.token else {}
-    with httpx.Client(base_url=server.url, headers=headers, timeout=15.0) as client:
+    with httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0) as client:
         _free_and_idle(client)
         yield client
         _free_and_idle(client)
@@ -217,8 +213,7 @@ def test_pose_schema_documents_the_protocol(api):
 
 
 def test_state_websocket_streams_state_and_both_eye_images(server):
-    url = server.url.replace("http", "ws") + "/ws/state" + (f"?token={server.token}" if server.token else "")
-    with connect(url, open_timeout=10) as ws:
+    with connect(server.ws_url("/ws/state"), open_timeout=10) as ws:
         frames = [json.loads(ws.recv(timeout=5)) for _ in range(6)]
         assert all(f["type"] == "state" and len(f["joint_angles_rad"]) == 14 for f in frames)
         steps = [f["step"] for f in frames]

@@ -10,8 +10,6 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-from studio.server.runner import StudioServer
-from studio.server.service import StudioConfig
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.pose_stream import MAX_MESSAGE_BYTES
 from studio.teleop.retarget import joint_angles_to_segments
@@ -22,17 +20,13 @@ TARGET_RAD = INITIAL_JOINT_ANGLES_RAD + np.array([0.35, 0.25, 0.2, -0.5, 0.3, 0.
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
-                                    data_dir=tmp_path_factory.mktemp("episodes"))).start()
-    yield srv
-    srv.stop()
+def server(studio_server):
+    return studio_server
 
 
 @pytest.fixture()
 def api(server):
-    headers = {"Authorization": f"Bearer {server.token}"} if server.token else {}
-    with httpx.Client(base_url=server.url, headers=headers, timeout=15.0) as client:
+    with httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0) as client:
         holder = client.get("/api/control").json()["holder"]
         if holder:
             client.post("/api/control/release", json={"client_id": holder})
@@ -43,11 +37,10 @@ def api(server):
 
 
 def _pose_url(server, client_id=None):
-    url = server.url.replace("http", "ws") + "/ws/pose"
-    query = [f"token={server.token}"] if server.token else []
+    url = server.ws_url("/ws/pose")
     if client_id:
-        query.append(f"client_id={client_id}")
-    return url + ("?" + "&".join(query) if query else "")
+        url += ("&" if "?" in url else "?") + f"client_id={client_id}"
+    return url
 
 
 def _frame(q_rad, seq, t=None):
@@ -176,7 +169,7 @@ def test_an_oversize_message_closes_the_socket_with_1009_and_a_reason(server, ap
 
 
 def test_a_1khz_flood_is_rate_limited_while_other_clients_carry_on(server, api):
-    state_url = server.url.replace("http", "ws") + "/ws/state" + (f"?token={server.token}" if server.token else "")
+    state_url = server.ws_url("/ws/state")
     frames_seen = []
     stop = threading.Event()
 

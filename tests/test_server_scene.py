@@ -17,17 +17,13 @@ from studio.sim.world import model_path
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
-                                    data_dir=tmp_path_factory.mktemp("episodes"))).start()
-    yield srv
-    srv.stop()
+def server(studio_server):
+    return studio_server
 
 
 @pytest.fixture()
 def api(server):
-    headers = {"Authorization": f"Bearer {server.token}"} if server.token else {}
-    with httpx.Client(base_url=server.url, headers=headers, timeout=15.0) as client:
+    with httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0) as client:
         holder = client.get("/api/control").json()["holder"]
         if holder:
             client.post("/api/control/release", json={"client_id": holder})
@@ -161,8 +157,7 @@ def test_stopping_the_server_while_recording_keeps_the_episode(tmp_path):
     data = tmp_path / "episodes"
     srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0, data_dir=data)).start()
     try:
-        headers = {"Authorization": f"Bearer {srv.token}"} if srv.token else {}
-        with httpx.Client(base_url=srv.url, headers=headers, timeout=15.0) as api:
+        with httpx.Client(base_url=srv.url, headers=srv.auth_headers(), timeout=15.0) as api:
             episode_id = api.post("/api/record/start", json={"max_steps": None}).json()["episode_id"]
             deadline = time.monotonic() + 10
             while api.get("/api/state").json()["recording_state"]["steps"] < 10 and time.monotonic() < deadline:

@@ -19,10 +19,11 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 from typing import Any
 
-import httpx
 import numpy as np
 import viser
 import websockets
@@ -42,6 +43,26 @@ def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
+
+
+class _Api:
+    """The few REST calls the benchmark makes (stdlib only: the bench runs without test extras)."""
+
+    def __init__(self, base_url: str) -> None:
+        self.base_url = base_url
+
+    def _call(self, path: str, body: dict | None, method: str) -> dict:
+        data = None if body is None else json.dumps(body).encode()
+        request = urllib.request.Request(self.base_url + path, data=data, method=method,
+                                         headers={"Content-Type": "application/json"})
+        with urllib.request.urlopen(request, timeout=30) as response:
+            return json.loads(response.read() or b"{}")
+
+    def get(self, path: str) -> dict:
+        return self._call(path, None, "GET")
+
+    def post(self, path: str, body: dict | None = None) -> dict:
+        return self._call(path, body if body is not None else {}, "POST")
 
 
 def _frame(seq: int, t_s: float) -> str:
@@ -96,7 +117,7 @@ async def _discard(ws) -> None:
         pass
 
 
-async def _measure(http: httpx.Client, port: int, viser_port: int, json_output: bool) -> dict[str, Any]:
+async def _measure(http: _Api, port: int, viser_port: int, json_output: bool) -> dict[str, Any]:
     base_ws = f"ws://127.0.0.1:{port}"
     stop = asyncio.Event()
     counts = [0] * N_VIEWERS
@@ -104,12 +125,10 @@ async def _measure(http: httpx.Client, port: int, viser_port: int, json_output: 
     await asyncio.sleep(1.0)  # let every viewer receive its first scene
     http.post("/api/stats/reset")
     sent = await _stream(base_ws, json_output)
-    stats = http.get("/api/stats").json()
-    state = http.get("/api/state").json()
+    stats = http.get("/api/stats")
     stop.set()
     await asyncio.gather(*viewers, return_exceptions=True)
-    return {"frames_sent": sent, "stats": stats, "viewers_connected": state["viewers"],
-            "viewer_messages": counts}
+    return {"frames_sent": sent, "stats": stats, "viewer_messages": counts}
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -125,11 +144,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                  "--viser-port", str(viser_port), "--data", str(Path(tmp) / "episodes")],
                 stdout=log, stderr=subprocess.STDOUT, env=env)
         try:
-            with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30.0) as http:
-                _wait_healthy(http, proc, log_path)
-                viser_port = http.get("/api/config").json()["viser_port"]
-                http.post("/api/source", json={"source": "pose_stream"}).raise_for_status()
-                result = asyncio.run(_measure(http, port, viser_port, json_output))
+            http = _Api(f"http://127.0.0.1:{port}")
+            _wait_healthy(http, proc, log_path)
+            viser_port = http.get("/api/config")["viser_port"]
+            http.post("/api/source", {"source": "pose_stream"})
+            result = asyncio.run(_measure(http, port, viser_port, json_output))
         finally:
             proc.send_signal(signal.SIGINT)
             try:
@@ -152,20 +171,20 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "stream_s": STREAM_S,
         "control_steps": stats["control_steps"],
         "scene_updates_per_s": _round(stats["scene_updates_per_s"]),
-        "viewer_sockets": result["viewers_connected"],
+        "viewer_messages_received": sum(result["viewer_messages"]),
         "cpu_count": os.cpu_count(),
     }
 
 
-def _wait_healthy(http: httpx.Client, proc: subprocess.Popen, log_path: Path, timeout_s: float = 90.0) -> None:
+def _wait_healthy(http: _Api, proc: subprocess.Popen, log_path: Path, timeout_s: float = 90.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise RuntimeError(f"studio serve exited with {proc.returncode}: {log_path.read_text()[-2000:]}")
         try:
-            if http.get("/api/health").json().get("ok"):
+            if http.get("/api/health").get("ok"):
                 return
-        except httpx.HTTPError:
+        except (urllib.error.URLError, OSError):
             pass
         time.sleep(0.2)
     raise RuntimeError(f"studio serve did not become healthy in {timeout_s:.0f} s: {log_path.read_text()[-2000:]}")

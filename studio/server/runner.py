@@ -65,6 +65,14 @@ class StudioServer:
     def token(self) -> str | None:
         return self.service.token
 
+    def auth_headers(self) -> dict[str, str]:
+        """Headers a script sends (the token, if the server requires one)."""
+        return {"Authorization": f"Bearer {self.token}"} if self.token else {}
+
+    def ws_url(self, path: str) -> str:
+        """``ws://`` URL of one of the server's WebSockets, with the token if one is required."""
+        return self.url.replace("http", "ws", 1) + path + (f"?token={self.token}" if self.token else "")
+
     def page_url(self) -> str:
         return self.url + "/" + (f"?token={self.token}" if self.token else "")
 
