@@ -37,3 +37,25 @@ def studio_server(tmp_path_factory):
                                        data_dir=tmp_path_factory.mktemp("episodes"))).start()
     yield server
     server.stop()
+
+
+@pytest.fixture()
+def studio_api(studio_server):
+    """An HTTP client of ``studio_server``, which it leaves idle before and after the test:
+    control free, not recording, gizmo source, soft mode, scene reset."""
+    import httpx
+
+    def idle(client):
+        holder = client.get("/api/control").json()["holder"]
+        if holder:
+            client.post("/api/control/release", json={"client_id": holder})
+        if client.get("/api/state").json()["recording"]:
+            client.post("/api/record/stop")
+        client.post("/api/source", json={"source": "gizmo"})
+        client.post("/api/mode", json={"mode": "soft"})
+        client.post("/api/reset", json={})
+
+    with httpx.Client(base_url=studio_server.url, headers=studio_server.auth_headers(), timeout=15.0) as client:
+        idle(client)
+        yield client
+        idle(client)

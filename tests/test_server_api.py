@@ -24,22 +24,8 @@ def server(studio_server):
 
 
 @pytest.fixture()
-def api(server):
-    with httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0) as client:
-        _free_and_idle(client)
-        yield client
-        _free_and_idle(client)
-
-
-def _free_and_idle(client: httpx.Client) -> None:
-    """Back to a known state: control free, not recording, gizmo source, soft."""
-    holder = client.get("/api/control").json()["holder"]
-    if holder:
-        client.post("/api/control/release", json={"client_id": holder})
-    if client.get("/api/state").json()["recording"]:
-        client.post("/api/record/stop")
-    client.post("/api/source", json={"source": "gizmo"})
-    client.post("/api/mode", json={"mode": "soft"})
+def api(studio_api):
+    return studio_api
 
 
 def _wait_for(predicate, timeout_s=5.0, period_s=0.05):

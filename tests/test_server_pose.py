@@ -4,7 +4,6 @@ import json
 import threading
 import time
 
-import httpx
 import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosed
@@ -25,15 +24,10 @@ def server(studio_server):
 
 
 @pytest.fixture()
-def api(server):
-    with httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0) as client:
-        holder = client.get("/api/control").json()["holder"]
-        if holder:
-            client.post("/api/control/release", json={"client_id": holder})
-        client.post("/api/reset", json={})
-        assert client.post("/api/source", json={"source": "pose_stream"}).status_code == 200
-        client.post("/api/mode", json={"mode": "hard"})
-        yield client
+def api(studio_api):
+    assert studio_api.post("/api/source", json={"source": "pose_stream"}).status_code == 200
+    studio_api.post("/api/mode", json={"mode": "hard"})
+    return studio_api
 
 
 def _pose_url(server, client_id=None):

@@ -22,14 +22,8 @@ def server(studio_server):
 
 
 @pytest.fixture()
-def api(server):
-    with httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0) as client:
-        holder = client.get("/api/control").json()["holder"]
-        if holder:
-            client.post("/api/control/release", json={"client_id": holder})
-        client.post("/api/source", json={"source": "gizmo"})
-        client.post("/api/reset", json={})
-        yield client
+def api(studio_api):
+    return studio_api
 
 
 def test_every_visible_geom_is_an_instance_and_capsules_get_two_caps():
