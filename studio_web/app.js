@@ -109,10 +109,14 @@ $("bed-height").oninput = () => { $("bed-height-value").textContent = `${parseFl
 $("bed-apply").onclick = () => api("/api/bed_height", { bed_height_cm: parseFloat($("bed-height").value) }).catch(() => {});
 $("scene-reset").onclick = () => api("/api/reset", {}).catch(() => {});
 $("pose-calibrate").onclick = () => api("/api/pose/calibrate", {}).then(() => toast("pose stream calibrated", "info")).catch(() => {});
+let pendingSource = null;  // while a source change is on its way, the state stream must not undo the click
 for (const radio of document.querySelectorAll("input[name=source]")) {
   radio.onchange = () => {
     if (!radio.checked) return;
-    api("/api/source", { source: radio.value }).catch(() => render(state));
+    pendingSource = radio.value;
+    api("/api/source", { source: radio.value })
+      .catch(() => {})
+      .finally(() => { pendingSource = null; render(state); });
   };
 }
 
@@ -153,7 +157,8 @@ function render(s) {
   $("rec-detail").dataset.lastEpisode = rec.last_episode_id || "";
 
   $("source-badge").textContent = `source: ${s.source}${s.source_done ? " (done)" : ""}`;
-  for (const radio of document.querySelectorAll("input[name=source]")) radio.checked = radio.value === s.source;
+  const shownSource = pendingSource || s.source;
+  for (const radio of document.querySelectorAll("input[name=source]")) radio.checked = radio.value === shownSource;
 
   const holder = s.control.holder;
   const mine = holder === clientId;

@@ -146,8 +146,9 @@ class LiveScene:
         """Create the scene, the gizmos, the GUI and the hotkeys (once, before start())."""
         server = self.server
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = (-1.7, -1.5, 2.0)
-        server.initial_camera.look_at = (-0.1, 0.35, 0.8)
+        # from across the bed, above the mannequin's feet: both hands, the neck gap and the knees in view
+        server.initial_camera.position = (1.1, 1.7, 1.75)
+        server.initial_camera.look_at = (-0.2, 0.2, 0.8)
         server.scene.add_grid("/floor", width=6.0, height=6.0, cell_size=0.25, section_size=1.0,
                               plane="xy", position=(0.0, 0.0, 0.0), shadow_opacity=0.2)
         positions, wxyzs = self._poses()
