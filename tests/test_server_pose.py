@@ -204,3 +204,26 @@ def test_a_watcher_cannot_stream_poses_while_someone_else_holds_control(server, 
             _calibrate(ws)
     finally:
         api.post("/api/control/release", json={"client_id": "holder-tab"})
+
+
+def test_a_recorded_pose_stream_episode_holds_the_frames_and_the_mode_switch(server, api):
+    from studio.episodes.library import EpisodeLibrary
+
+    api.post("/api/mode", json={"mode": "soft"})
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        _calibrate(ws)
+        episode_id = api.post("/api/record/start", json={"max_steps": None}).json()["episode_id"]
+        seq = _stream(ws, TARGET_RAD, 0.6, first_seq=1)
+        api.post("/api/mode", json={"mode": "hard"})
+        _stream(ws, TARGET_RAD, 0.6, first_seq=seq)
+        api.post("/api/record/stop")
+    with EpisodeLibrary(server.config.data_dir) as library:
+        episode = library.read(episode_id)
+    assert episode.metadata.source == "pose_stream"
+    frames = [i for i in episode.teleop_input if i is not None]
+    assert len(frames) >= 0.8 * episode.steps  # 60 Hz frames: one (the latest) with each 20 Hz step
+    seqs = [f["seq"] for f in frames]
+    assert seqs == sorted(set(seqs))  # each frame once, in order
+    assert set(frames[-1]["segments"]) == set(joint_angles_to_segments(TARGET_RAD))
+    assert list(episode.impedance_mode[:3]) == ["soft"] * 3 and episode.impedance_mode[-1] == "hard"
+    assert any(e == {"type": "mode", "mode": "hard"} for step in episode.events for e in step)

@@ -120,6 +120,7 @@ class ControlThread:
         self._next_seed = 0
         self._scripted_seed: int | None = None
         self._rec_max_steps: int | None = None
+        self._last_pose_input: dict[str, Any] | None = None
         self._snapshot: Snapshot | None = None
         self._serial = 0
         self.last_error: str | None = None
@@ -371,7 +372,10 @@ class ControlThread:
         if self.source_name == "gizmo":
             self.loop.note_input(self.gizmo.take_input())
         elif self.source_name == "pose_stream" and self.pose is not None:
-            self.loop.note_input(getattr(self.pose, "last_input", None))
+            latest = getattr(self.pose, "last_input", None)
+            if latest is not self._last_pose_input:  # each frame is recorded once, with its step
+                self._last_pose_input = latest
+                self.loop.note_input(latest)
         if self.pose is not None and hasattr(self.pose, "pop_latencies_s"):
             latencies = self.pose.pop_latencies_s()
             if latencies:
