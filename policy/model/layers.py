@@ -29,7 +29,7 @@ def position_grid(height: int, width: int) -> torch.Tensor:
     return torch.stack([grid_x.reshape(-1), grid_y.reshape(-1)], dim=-1)
 
 
-class ConvStack(nn.Sequential):
+class ConvStack(nn.Module):
     """Three 3×3 convolutions, stride 1, padding 0, each followed by a leaky ReLU.
 
     Args:
@@ -39,13 +39,31 @@ class ConvStack(nn.Sequential):
     """
 
     def __init__(self, in_channels: int, channels: tuple[int, int, int], negative_slope: float) -> None:
-        layers: list[nn.Module] = []
-        previous = in_channels
+        super().__init__()
+        previous, convs = in_channels, []
         for out in channels:
-            layers += [nn.Conv2d(previous, out, KERNEL_SIZE, stride=1, padding=0),
-                       nn.LeakyReLU(negative_slope, inplace=True)]
+            convs.append(nn.Conv2d(previous, out, KERNEL_SIZE, stride=1, padding=0))
             previous = out
-        super().__init__(*layers)
+        self.convs = nn.ModuleList(convs)
+        self.act = nn.LeakyReLU(negative_slope, inplace=True)
+
+    def forward(self, images: torch.Tensor, float32_last: bool = False) -> torch.Tensor:
+        """``[N, C, H, W]`` → ``[N, channels[-1], H - 6, W - 6]``.
+
+        Args:
+            images: The input.
+            float32_last: Run the last layer in float32 even under autocast (its output
+                feeds a sharp spatial softmax, which amplifies rounding).
+        """
+        x = images
+        last = len(self.convs) - 1
+        for i, conv in enumerate(self.convs):
+            if float32_last and i == last:
+                with torch.autocast("cpu", enabled=False):
+                    x = self.act(conv(x.float()))
+            else:
+                x = self.act(conv(x))
+        return x
 
 
 class ImageDecoder(nn.Sequential):

@@ -32,6 +32,11 @@ from policy.model.sknet import SelectiveKernel
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 
+# Images per conv call. The stacks run over all B×T images, but in chunks of this size: a
+# chunk's activations stay in cache from one layer to the next (measured ~2× faster on the
+# 2-core CPU than one call over all images, and than EIPL's 9 images per step).
+CONV_CHUNK_IMAGES = 96
+
 
 @dataclass
 class SarnnOutput:
@@ -87,6 +92,7 @@ class SARNN(nn.Module):
         bf16_convolutions: Run the conv stacks and the image decoder under bfloat16 autocast
             (the LSTM, heads, SKNet and spatial softmax stay float32). A runtime switch, not
             part of the architecture.
+        conv_chunk_images: Images per conv call (a speed setting; results do not depend on it).
     """
 
     def __init__(self, config: ModelConfig) -> None:
@@ -112,15 +118,27 @@ class SARNN(nn.Module):
         self.point_head = nn.Linear(config.hidden_size, 2 * k)
         self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
         self.bf16_convolutions = False
+        self.conv_chunk_images = CONV_CHUNK_IMAGES
 
     def _conv_precision(self):
         return torch.autocast("cpu", dtype=torch.bfloat16) if self.bf16_convolutions else nullcontext()
+
+    def predict_image(self, images: torch.Tensor, points_predicted: torch.Tensor) -> torch.Tensor:
+        """Left images ``[N, 3, H, W]`` and predicted points ``[N, K, 2]`` → predicted next images ``[N, 3, H, W]``.
+
+        Heatmaps of the predicted points weight the left feature map; the decoder maps that back to an image.
+        """
+        heatmaps = self.inverse_spatial_softmax(points_predicted)
+        with self._conv_precision():
+            features = self.left_features(images.contiguous(memory_format=torch.channels_last))
+            decoded = self.image_decoder(heatmaps.to(features.dtype) * features)
+        return decoded.float()
 
     def attention_points(self, images: torch.Tensor, right: bool = False) -> torch.Tensor:
         """Images ``[N, 3, H, W]`` → attention points ``[N, K, 2]`` (left or right stack)."""
         stack = self.right_attention if right else self.left_attention
         with self._conv_precision():
-            features = stack(images.contiguous(memory_format=torch.channels_last))
+            features = stack(images.contiguous(memory_format=torch.channels_last), float32_last=True)
         return self.spatial_softmax(features)
 
     def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
@@ -140,14 +158,12 @@ class SARNN(nn.Module):
         b, t = images_left.shape[:2]
         k = self.config.attention_points
         flat = images_left.reshape(b * t, *images_left.shape[2:]).contiguous(memory_format=torch.channels_last)
+        chunks = flat.split(self.conv_chunk_images)
         if points_right is None:
             if image_right0 is None:
                 raise ValueError("give image_right0 or points_right")
             points_right = self.attention_points(image_right0, right=True)
-        with self._conv_precision():
-            attention_maps = self.left_attention(flat)
-            features = self.left_features(flat) if decode_images else None
-        points_left = self.spatial_softmax(attention_maps)
+        points_left = torch.cat([self.attention_points(c) for c in chunks])
         flat_joints = joints.reshape(b * t, -1)
         sk_a = sk_b = None
         if self.sknet is not None:
@@ -164,10 +180,9 @@ class SARNN(nn.Module):
         points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
         images = None
         if decode_images:
-            heatmaps = self.inverse_spatial_softmax(points_predicted.reshape(b * t, k, 2))
-            with self._conv_precision():
-                decoded = self.image_decoder(heatmaps.to(features.dtype) * features)
-            images = decoded.float().reshape(b, t, *decoded.shape[1:])
+            predicted_chunks = points_predicted.reshape(b * t, k, 2).split(self.conv_chunk_images)
+            decoded = torch.cat([self.predict_image(c, p) for c, p in zip(chunks, predicted_chunks)])
+            images = decoded.reshape(b, t, *decoded.shape[1:])
         return SarnnOutput(joints=y_joints, points_left=points_left.reshape(b, t, k, 2),
                            points_predicted=points_predicted, points_right=points_right.reshape(b, k, 2),
                            images=images, sk_a=sk_a, sk_b=sk_b, state=state)

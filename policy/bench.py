@@ -1,0 +1,102 @@
+"""``studio bench policy --json``: training and inference speed of the default model.
+
+Prints ``{"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params"}`` for the
+default :class:`~policy.config.TrainConfig` on 9 sequences × 260 steps × 64×64 images with
+28 joint channels (the paper's training set), and the conditions it ran under on stderr.
+The data are seeded random arrays: speed does not depend on what the images show.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import sys
+import time
+from types import SimpleNamespace
+
+import numpy as np
+
+from policy.config import TrainConfig
+from policy.data import SEQUENCE_STEPS, SequenceDataset
+from policy.train import Trainer, configure_threads
+
+BENCH_SEQUENCES = 9
+BENCH_EPOCHS = 3
+INFER_STEPS = 400
+INFER_WARMUP = 20
+
+
+def synthetic_episodes(n: int, steps: int, seed: int, image_size_px: int = 64) -> list[SimpleNamespace]:
+    """Episode-shaped random arrays (the fields :class:`SequenceDataset` reads)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        out.append(SimpleNamespace(
+            images_left=rng.integers(0, 256, (steps, image_size_px, image_size_px, 3), dtype=np.uint8),
+            images_right=rng.integers(0, 256, (steps, image_size_px, image_size_px, 3), dtype=np.uint8),
+            joint_angles_rad=rng.uniform(-1.0, 1.0, (steps, 14)),
+            joint_torques_nm=rng.normal(0.0, 2.0, (steps, 14)),
+            metadata=SimpleNamespace(episode_id=f"bench-{i}")))
+    return out
+
+
+def _observation(episode: SimpleNamespace, t: int) -> SimpleNamespace:
+    return SimpleNamespace(left_image=episode.images_left[t], right_image=episode.images_right[t],
+                           joint_angles_rad=episode.joint_angles_rad[t], joint_torques_nm=episode.joint_torques_nm[t])
+
+
+def measure_training(config: TrainConfig, dataset: SequenceDataset, epochs: int = BENCH_EPOCHS) -> list[float]:
+    """Seconds per epoch for ``epochs`` epochs after one warm-up epoch."""
+    trainer = Trainer(config, dataset)
+    trainer.train_epoch()
+    times = []
+    for _ in range(epochs):
+        start = time.perf_counter()
+        trainer.train_epoch()
+        times.append(time.perf_counter() - start)
+    return times
+
+
+def measure_inference(config: TrainConfig, dataset: SequenceDataset, episode: SimpleNamespace,
+                      steps: int = INFER_STEPS) -> np.ndarray:
+    """Milliseconds per closed-loop step (no image decoding) of a freshly initialised model."""
+    from policy.checkpoint import Checkpoint
+    from policy.infer import PolicyRunner
+
+    trainer = Trainer(config, dataset)
+    checkpoint = Checkpoint(metadata=trainer.metadata(0.0, None), state_dict=trainer.model.state_dict())
+    runner = PolicyRunner(checkpoint, threads=1)
+    runner.reset(_observation(episode, 0))
+    times = []
+    for t in range(steps + INFER_WARMUP):
+        obs = _observation(episode, t % len(episode.images_left))
+        start = time.perf_counter()
+        runner.step(obs)
+        times.append(time.perf_counter() - start)
+    return np.asarray(times[INFER_WARMUP:]) * 1000.0
+
+
+def run(args) -> dict:
+    """The benchmark (``args.seed`` seeds the data)."""
+    seed = int(getattr(args, "seed", 0) or 0)
+    config = TrainConfig(seed=seed)
+    threads = configure_threads(config.threads)
+    episodes = synthetic_episodes(BENCH_SEQUENCES, SEQUENCE_STEPS, seed)
+    dataset = SequenceDataset(episodes)
+    epoch_times = measure_training(config, dataset)
+    infer_ms = measure_inference(config, dataset, episodes[0])
+    configure_threads(config.threads)
+    trainer = Trainer(config, dataset)
+    epoch_s = statistics.median(epoch_times)
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    print(f"policy bench: {config.model.kind}, {BENCH_SEQUENCES} seq x {SEQUENCE_STEPS} steps, batch "
+          f"{config.batch_size}, bf16 convs {trainer.model.bf16_convolutions}, {threads} threads for training, "
+          f"1 for inference; epochs {', '.join(f'{t:.2f}' for t in epoch_times)} s; "
+          f"load average {load[0]:.2f} on {os.cpu_count()} cores", file=sys.stderr)
+    return {
+        "train_seq_per_s": round(BENCH_SEQUENCES / epoch_s, 3),
+        "epoch_s": round(epoch_s, 3),
+        "infer_ms_p50": round(float(np.percentile(infer_ms, 50)), 3),
+        "infer_ms_p99": round(float(np.percentile(infer_ms, 99)), 3),
+        "params": int(sum(p.numel() for p in trainer.model.parameters())),
+    }

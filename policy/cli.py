@@ -1,0 +1,114 @@
+"""``studio train --model sknet|baseline [--epochs N] [--data DIR] [--episodes ID ...] --out RUN_DIR``.
+
+A thin entry point over :func:`policy.train.train`: parses the selection, shows a progress
+bar on a terminal (epochs, losses, ETA), and ends with where the best checkpoint is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from pydantic import ValidationError
+
+from policy.config import DEFAULT_EPOCHS, TrainConfig
+from policy.data import EpisodeSelection
+from policy.exceptions import PolicyError
+from policy.model.config import ModelConfig
+from policy.model.sarnn import LossWeights
+from studio.cli import CommandError
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    defaults = TrainConfig()
+    parser.add_argument("--model", choices=["sknet", "baseline"], default="sknet",
+                        help="sknet: the paper's model (SKNet proprioceptive attention); baseline: EIPL's SARNN")
+    parser.add_argument("--out", required=True, metavar="RUN_DIR",
+                        help="run folder: config.json, log.jsonl, best.pt, last.pt")
+    parser.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS, metavar="N",
+                        help=f"epochs (default {DEFAULT_EPOCHS}; with --resume: the new total)")
+    parser.add_argument("--data", default=defaults.data_dir, metavar="DIR",
+                        help=f"episode data folder (default: {defaults.data_dir}/)")
+    parser.add_argument("--episodes", nargs="+", metavar="ID",
+                        help="episode ids to use (space- or comma-separated; default: every live episode "
+                             "not labelled failed). Those labelled split=validation validate")
+    parser.add_argument("--validation-episodes", nargs="+", default=[], metavar="ID",
+                        help="more episodes to validate on")
+    parser.add_argument("--success-only", action="store_true", help="only episodes labelled successful")
+    parser.add_argument("--tag", action="append", default=[], metavar="TAG",
+                        help="only episodes with this tag (repeatable: all must match)")
+    parser.add_argument("--source", metavar="SOURCE", help="only episodes from this source (scripted, gizmo, ...)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--batch-size", type=int, default=defaults.batch_size, metavar="B")
+    parser.add_argument("--lr", type=float, default=defaults.learning_rate, help="Adam learning rate")
+    parser.add_argument("--validate-every", type=int, default=defaults.validate_every, metavar="N")
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    parser.add_argument("--no-bf16", action="store_true", help="keep the convolutions in float32")
+    parser.add_argument("--image-loss", type=float, default=LossWeights().image, metavar="W")
+    parser.add_argument("--joint-loss", type=float, default=LossWeights().joint, metavar="W")
+    parser.add_argument("--attention-loss", type=float, default=LossWeights().attention, metavar="W")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    parser.set_defaults(func=_train)
+
+
+def _ids(values: list[str] | None) -> tuple[str, ...] | None:
+    if values is None:
+        return None
+    ids = tuple(v for value in values for v in value.split(",") if v.strip())
+    if not ids:
+        raise CommandError("--episodes needs at least one episode id")
+    return ids
+
+
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
+    """The :class:`TrainConfig` the command line asks for."""
+    try:
+        return TrainConfig(
+            model=ModelConfig(kind=args.model), data_dir=args.data,
+            selection=EpisodeSelection(ids=_ids(args.episodes), validation_ids=_ids(args.validation_episodes) or (),
+                                       success_only=args.success_only, tags=tuple(args.tag), source=args.source),
+            epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
+            validate_every=args.validate_every, seed=args.seed, threads=args.threads,
+            bf16_convolutions=not args.no_bf16,
+            loss_weights=LossWeights(image=args.image_loss, joint=args.joint_loss, attention=args.attention_loss))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise CommandError(f"invalid setting {where}: {first['msg']}") from exc
+
+
+def _train(args: argparse.Namespace) -> int:
+    from studio.episodes import EpisodeLibraryError
+    from studio.progress import bar
+    from studio.recording import RecordingError
+
+    from policy.train import read_log, train
+
+    config = config_from_args(args)
+    done = len(read_log(args.out)) if args.resume else 0
+    progress = bar(config.epochs, desc=f"train {config.model.kind}", json_output=args.json, unit="epoch")
+    progress.update(min(done, config.epochs))
+
+    def on_epoch(row) -> None:
+        progress.update(1)
+        postfix = {"loss": f"{row.train_loss:.4f}"}
+        if row.validation_loss is not None:
+            postfix["val"] = f"{row.validation_loss:.4f}"
+        progress.set_postfix(postfix, refresh=False)
+
+    try:
+        result = train(config, args.out, resume=args.resume, on_epoch=on_epoch)
+    except (PolicyError, EpisodeLibraryError, RecordingError) as exc:
+        raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
+    finally:
+        progress.close()
+    summary = {"run_dir": str(result.run_dir), "best_checkpoint": str(result.best_checkpoint),
+               "last_checkpoint": str(result.last_checkpoint), "epochs": result.epochs,
+               "best_epoch": result.best_epoch, "best_validation_loss": result.best_validation_loss}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"trained {config.model.kind} for {result.epochs} epochs; best validation loss "
+              f"{result.best_validation_loss:.5f} at epoch {result.best_epoch}: {result.best_checkpoint}")
+    return 0

@@ -1,0 +1,175 @@
+"""The learned policy at run time: one step per 50 ms control step.
+
+:class:`PolicyRunner` loads a checkpoint, :meth:`~PolicyRunner.reset` captures the right
+image I_r(0) of the first observation (its attention points are computed once), and
+:meth:`~PolicyRunner.step` turns an observation into the next joint targets: the predicted,
+de-normalised, compensated angles y_J(t) are themselves the command (J(t+1) = y_J(t), as in
+the paper), plus the current and predicted attention points and SKNet's a, b per modality.
+The left feature extraction and the image decoder run only when the predicted image is asked for.
+
+:class:`PolicySource` wraps it as a :class:`~studio.teleop.base.CommandSource`, commanding
+hard mode throughout, so evaluation and the live demo drive the world through the one
+command path.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policy.checkpoint import Checkpoint, load_checkpoint
+from policy.data import NormalisationBounds
+from policy.model.layers import KERNEL_SIZE
+from policy.model.sarnn import SARNN, LSTMState
+from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.teleop.base import CommandSource
+
+# A feature-map pixel of three valid 3×3 convs is centred this many image pixels in.
+_FEATURE_OFFSET_PX = 3 * (KERNEL_SIZE // 2)
+
+
+@dataclass(frozen=True)
+class PolicyStep:
+    """What the policy decided at one step, and why (for the UI and plots).
+
+    Attributes:
+        joint_targets_rad: ``[14]`` the command: predicted compensated angles y_J(t).
+        predicted_torques_nm: ``[14]`` the torques it expects at the next step.
+        points_current_px: ``[K, 2]`` attention points f̂(t) on the left image, (x, y) pixels.
+        points_predicted_px: ``[K, 2]`` predicted points f̂(t+1), (x, y) pixels.
+        points_right_px: ``[K, 2]`` attention points of I_r(0) on the right image.
+        sk_a, sk_b: SKNet branch weights per modality ``{"angle": .., "torque": ..}``
+            (a: 3×1 kernel, b: 5×1 kernel, a + b = 1); None for the baseline.
+        predicted_image: ``[H, W, 3]`` uint8 predicted left image I_l(t+1), if asked for.
+    """
+
+    joint_targets_rad: np.ndarray
+    predicted_torques_nm: np.ndarray
+    points_current_px: np.ndarray
+    points_predicted_px: np.ndarray
+    points_right_px: np.ndarray
+    sk_a: dict[str, float] | None
+    sk_b: dict[str, float] | None
+    predicted_image: np.ndarray | None = None
+
+
+class PolicyRunner:
+    """A trained policy stepping in closed loop.
+
+    Args:
+        checkpoint: A checkpoint read by :func:`policy.checkpoint.load_checkpoint`.
+        threads: torch CPU threads (1 suits one policy per process; None leaves torch's setting).
+        decode_images: Predict the next left image at every step (off by default: it costs
+            the left feature extraction and the decoder).
+    """
+
+    def __init__(self, checkpoint: Checkpoint, threads: int | None = 1, decode_images: bool = False) -> None:
+        if threads is not None:
+            torch.set_num_threads(threads)
+        self.checkpoint = checkpoint
+        self.metadata = checkpoint.metadata
+        self.bounds: NormalisationBounds = checkpoint.metadata.bounds
+        self.model: SARNN = checkpoint.build_model()
+        self.model.bf16_convolutions = False
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.decode_images = decode_images
+        side = self.model.spatial_softmax.width
+        self._px_scale = float(side - 1)
+        self._state: LSTMState | None = None
+        self._points_right: torch.Tensor | None = None
+        self.steps = 0
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, threads: int | None = 1, decode_images: bool = False) -> "PolicyRunner":
+        """Load a ``*.pt`` checkpoint (see :class:`PolicyRunner`)."""
+        return cls(_cached_checkpoint(str(Path(path).resolve()), Path(path).stat().st_mtime_ns), threads, decode_images)
+
+    @property
+    def kind(self) -> str:
+        return self.metadata.model.kind
+
+    def _image(self, image: np.ndarray | None, which: str) -> torch.Tensor:
+        size = self.metadata.model.image_size_px
+        if image is None or np.shape(image) != (size, size, 3):
+            raise ValueError(f"the policy needs the {which} eye image as ({size}, {size}, 3) uint8, "
+                             f"got {None if image is None else np.shape(image)}")
+        return torch.from_numpy(np.ascontiguousarray(image)).to(torch.float32).div_(255.0).permute(2, 0, 1)
+
+    @torch.inference_mode()
+    def reset(self, first_observation: Observation) -> None:
+        """Start an episode: capture I_r(0) and clear the LSTM state."""
+        right = self._image(first_observation.right_image, "right")[None]
+        self._points_right = self.model.attention_points(right, right=True)
+        self._state = None
+        self.steps = 0
+
+    def _to_px(self, points: torch.Tensor) -> np.ndarray:
+        return points.reshape(-1, 2).numpy().astype(np.float64) * self._px_scale + _FEATURE_OFFSET_PX
+
+    @torch.inference_mode()
+    def step(self, observation: Observation, decode_image: bool | None = None) -> PolicyStep:
+        """The next joint targets for this observation (see :class:`PolicyStep`)."""
+        if self._points_right is None:
+            self.reset(observation)
+        decode = self.decode_images if decode_image is None else decode_image
+        image = self._image(observation.left_image, "left")[None, None]
+        joints = torch.from_numpy(self.bounds.normalise(observation.joint_angles_rad,
+                                                        observation.joint_torques_nm))[None, None]
+        out = self.model(image, None, joints, state=self._state, decode_images=decode,
+                         points_right=self._points_right)
+        self._state = out.state
+        self.steps += 1
+        angles, torques = self.bounds.denormalise(out.joints[0, 0])
+        sk_a = sk_b = None
+        if out.sk_a is not None and self.model.sknet is not None:
+            sk_a = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_a[0, 0]).items()}
+            sk_b = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_b[0, 0]).items()}
+        predicted = None
+        if out.images is not None:
+            predicted = (out.images[0, 0].clamp(0.0, 1.0) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
+        return PolicyStep(joint_targets_rad=angles, predicted_torques_nm=torques,
+                          points_current_px=self._to_px(out.points_left), points_predicted_px=self._to_px(out.points_predicted),
+                          points_right_px=self._to_px(out.points_right), sk_a=sk_a, sk_b=sk_b, predicted_image=predicted)
+
+
+@lru_cache(maxsize=4)
+def _cached_checkpoint(path: str, mtime_ns: int) -> Checkpoint:
+    # one read per worker process for the many trials of an evaluation
+    return load_checkpoint(path)
+
+
+class PolicySource(CommandSource):
+    """The learned policy as a command source: hard impedance throughout (paper §IV-C).
+
+    Args:
+        runner: The policy.
+
+    Attributes:
+        name: ``sknet`` or ``baseline`` (written into recordings and eval reports).
+        last_step: The latest :class:`PolicyStep` (attention points, a/b) for the UI.
+    """
+
+    def __init__(self, runner: PolicyRunner) -> None:
+        self.runner = runner
+        self.name = runner.kind
+        self.last_step: PolicyStep | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, threads: int | None = 1,
+                        decode_images: bool = False) -> "PolicySource":
+        """Load the checkpoint at ``path`` (cheap to call per trial: reads are cached per process)."""
+        return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images))
+
+    def reset(self, observation: Observation) -> None:
+        self.runner.reset(observation)
+        self.last_step = None
+
+    def command(self, observation: Observation) -> Command:
+        self.last_step = self.runner.step(observation)
+        return Command.from_array(self.last_step.joint_targets_rad, ImpedanceMode.HARD, self.name)

@@ -1,0 +1,209 @@
+"""The SARNN + SKNet model: shapes, attention maths, gradient flow, and that it can learn."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from policy.model import SARNN, LossWeights, ModelConfig, prediction_loss
+from policy.model.layers import InverseSpatialSoftmax, SpatialSoftmax, conv_output_size
+from policy.model.sknet import SelectiveKernel
+
+# Small images keep these tests fast; the architecture is the same at 64×64.
+SIZE = 24
+B, T = 2, 6
+
+
+def _model(kind: str = "sknet", **overrides) -> SARNN:
+    torch.manual_seed(0)
+    return SARNN(ModelConfig(kind=kind, image_size_px=SIZE, **overrides))
+
+
+def _inputs(b: int = B, t: int = T, seed: int = 1):
+    g = torch.Generator().manual_seed(seed)
+    images = torch.rand(b, t, 3, SIZE, SIZE, generator=g)
+    right0 = torch.rand(b, 3, SIZE, SIZE, generator=g)
+    joints = torch.rand(b, t, 28, generator=g)
+    return images, right0, joints
+
+
+@pytest.mark.parametrize("kind", ["sknet", "baseline"])
+def test_forward_shapes(kind):
+    model = _model(kind)
+    images, right0, joints = _inputs()
+    out = model(images, right0, joints)
+    k = model.config.attention_points
+    assert out.joints.shape == (B, T, 28)
+    assert out.points_left.shape == out.points_predicted.shape == (B, T, k, 2)
+    assert out.points_right.shape == (B, k, 2)
+    assert out.images.shape == (B, T, 3, SIZE, SIZE)
+    assert out.state[0].shape == out.state[1].shape == (1, B, model.config.hidden_size)
+    if kind == "sknet":
+        channels = 2 * model.config.sk_channels_per_modality
+        assert out.sk_a.shape == out.sk_b.shape == (B, T, channels)
+    else:
+        assert out.sk_a is None and out.sk_b is None
+
+
+def test_baseline_feeds_raw_joints_to_the_lstm_and_has_no_sknet():
+    baseline, sknet = _model("baseline"), _model("sknet")
+    k = baseline.config.attention_points
+    assert baseline.sknet is None
+    assert baseline.lstm.input_size == 4 * k + 28
+    assert sknet.lstm.input_size == 4 * k + sknet.sknet.out_features
+    # everything but SKNet (and the LSTM input width) is shared architecture
+    skip = ("sknet.", "lstm.weight_ih")
+    shapes = {n: p.shape for n, p in sknet.named_parameters() if not n.startswith(skip)}
+    assert shapes == {n: p.shape for n, p in baseline.named_parameters() if not n.startswith(skip)}
+
+
+def test_sknet_branch_weights_sum_to_one_per_channel():
+    sk = SelectiveKernel(joints=14, channels_per_modality=3, hidden_dim=8, negative_slope=0.01)
+    out = sk(torch.randn(50, 28) * 3)
+    assert torch.allclose(out.a + out.b, torch.ones_like(out.a), atol=1e-6)
+    assert (out.a > 0).all() and (out.a < 1).all()
+    per = sk.per_modality(out.a)
+    assert set(per) == {"angle", "torque"} and per["angle"].shape == (50,)
+    assert out.features.shape == (50, sk.out_features) == (50, 2 * 3 * 14)
+
+
+def test_sknet_modalities_do_not_mix():
+    """Angle channels see only angles, torque channels only torques: a, b per modality mean what they say."""
+    torch.manual_seed(0)
+    sk = SelectiveKernel(joints=14, channels_per_modality=2, hidden_dim=4, negative_slope=0.01)
+    x = torch.randn(1, 28, requires_grad=True)
+    u3 = sk.branch3(x.reshape(1, 2, 14, 1))
+    u3[:, :2].sum().backward()  # angle channels
+    assert x.grad[0, :14].abs().sum() > 0 and x.grad[0, 14:].abs().sum() == 0
+
+
+def test_spatial_softmax_of_one_hot_image_returns_its_location():
+    h, w = 11, 17
+    ssm = SpatialSoftmax(h, w, temperature=1e-3)
+    feature = torch.zeros(1, 2, h, w)
+    feature[0, 0, 3, 12] = 1.0  # row 3, column 12
+    feature[0, 1, 10, 0] = 1.0
+    points = ssm(feature)
+    assert points[0, 0].tolist() == pytest.approx([12 / (w - 1), 3 / (h - 1)], abs=1e-4)
+    assert points[0, 1].tolist() == pytest.approx([0.0, 1.0], abs=1e-4)
+
+
+def test_inverse_spatial_softmax_peaks_at_the_point():
+    h = w = 21
+    issm = InverseSpatialSoftmax(h, w, heatmap_size=0.05)
+    points = torch.tensor([[[0.25, 0.75], [1.0, 0.0]]])  # (x, y)
+    heat = issm(points)
+    assert heat.shape == (1, 2, h, w)
+    for c, (row, col) in enumerate([(15, 5), (0, 20)]):
+        flat = int(heat[0, c].argmax())
+        assert divmod(flat, w) == (row, col)
+        assert float(heat[0, c, row, col]) == pytest.approx(1.0)
+    # it falls off with distance
+    assert heat[0, 0, 15, 10] < heat[0, 0, 15, 6] < heat[0, 0, 15, 5]
+
+
+def test_spatial_softmax_then_inverse_round_trips_a_point():
+    side = conv_output_size(SIZE)
+    ssm, issm = SpatialSoftmax(side, side, 1e-4), InverseSpatialSoftmax(side, side, 0.01)
+    points = torch.tensor([[[0.3, 0.6]]])
+    assert ssm(issm(points)).tolist()[0][0] == pytest.approx([0.3, 0.6], abs=0.03)
+
+
+@pytest.mark.parametrize("kind", ["sknet", "baseline"])
+def test_gradients_reach_every_module(kind):
+    model = _model(kind)
+    images, right0, joints = _inputs()
+    out = model(images, right0, joints)
+    next_images, next_joints = torch.rand_like(out.images), torch.rand_like(out.joints)
+    prediction_loss(out, next_images, next_joints).total.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or p.grad.abs().sum() == 0]
+    assert missing == []
+
+
+def test_attention_error_compares_predicted_with_next_encoder_points():
+    model = _model()
+    out = model(*_inputs())
+    terms = prediction_loss(out, torch.zeros_like(out.images), torch.zeros_like(out.joints),
+                            LossWeights(image=0.0, joint=0.0, attention=1.0))
+    expected = ((out.points_predicted[:, :-1] - out.points_left[:, 1:]) ** 2).mean()
+    assert torch.allclose(terms.attention, expected)
+    assert torch.allclose(terms.total, expected)
+
+
+def test_chunked_convolutions_give_the_same_result():
+    """The conv stacks run in chunks of images for speed; chunking must not change anything."""
+    model = _model()
+    inputs = _inputs()
+    model.conv_chunk_images = 1000
+    whole = model(*inputs)
+    model.conv_chunk_images = 5  # 12 images -> chunks of 5, 5, 2
+    chunked = model(*inputs)
+    for a, b in ((whole.joints, chunked.joints), (whole.images, chunked.images),
+                 (whole.points_left, chunked.points_left)):
+        assert torch.allclose(a, b, atol=1e-5)
+
+
+def test_bfloat16_convolutions_stay_close_to_float32():
+    """bf16 autocast is used only where accuracy holds: the conv stacks and decoder."""
+    model = _model()
+    inputs = _inputs()
+    with torch.no_grad():
+        exact = model(*inputs)
+        model.bf16_convolutions = True
+        fast = model(*inputs)
+    assert fast.joints.dtype == torch.float32
+    assert (fast.joints - exact.joints).abs().max() < 2e-2
+    assert (fast.points_left - exact.points_left).abs().max() < 2e-2
+    assert (fast.images - exact.images).abs().max() < 2e-2
+
+
+def test_without_image_decoding_the_feature_stack_and_decoder_do_not_run():
+    model = _model()
+    calls = []
+    for module in (model.left_features, model.image_decoder):
+        module.register_forward_hook(lambda *a: calls.append(1))
+    out = model(*_inputs(), decode_images=False)
+    assert out.images is None and calls == []
+    model(*_inputs())
+    assert len(calls) == 2
+
+
+def test_a_step_at_a_time_equals_the_whole_sequence():
+    """Closed loop runs one step at a time with the carried state; training runs whole sequences."""
+    model = _model()
+    images, right0, joints = _inputs(b=1)
+    with torch.no_grad():
+        whole = model(images, right0, joints, decode_images=False)
+        state, points_right, steps = None, None, []
+        for t in range(T):
+            out = model(images[:, t:t + 1], right0 if points_right is None else None, joints[:, t:t + 1],
+                        state=state, decode_images=False, points_right=points_right)
+            state, points_right = out.state, out.points_right
+            steps.append(out.joints)
+    assert torch.allclose(torch.cat(steps, dim=1), whole.joints, atol=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["sknet", "baseline"])
+def test_tiny_overfit_loss_falls_tenfold(kind):
+    torch.manual_seed(0)
+    model = SARNN(ModelConfig(kind=kind, image_size_px=16, conv_channels=(4, 8), hidden_size=32))
+    g = torch.Generator().manual_seed(3)
+    t = 10
+    # two short sequences with smooth, learnable structure
+    phase = torch.linspace(0, 3.0, t + 1)
+    joints = torch.stack([0.5 + 0.4 * torch.sin(phase[:, None] * (1 + torch.arange(28) / 10) + s) for s in (0.0, 1.0)])
+    images = torch.rand(2, 1, 3, 16, 16, generator=g).expand(2, t + 1, 3, 16, 16) * 0.5 + 0.25
+    right0 = images[:, 0]
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+
+    def loss_now():
+        out = model(images[:, :-1], right0, joints[:, :-1])
+        return prediction_loss(out, images[:, 1:], joints[:, 1:]).total
+
+    first = loss_now().item()
+    for _ in range(250):
+        opt.zero_grad()
+        loss = loss_now()
+        loss.backward()
+        opt.step()
+    assert loss_now().item() < first / 10
