@@ -76,27 +76,41 @@ def measure_inference(config: TrainConfig, dataset: SequenceDataset, episode: Si
     return np.asarray(times[INFER_WARMUP:]) * 1000.0
 
 
-def run(args) -> dict:
-    """The benchmark (``args.seed`` seeds the data)."""
-    seed = int(getattr(args, "seed", 0) or 0)
-    config = TrainConfig(seed=seed)
+def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epochs: int = BENCH_EPOCHS,
+              infer_steps: int = INFER_STEPS, seed: int = 0, report=sys.stderr) -> dict:
+    """Measure the default model; returns the figures of ``studio bench policy``.
+
+    Args:
+        sequences, steps: Size of the synthetic training set.
+        epochs: Timed epochs (after one warm-up); ``epoch_s`` is their median.
+        infer_steps: Timed closed-loop steps (after a warm-up); p50/p99 over them.
+        seed: Seeds the data and the model.
+        report: Where the conditions line goes (None: nowhere).
+    """
+    config = TrainConfig(seed=seed, sequence_steps=steps)
     threads = configure_threads(config.threads)
-    episodes = synthetic_episodes(BENCH_SEQUENCES, SEQUENCE_STEPS, seed)
-    dataset = SequenceDataset(episodes)
-    epoch_times = measure_training(config, dataset)
-    infer_ms = measure_inference(config, dataset, episodes[0])
+    episodes = synthetic_episodes(sequences, steps, seed)
+    dataset = SequenceDataset(episodes, sequence_steps=steps)
+    epoch_times = measure_training(config, dataset, epochs)
+    infer_ms = measure_inference(config, dataset, episodes[0], infer_steps)
     configure_threads(config.threads)
     trainer = Trainer(config, dataset)
     epoch_s = statistics.median(epoch_times)
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    print(f"policy bench: {config.model.kind}, {BENCH_SEQUENCES} seq x {SEQUENCE_STEPS} steps, batch "
-          f"{config.batch_size}, bf16 convs {trainer.model.bf16_convolutions}, {threads} threads for training, "
-          f"1 for inference; epochs {', '.join(f'{t:.2f}' for t in epoch_times)} s; "
-          f"load average {load[0]:.2f} on {os.cpu_count()} cores", file=sys.stderr)
+    if report is not None:
+        load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+        print(f"policy bench: {config.model.kind}, {sequences} seq x {steps} steps, batch {config.batch_size}, "
+              f"bf16 convs {trainer.model.bf16_convolutions}, {threads} threads for training, 1 for inference; "
+              f"epochs {', '.join(f'{t:.2f}' for t in epoch_times)} s; load average {load[0]:.2f} "
+              f"on {os.cpu_count()} cores", file=report)
     return {
-        "train_seq_per_s": round(BENCH_SEQUENCES / epoch_s, 3),
+        "train_seq_per_s": round(sequences / epoch_s, 3),
         "epoch_s": round(epoch_s, 3),
         "infer_ms_p50": round(float(np.percentile(infer_ms, 50)), 3),
         "infer_ms_p99": round(float(np.percentile(infer_ms, 99)), 3),
         "params": int(sum(p.numel() for p in trainer.model.parameters())),
     }
+
+
+def run(args) -> dict:
+    """``studio bench policy``: the default benchmark (``args.seed`` seeds the data)."""
+    return benchmark(seed=int(getattr(args, "seed", 0) or 0))

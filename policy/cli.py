@@ -52,12 +52,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(func=_train)
 
 
-def _ids(values: list[str] | None) -> tuple[str, ...] | None:
+def _ids(values: list[str] | None, option: str) -> tuple[str, ...] | None:
+    """``["a,b", "c"]`` → ``("a", "b", "c")``; None stays None (the option was not given)."""
     if values is None:
         return None
-    ids = tuple(v for value in values for v in value.split(",") if v.strip())
-    if not ids:
-        raise CommandError("--episodes needs at least one episode id")
+    ids = tuple(v.strip() for value in values for v in value.split(",") if v.strip())
+    if values and not ids:
+        raise CommandError(f"{option} needs at least one episode id")
     return ids
 
 
@@ -66,7 +67,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     try:
         return TrainConfig(
             model=ModelConfig(kind=args.model), data_dir=args.data,
-            selection=EpisodeSelection(ids=_ids(args.episodes), validation_ids=_ids(args.validation_episodes) or (),
+            selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
+                                       validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
             validate_every=args.validate_every, seed=args.seed, threads=args.threads,

@@ -1,0 +1,131 @@
+"""The policy at run time: denormalised commands, hard mode, I_r(0) capture, attention outputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from policy.bench import synthetic_episodes
+from policy.checkpoint import save_checkpoint
+from policy.config import TrainConfig
+from policy.data import SequenceDataset, images_to_tensor
+from policy.infer import PolicyRunner, PolicySource
+from policy.model import SARNN, ModelConfig
+from policy.train import Trainer
+from studio.sim.types import ImpedanceMode, Observation
+
+STEPS = 12
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return synthetic_episodes(2, STEPS, seed=4)
+
+
+def _checkpoint(tmp_path, episodes, kind="sknet", joint_output: float | None = None):
+    dataset = SequenceDataset(episodes, sequence_steps=STEPS)
+    trainer = Trainer(TrainConfig(model=ModelConfig(kind=kind), sequence_steps=STEPS), dataset)
+    if joint_output is not None:  # a head that always predicts the same normalised J
+        with torch.no_grad():
+            trainer.model.joint_head.weight.zero_()
+            trainer.model.joint_head.bias.fill_(joint_output)
+    return save_checkpoint(tmp_path / f"{kind}.pt", trainer.model, trainer.metadata(1.0, 1.0)), dataset
+
+
+def _observation(episode, t: int, right_image=None) -> Observation:
+    return Observation(step=t, time_s=0.05 * t, joint_angles_rad=episode.joint_angles_rad[t],
+                       joint_velocities_rad_s=np.zeros(14), joint_torques_nm=episode.joint_torques_nm[t],
+                       commanded_angles_rad=episode.joint_angles_rad[t], impedance_mode=ImpedanceMode.HARD,
+                       left_image=episode.images_left[t],
+                       right_image=episode.images_right[t] if right_image is None else right_image)
+
+
+def test_the_command_is_the_denormalised_predicted_angle(tmp_path, episodes):
+    path, dataset = _checkpoint(tmp_path, episodes, joint_output=0.25)
+    runner = PolicyRunner.load(path)
+    runner.reset(_observation(episodes[0], 0))
+    step = runner.step(_observation(episodes[0], 0))
+    b = dataset.bounds
+    expected_angles = np.array(b.angle_min_rad) + 0.25 * (np.array(b.angle_max_rad) - np.array(b.angle_min_rad))
+    expected_torques = np.array(b.torque_min_nm) + 0.25 * (np.array(b.torque_max_nm) - np.array(b.torque_min_nm))
+    assert step.joint_targets_rad.shape == (14,)
+    np.testing.assert_allclose(step.joint_targets_rad, expected_angles, atol=1e-5)
+    np.testing.assert_allclose(step.predicted_torques_nm, expected_torques, atol=1e-4)
+
+
+@pytest.mark.parametrize("kind", ["sknet", "baseline"])
+def test_policy_source_commands_hard_mode_under_the_model_name(tmp_path, episodes, kind):
+    path, _ = _checkpoint(tmp_path, episodes, kind=kind)
+    source = PolicySource.from_checkpoint(path)
+    assert source.name == kind
+    source.reset(_observation(episodes[0], 0))
+    for t in range(3):
+        command = source.command(_observation(episodes[0], t))
+        assert command.impedance_mode == ImpedanceMode.HARD
+        assert len(command.joint_targets_rad) == 14 and command.source == kind
+    step = source.last_step
+    assert step.points_current_px.shape == step.points_predicted_px.shape == step.points_right_px.shape == (5, 2)
+    assert ((step.points_current_px >= 3) & (step.points_current_px <= 60)).all()  # on the 64 px image
+    if kind == "sknet":
+        for modality in ("angle", "torque"):
+            assert step.sk_a[modality] + step.sk_b[modality] == pytest.approx(1.0, abs=1e-6)
+    else:
+        assert step.sk_a is None and step.sk_b is None
+
+
+def test_reset_captures_the_first_right_image(tmp_path, episodes):
+    path, _ = _checkpoint(tmp_path, episodes)
+    runner = PolicyRunner.load(path)
+    ep = episodes[0]
+    runner.reset(_observation(ep, 0))
+    first = runner.step(_observation(ep, 0)).points_right_px
+    # later right images are ignored: the model sees I_r(0) only
+    later = runner.step(_observation(ep, 1, right_image=np.zeros_like(ep.images_right[0]))).points_right_px
+    np.testing.assert_array_equal(first, later)
+    runner.reset(_observation(ep, 0, right_image=episodes[1].images_right[5]))
+    assert not np.allclose(runner.step(_observation(ep, 0)).points_right_px, first)
+
+
+def test_stepping_reproduces_the_training_forward_pass(tmp_path, episodes):
+    """Closed loop and training share one path: step-by-step predictions equal the batched ones."""
+    path, dataset = _checkpoint(tmp_path, episodes)
+    runner = PolicyRunner.load(path)
+    ep = episodes[1]
+    runner.reset(_observation(ep, 0))
+    stepped = np.stack([runner.step(_observation(ep, t)).joint_targets_rad for t in range(STEPS)])
+    batch = dataset.batch([1])
+    with torch.no_grad():
+        out = runner.model(images_to_tensor(ep.images_left)[None], batch.image_right0, dataset.joints[1:2],
+                           decode_images=False)
+    angles, _ = dataset.bounds.denormalise(out.joints[0])
+    np.testing.assert_allclose(stepped, angles, atol=1e-4)
+
+
+def test_the_image_decoder_runs_only_when_asked(tmp_path, episodes):
+    path, _ = _checkpoint(tmp_path, episodes)
+    runner = PolicyRunner.load(path)
+    calls = []
+    runner.model.image_decoder.register_forward_hook(lambda *a: calls.append(1))
+    runner.reset(_observation(episodes[0], 0))
+    assert runner.step(_observation(episodes[0], 0)).predicted_image is None and calls == []
+    image = runner.step(_observation(episodes[0], 1), decode_image=True).predicted_image
+    assert image.shape == (64, 64, 3) and image.dtype == np.uint8 and calls == [1]
+
+
+def test_a_missing_eye_image_is_a_clear_error(tmp_path, episodes):
+    path, _ = _checkpoint(tmp_path, episodes)
+    runner = PolicyRunner.load(path)
+    obs = _observation(episodes[0], 0)
+    with pytest.raises(ValueError, match="right eye image"):
+        runner.reset(Observation(**{**obs.__dict__, "right_image": None}))
+
+
+def test_bench_reports_the_documented_figures():
+    from policy.bench import benchmark
+
+    out = benchmark(sequences=2, steps=12, epochs=1, infer_steps=5, report=None)
+    assert set(out) == {"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params"}
+    assert out["epoch_s"] > 0 and out["train_seq_per_s"] == pytest.approx(2 / out["epoch_s"], rel=0.01)
+    assert 0 < out["infer_ms_p50"] <= out["infer_ms_p99"]
+    assert out["params"] == sum(p.numel() for p in SARNN(ModelConfig()).parameters())

@@ -1,0 +1,146 @@
+"""`studio train` on real demo episodes: run folder, JSONL log, loadable checkpoint, resume,
+seeds, clear errors; and a short closed-loop `studio eval` of the checkpoint it wrote."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from policy.checkpoint import load_checkpoint
+from policy.config import TrainConfig
+from policy.data import SequenceDataset
+from policy.exceptions import CheckpointError
+from policy.model.config import ModelConfig
+from policy.train import Trainer, read_log
+from studio import __version__
+from studio.cli import main as studio_main
+from studio.episodes import EpisodeLibrary
+from studio.recording.demo import record_scripted_episodes
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    """Two scripted demonstrations recorded as `studio demo` records them."""
+    path = tmp_path_factory.mktemp("policy-train-data")
+    with EpisodeLibrary(path) as library:
+        record_scripted_episodes(library, 2, bed_heights_cm=(59.0, 71.0), seed=21)
+    return path
+
+
+@pytest.fixture(scope="module")
+def trained(data_dir, tmp_path_factory):
+    """`studio train --model sknet --epochs 2` on the two episodes."""
+    run_dir = tmp_path_factory.mktemp("runs") / "sknet"
+    code = studio_main(["train", "--model", "sknet", "--epochs", "2", "--data", str(data_dir),
+                        "--out", str(run_dir), "--seed", "3"])
+    assert code == 0
+    return run_dir
+
+
+def test_two_epoch_training_writes_a_loadable_checkpoint(trained, data_dir):
+    checkpoint = load_checkpoint(trained / "best.pt")
+    meta = checkpoint.metadata
+    assert meta.model.kind == "sknet"
+    assert meta.software_version == __version__
+    assert len(meta.data_hash) == 64 and len(meta.train_episode_ids) == 2
+    assert meta.validation_source == "train"  # no episode is labelled split=validation
+    assert len(meta.bounds.angle_min_rad) == 14 and meta.bounds.compensation_rad_per_nm[0] > 0
+    assert meta.train_config.seed == 3 and meta.train_config.data_dir == str(data_dir)
+    model = checkpoint.build_model()
+    assert sum(p.numel() for p in model.parameters()) > 10_000
+    assert (trained / "last.pt").is_file() and (trained / "config.json").is_file()
+
+
+def test_the_log_has_one_json_row_per_epoch(trained):
+    lines = (trained / "log.jsonl").read_text().splitlines()
+    rows = [json.loads(line) for line in lines]
+    assert [r["epoch"] for r in rows] == [1, 2]
+    for r in rows:
+        assert {"train_loss", "validation_loss", "epoch_s", "elapsed_s", "eta_s", "time", "best"} <= set(r)
+        assert r["train_loss"] > 0 and r["epoch_s"] > 0
+    assert rows[-1]["validation_loss"] is not None and rows[-1]["eta_s"] == 0
+    assert read_log(trained)[-1].epoch == 2
+
+
+def test_resume_continues_from_the_last_epoch(trained, tmp_path):
+    import shutil
+
+    run = tmp_path / "resumed"
+    shutil.copytree(trained, run)
+    before = load_checkpoint(run / "last.pt")
+    assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run)]) == 0
+    rows = read_log(run)
+    assert [r.epoch for r in rows] == [1, 2, 3]
+    after = load_checkpoint(run / "last.pt")
+    assert after.metadata.epoch == 3 and after.metadata.data_hash == before.metadata.data_hash
+    assert rows[2].elapsed_s > rows[1].elapsed_s
+
+
+def test_an_existing_run_is_not_overwritten_without_resume(trained, capsys):
+    assert studio_main(["train", "--epochs", "1", "--out", str(trained)]) == 2
+    err = capsys.readouterr().err
+    assert "holds a training run already" in err and "--resume" in err and len(err.strip().splitlines()) == 1
+
+
+def test_train_errors_are_one_line(tmp_path, capsys):
+    assert studio_main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "run")]) == 2
+    assert "no training episodes" in capsys.readouterr().err
+    assert studio_main(["train", "--data", str(tmp_path / "empty"), "--episodes", "nope", "--out",
+                        str(tmp_path / "run")]) == 2
+    assert "nope" in capsys.readouterr().err
+    assert studio_main(["train", "--resume", "--out", str(tmp_path / "nothing")]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    assert studio_main(["train", "--epochs", "0", "--out", str(tmp_path / "run")]) == 2
+    assert "epochs" in capsys.readouterr().err
+
+
+def test_a_file_that_is_not_a_checkpoint_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+        load_checkpoint(bad)
+    torch.save({"something": 1}, tmp_path / "other.pt")
+    with pytest.raises(CheckpointError, match="not a studio policy checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+
+
+def _short_dataset(data_dir) -> SequenceDataset:
+    with EpisodeLibrary(data_dir) as library:
+        return SequenceDataset([library.read(s.id) for s in library.list()], sequence_steps=24)
+
+
+def test_the_same_seed_trains_the_same_model(data_dir):
+    dataset = _short_dataset(data_dir)
+
+    def losses(seed: int) -> list[float]:
+        trainer = Trainer(TrainConfig(seed=seed, batch_size=1, sequence_steps=24,
+                                      model=ModelConfig(conv_channels=(4, 8))), dataset)
+        return [trainer.train_epoch().total for _ in range(2)]
+
+    assert losses(1) == losses(1)
+    assert losses(1) != losses(2)
+
+
+def test_training_lowers_the_loss_on_real_episodes(data_dir):
+    dataset = _short_dataset(data_dir)
+    trainer = Trainer(TrainConfig(batch_size=1, sequence_steps=24, learning_rate=3e-3), dataset)
+    first = trainer.validation_loss().total
+    for _ in range(15):
+        trainer.train_epoch()
+    assert trainer.validation_loss().total < 0.5 * first
+
+
+def test_a_short_closed_loop_eval_of_the_checkpoint_prints_the_json_table(trained):
+    proc = subprocess.run([sys.executable, "-m", "studio", "eval", "--checkpoint", str(trained / "best.pt"),
+                           "--trials", "1", "--bed-heights", "62", "--steps", "12", "--workers", "1", "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["policy"] == "sknet"
+    (row,) = out["results"]
+    assert set(row) == {"bed_height_cm", "known", "trials", "reaching_success", "lifting_success"}
+    assert row["bed_height_cm"] == 62 and row["known"] is False and row["trials"] == 1
