@@ -18,7 +18,7 @@ import numpy as np
 
 from policy.config import TrainConfig
 from policy.data import SEQUENCE_STEPS, SequenceDataset
-from policy.train import Trainer, configure_threads
+from policy.train import ThreadChooser, Trainer, configure_threads
 
 BENCH_SEQUENCES = 9
 BENCH_EPOCHS = 3
@@ -45,8 +45,10 @@ def _observation(episode: SimpleNamespace, t: int) -> SimpleNamespace:
                            joint_angles_rad=episode.joint_angles_rad[t], joint_torques_nm=episode.joint_torques_nm[t])
 
 
-def measure_training(config: TrainConfig, dataset: SequenceDataset, epochs: int = BENCH_EPOCHS) -> list[float]:
-    """Seconds per epoch for ``epochs`` epochs after one warm-up epoch."""
+def measure_training(config: TrainConfig, dataset: SequenceDataset, epochs: int = BENCH_EPOCHS,
+                     threads: int | None = None) -> list[float]:
+    """Seconds per epoch for ``epochs`` epochs after one warm-up epoch, with ``threads`` CPU threads."""
+    configure_threads(threads)
     trainer = Trainer(config, dataset)
     trainer.train_epoch()
     times = []
@@ -80,28 +82,34 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
               infer_steps: int = INFER_STEPS, seed: int = 0, report=sys.stderr) -> dict:
     """Measure the default model; returns the figures of ``studio bench policy``.
 
+    Training is timed with all cores and with one thread, as :class:`policy.train.ThreadChooser`
+    does in a real run, and ``epoch_s`` is the faster median (both are reported).
+
     Args:
         sequences, steps: Size of the synthetic training set.
-        epochs: Timed epochs (after one warm-up); ``epoch_s`` is their median.
+        epochs: Timed epochs per thread setting (after one warm-up each).
         infer_steps: Timed closed-loop steps (after a warm-up); p50/p99 over them.
         seed: Seeds the data and the model.
         report: Where the conditions line goes (None: nowhere).
     """
     config = TrainConfig(seed=seed, sequence_steps=steps)
-    threads = configure_threads(config.threads)
     episodes = synthetic_episodes(sequences, steps, seed)
     dataset = SequenceDataset(episodes, sequence_steps=steps)
-    epoch_times = measure_training(config, dataset, epochs)
+    chooser = ThreadChooser(fixed=config.threads)
+    epoch_times = {n: measure_training(config, dataset, epochs, threads=n) for n in chooser.candidates}
+    medians = {n: statistics.median(times) for n, times in epoch_times.items()}
+    best_threads = min(medians, key=medians.__getitem__)
     infer_ms = measure_inference(config, dataset, episodes[0], infer_steps)
-    configure_threads(config.threads)
     trainer = Trainer(config, dataset)
-    epoch_s = statistics.median(epoch_times)
+    epoch_s = medians[best_threads]
     if report is not None:
         load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+        timings = "; ".join(f"{n} thread{'s' if n > 1 else ''}: {', '.join(f'{t:.2f}' for t in times)} s"
+                            for n, times in epoch_times.items())
         print(f"policy bench: {config.model.kind}, {sequences} seq x {steps} steps, batch {config.batch_size}, "
-              f"bf16 convs {trainer.model.bf16_convolutions}, {threads} threads for training, 1 for inference; "
-              f"epochs {', '.join(f'{t:.2f}' for t in epoch_times)} s; load average {load[0]:.2f} "
-              f"on {os.cpu_count()} cores", file=report)
+              f"bf16 convs {trainer.model.bf16_convolutions}; epochs with {timings}; inference 1 thread; "
+              f"load average {load[0]:.2f} {load[1]:.2f} on {os.cpu_count()} cores", file=report)
+    configure_threads(config.threads)
     return {
         "train_seq_per_s": round(sequences / epoch_s, 3),
         "epoch_s": round(epoch_s, 3),

@@ -120,6 +120,7 @@ class EpochLogRow(BaseModel):
         epoch_s: Wall time of the epoch (training + validation).
         elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.
         eta_s: Estimated seconds to the last epoch.
+        threads: CPU threads the epoch trained with.
         time: When the epoch finished (UTC).
     """
 
@@ -137,4 +138,5 @@ class EpochLogRow(BaseModel):
     epoch_s: float
     elapsed_s: float
     eta_s: float
+    threads: int | None = None
     time: datetime = Field(default_factory=utc_now)

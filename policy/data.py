@@ -148,11 +148,11 @@ class EpisodeLike(Protocol):
 
 
 class Augmentation(BaseModel):
-    """Input-only augmentation, drawn anew per sequence and epoch.
+    """Input-only augmentation settings, drawn anew per sequence and epoch.
 
     Attributes:
         brightness: Uniform shift of all pixels in ±brightness.
-        contrast: Scale about the image mean in 1 ± contrast.
+        contrast: Scale about mid-grey (0.5) in 1 ± contrast.
         channel_gain: Per-colour-channel gain in 1 ± channel_gain (a colour tint).
         pixel_noise_std: Gaussian noise per pixel (in [0, 1] units).
         joint_noise_std: Gaussian noise on normalised J.
@@ -170,28 +170,58 @@ class Augmentation(BaseModel):
     def none(cls) -> "Augmentation":
         return cls(brightness=0.0, contrast=0.0, channel_gain=0.0, pixel_noise_std=0.0, joint_noise_std=0.0)
 
-    def images(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        """Jitter ``[B, ..., 3, H, W]`` images, one colour transform per sequence (dimension 0)."""
-        b = images.shape[0]
-        shape = (b,) + (1,) * (images.dim() - 1)
-        out = images
-        if self.contrast:
-            scale = 1.0 + self.contrast * (2.0 * torch.rand(shape, generator=generator) - 1.0)
-            mean = images.mean(dim=tuple(range(1, images.dim())), keepdim=True)
-            out = (out - mean) * scale + mean
-        if self.channel_gain:
-            gain_shape = (b,) + (1,) * (images.dim() - 4) + (3, 1, 1)
-            out = out * (1.0 + self.channel_gain * (2.0 * torch.rand(gain_shape, generator=generator) - 1.0))
-        if self.brightness:
-            out = out + self.brightness * (2.0 * torch.rand(shape, generator=generator) - 1.0)
-        if self.pixel_noise_std:
-            out = out + self.pixel_noise_std * torch.randn(out.shape, generator=generator)
-        return out.clamp_(0.0, 1.0) if out is not images else images
 
-    def joints(self, joints: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-        if not self.joint_noise_std:
+class Augmenter:
+    """Applies an :class:`Augmentation` with a seeded random source.
+
+    Pixel noise comes from a bank of pre-drawn Gaussian frames, picked at random per frame:
+    drawing fresh noise for every pixel of every epoch cost more than the rest of the input
+    pipeline together on the 2-core CPU.
+
+    Args:
+        settings: What to apply.
+        generator: The random source (a run's, so results follow its seed).
+    """
+
+    NOISE_BANK_FRAMES = 512
+
+    def __init__(self, settings: Augmentation, generator: torch.Generator) -> None:
+        self.settings = settings
+        self.generator = generator
+        self._bank: torch.Tensor | None = None
+
+    def _noise(self, frames: int, shape: tuple[int, ...]) -> torch.Tensor:
+        if self._bank is None or tuple(self._bank.shape[1:]) != shape:
+            self._bank = torch.randn((self.NOISE_BANK_FRAMES, *shape), generator=self.generator)
+        pick = torch.randint(0, self.NOISE_BANK_FRAMES, (frames,), generator=self.generator)
+        return self._bank[pick]
+
+    def images_from_uint8(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 ``[B, T, H, W, 3]`` → augmented float ``[B, T, 3, H, W]`` in [0, 1] (one colour
+        transform per sequence), computed as one affine map of the raw pixels plus noise."""
+        s, g = self.settings, self.generator
+        b = images.shape[0]
+
+        def uniform(shape: tuple[int, ...], half_width: float) -> torch.Tensor:
+            return half_width * (2.0 * torch.rand(shape, generator=g) - 1.0)
+
+        scale = 1.0 + uniform((b, 1, 1), s.contrast)  # [B, 1, 1] broadcasts over T and channels
+        gain = 1.0 + uniform((b, 1, 3), s.channel_gain)
+        shift = uniform((b, 1, 1), s.brightness)
+        slope = (scale * gain / 255.0)[:, :, None, None, :]  # [B, 1, 1, 1, 3] over [B, T, H, W, 3]
+        offset = ((0.5 * (1.0 - scale)) * gain + shift)[:, :, None, None, :]
+        out = torch.addcmul(offset, images.to(torch.float32), slope)  # [B, T, H, W, 3]
+        out = out.movedim(-1, -3)  # [B, T, 3, H, W], still stored channels-last
+        if s.pixel_noise_std:
+            frames = out.shape[0] * out.shape[1]
+            noise = self._noise(frames, tuple(out.shape[2:]))
+            out = out.add_(noise.reshape(out.shape), alpha=s.pixel_noise_std)
+        return out.clamp_(0.0, 1.0)
+
+    def joints(self, joints: torch.Tensor) -> torch.Tensor:
+        if not self.settings.joint_noise_std:
             return joints
-        return joints + self.joint_noise_std * torch.randn(joints.shape, generator=generator)
+        return joints + self.settings.joint_noise_std * torch.randn(joints.shape, generator=self.generator)
 
 
 @dataclass
@@ -291,33 +321,28 @@ class SequenceDataset:
     def image_size_px(self) -> int:
         return int(self.images_left.shape[2])
 
-    def batch(self, indices: Sequence[int], augmentation: Augmentation | None = None,
-              generator: torch.Generator | None = None, input_dtype: torch.dtype = torch.float32) -> Batch:
+    def batch(self, indices: Sequence[int], augmenter: Augmenter | None = None,
+              input_dtype: torch.dtype = torch.float32) -> Batch:
         """Inputs and targets of the sequences at ``indices``.
 
         Args:
             indices: Which sequences.
-            augmentation: Applied to the inputs only (None: clean inputs).
-            generator: Random source of the augmentation.
+            augmenter: Applied to the inputs only (None: clean inputs).
             input_dtype: dtype of the image inputs (bfloat16 when the convs run in it).
         """
         idx = torch.as_tensor(list(indices), dtype=torch.long)
-        images = images_to_tensor(self.images_left[idx])  # [B, T, 3, H, W]
-        right0 = images_to_tensor(self.images_right0[idx])  # [B, 3, H, W]
+        raw_left = self.images_left[idx]  # [B, T, H, W, 3] uint8
+        raw_right = self.images_right0[idx][:, None]  # [B, 1, H, W, 3]
+        images = images_to_tensor(raw_left)  # [B, T, 3, H, W] clean, for the targets
         joints = self.joints[idx]
-        inputs, inputs_right, input_joints = images[:, :-1], right0, joints[:, :-1]
-        if augmentation is not None:
-            generator = generator or torch.Generator().manual_seed(0)
-            both = augmentation.images(torch.cat([inputs, right0[:, None]], dim=1), generator)
+        if augmenter is not None:
+            both = augmenter.images_from_uint8(torch.cat([raw_left[:, :-1], raw_right], dim=1))
             inputs, inputs_right = both[:, :-1], both[:, -1]
-            input_joints = augmentation.joints(input_joints, generator)
-        return Batch(images_left=_channels_last(inputs, input_dtype), image_right0=_channels_last(inputs_right, input_dtype),
+            input_joints = augmenter.joints(joints[:, :-1])
+        else:
+            inputs, inputs_right, input_joints = images[:, :-1], images_to_tensor(raw_right[:, 0]), joints[:, :-1]
+        return Batch(images_left=inputs.to(input_dtype), image_right0=inputs_right.to(input_dtype),
                      joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=joints[:, 1:].contiguous())
-
-
-def _channels_last(images: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
-    """``[..., 3, H, W]`` → same values stored as ``[..., H, W, 3]`` (what the convs read fastest)."""
-    return images.movedim(-3, -1).to(dtype).contiguous().movedim(-1, -3)
 
 
 def _hash(*arrays: np.ndarray) -> str:

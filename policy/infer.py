@@ -25,7 +25,7 @@ import torch
 from policy.checkpoint import Checkpoint, load_checkpoint
 from policy.data import NormalisationBounds
 from policy.model.layers import KERNEL_SIZE
-from policy.model.sarnn import SARNN, LSTMState
+from policy.model.sarnn import SARNN, LSTMState, bf16_supported
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.teleop.base import CommandSource
 
@@ -75,7 +75,8 @@ class PolicyRunner:
         self.metadata = checkpoint.metadata
         self.bounds: NormalisationBounds = checkpoint.metadata.bounds
         self.model: SARNN = checkpoint.build_model()
-        self.model.bf16_convolutions = False
+        # the convs run as they did in training (bf16 where the CPU has it): same numerics, half the time
+        self.model.bf16_convolutions = checkpoint.metadata.train_config.bf16_convolutions and bf16_supported()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.decode_images = decode_images
@@ -105,7 +106,7 @@ class PolicyRunner:
     def reset(self, first_observation: Observation) -> None:
         """Start an episode: capture I_r(0) and clear the LSTM state."""
         right = self._image(first_observation.right_image, "right")[None]
-        self._points_right = self.model.attention_points(right, right=True)
+        self._points_right = self.model.attention_points(right, right=True)[0]
         self._state = None
         self.steps = 0
 
@@ -118,24 +119,24 @@ class PolicyRunner:
         if self._points_right is None:
             self.reset(observation)
         decode = self.decode_images if decode_image is None else decode_image
-        image = self._image(observation.left_image, "left")[None, None]
-        joints = torch.from_numpy(self.bounds.normalise(observation.joint_angles_rad,
-                                                        observation.joint_torques_nm))[None, None]
-        out = self.model(image, None, joints, state=self._state, decode_images=decode,
-                         points_right=self._points_right)
+        joints = torch.from_numpy(self.bounds.normalise(observation.joint_angles_rad, observation.joint_torques_nm))
+        out = self.model.step(self._image(observation.left_image, "left"), joints, self._points_right,
+                              state=self._state, decode_image=decode)
         self._state = out.state
         self.steps += 1
-        angles, torques = self.bounds.denormalise(out.joints[0, 0])
+        angles, torques = self.bounds.denormalise(out.joints)
         sk_a = sk_b = None
         if out.sk_a is not None and self.model.sknet is not None:
-            sk_a = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_a[0, 0]).items()}
-            sk_b = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_b[0, 0]).items()}
+            sk_a = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_a).items()}
+            sk_b = {k: 1.0 - v for k, v in sk_a.items()}  # b = 1 - a per channel, so per modality too
         predicted = None
-        if out.images is not None:
-            predicted = (out.images[0, 0].clamp(0.0, 1.0) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
+        if out.image is not None:
+            predicted = (out.image.clamp(0.0, 1.0) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
         return PolicyStep(joint_targets_rad=angles, predicted_torques_nm=torques,
-                          points_current_px=self._to_px(out.points_left), points_predicted_px=self._to_px(out.points_predicted),
-                          points_right_px=self._to_px(out.points_right), sk_a=sk_a, sk_b=sk_b, predicted_image=predicted)
+                          points_current_px=self._to_px(out.points_left),
+                          points_predicted_px=self._to_px(out.points_predicted),
+                          points_right_px=self._to_px(self._points_right), sk_a=sk_a, sk_b=sk_b,
+                          predicted_image=predicted)
 
 
 @lru_cache(maxsize=4)

@@ -36,9 +36,9 @@ from policy.config import (
     EpochLogRow,
     TrainConfig,
 )
-from policy.data import SequenceDataset, load_dataset, select_episodes
+from policy.data import Augmenter, SequenceDataset, load_dataset, select_episodes
 from policy.exceptions import RunDirError
-from policy.model.sarnn import SARNN, LossTerms, prediction_loss
+from policy.model.sarnn import SARNN, LossTerms, bf16_supported, prediction_loss
 
 
 @dataclass
@@ -76,12 +76,47 @@ def configure_threads(threads: int | None) -> int:
     return n
 
 
-def bf16_supported() -> bool:
-    """True where bfloat16 convolutions run natively (oneDNN with AVX-512 BF16 / AMX)."""
-    try:
-        return bool(torch.backends.mkldnn.is_available()) and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-    except (AttributeError, RuntimeError):
-        return False
+class ThreadChooser:
+    """Picks the faster of one thread and all cores from measured epoch times.
+
+    On a machine whose cores are shared with other work, all-core OpenMP regions stall
+    whenever one of their threads is descheduled, and one thread can be twice as fast; on
+    an idle machine all cores win. So the first epochs try both, the faster one is used,
+    and the other is re-tried every ``probe_every`` epochs in case the load changed.
+    Results do not depend on the choice beyond floating-point rounding.
+
+    Args:
+        fixed: Always use this many threads (no probing).
+        probe_every: Epochs between re-tries of the slower setting.
+    """
+
+    def __init__(self, fixed: int | None = None, probe_every: int = 25) -> None:
+        cores = os.cpu_count() or 1
+        self.candidates = [fixed] if fixed else sorted({cores, 1}, reverse=True)
+        self.probe_every = probe_every
+        self.seconds: dict[int, float] = {}
+        self._epochs = 0
+        self.current = self.candidates[0]
+
+    def choose(self) -> int:
+        """The thread count for the next epoch (and sets it)."""
+        untried = [c for c in self.candidates if c not in self.seconds]
+        if untried:
+            self.current = untried[0]
+        else:
+            best = min(self.candidates, key=self.seconds.__getitem__)
+            others = [c for c in self.candidates if c != best]
+            probing = others and self._epochs % self.probe_every == self.probe_every - 1
+            self.current = others[0] if probing else best
+        torch.set_num_threads(self.current)
+        return self.current
+
+    def record(self, seconds: float) -> None:
+        """The training time of the epoch just run with :attr:`current` threads."""
+        previous = self.seconds.get(self.current)
+        # a light average: follow the load, but not one noisy epoch
+        self.seconds[self.current] = seconds if previous is None else 0.5 * previous + 0.5 * seconds
+        self._epochs += 1
 
 
 class Trainer:
@@ -108,6 +143,7 @@ class Trainer:
         self.input_dtype = torch.bfloat16 if self.model.bf16_convolutions else torch.float32
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
         self.generator = torch.Generator().manual_seed(config.seed)
+        self.augmenter = Augmenter(config.augmentation, self.generator)
         self.epoch = 0
         self.best_validation = math.inf
         self.best_epoch = 0
@@ -121,7 +157,7 @@ class Trainer:
         terms: list[tuple[LossTerms, int]] = []
         for start in range(0, len(order), cfg.batch_size):
             chunk = order[start:start + cfg.batch_size]
-            batch = self.train_set.batch(chunk, cfg.augmentation, self.generator, self.input_dtype)
+            batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
             output = self.model(batch.images_left, batch.image_right0, batch.joints)
             loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights)
             self.optimizer.zero_grad(set_to_none=True)
@@ -140,7 +176,7 @@ class Trainer:
         terms = []
         for start in range(0, len(dataset), self.config.batch_size):
             chunk = list(range(start, min(start + self.config.batch_size, len(dataset))))
-            batch = dataset.batch(chunk, None, None, self.input_dtype)
+            batch = dataset.batch(chunk, None, self.input_dtype)
             output = self.model(batch.images_left, batch.image_right0, batch.joints)
             terms.append((prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights),
                           len(chunk)))
@@ -212,7 +248,6 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     elif last_path.exists() or best_path.exists():
         raise RunDirError(f"{run_dir} holds a training run already; pass --resume to continue it "
                           "or choose another --out")
-    configure_threads(config.threads)
     own_library = library is None
     if own_library:
         from studio.episodes import EpisodeLibrary
@@ -250,10 +285,13 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
     """Epochs until ``trainer.config.epochs``: log, keep the best checkpoint, save ``last.pt``."""
     cfg = trainer.config
     session_times: list[float] = []
+    threads = ThreadChooser(fixed=cfg.threads)
     with open(run_dir / LOG_FILE, "a", encoding="utf-8") as log:
         while trainer.epoch < cfg.epochs:
             started = time.perf_counter()
+            threads.choose()
             losses = trainer.train_epoch()
+            threads.record(time.perf_counter() - started)
             validation = None
             if trainer.epoch % cfg.validate_every == 0 or trainer.epoch == cfg.epochs:
                 validation = trainer.validation_loss()
@@ -274,7 +312,8 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
                 train_joint_loss=losses.joint, train_attention_loss=losses.attention,
                 validation_loss=validation.total if validation else None,
                 validation_joint_loss=validation.joint if validation else None, best=best,
-                epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent))
+                epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent),
+                threads=threads.current)
             log.write(row.model_dump_json() + "\n")
             log.flush()
             if on_epoch is not None:

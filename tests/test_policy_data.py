@@ -12,6 +12,7 @@ from policy.data import (
     COMPENSATED_LEFT_JOINTS,
     SEQUENCE_STEPS,
     Augmentation,
+    Augmenter,
     EpisodeSelection,
     NormalisationBounds,
     SequenceDataset,
@@ -128,7 +129,7 @@ def test_sequences_are_260_steps_and_longer_episodes_are_cut(library):
 
 def test_augmentation_changes_inputs_only(dataset):
     clean = dataset.batch([0, 1])
-    noisy = dataset.batch([0, 1], Augmentation(), torch.Generator().manual_seed(5))
+    noisy = dataset.batch([0, 1], Augmenter(Augmentation(), torch.Generator().manual_seed(5)))
     assert (noisy.images_left - clean.images_left).abs().mean() > 0.005
     assert (noisy.joints - clean.joints).abs().mean() > 0.005
     assert (noisy.image_right0 - clean.image_right0).abs().mean() > 0.005

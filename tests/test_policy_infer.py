@@ -18,6 +18,15 @@ from studio.sim.types import ImpedanceMode, Observation
 STEPS = 12
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors gain nothing from more threads, and on shared CI cores they stall."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def episodes():
     return synthetic_episodes(2, STEPS, seed=4)

@@ -14,6 +14,15 @@ SIZE = 24
 B, T = 2, 6
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors gain nothing from more threads, and on shared CI cores they stall."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def _model(kind: str = "sknet", **overrides) -> SARNN:
     torch.manual_seed(0)
     return SARNN(ModelConfig(kind=kind, image_size_px=SIZE, **overrides))

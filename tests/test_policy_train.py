@@ -22,6 +22,15 @@ from studio.episodes import EpisodeLibrary
 from studio.recording.demo import record_scripted_episodes
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors gain nothing from more threads, and on shared CI cores they stall."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory):
     """Two scripted demonstrations recorded as `studio demo` records them."""
@@ -36,7 +45,7 @@ def trained(data_dir, tmp_path_factory):
     """`studio train --model sknet --epochs 2` on the two episodes."""
     run_dir = tmp_path_factory.mktemp("runs") / "sknet"
     code = studio_main(["train", "--model", "sknet", "--epochs", "2", "--data", str(data_dir),
-                        "--out", str(run_dir), "--seed", "3"])
+                        "--out", str(run_dir), "--seed", "3", "--threads", "1"])
     assert code == 0
     return run_dir
 
@@ -50,6 +59,7 @@ def test_two_epoch_training_writes_a_loadable_checkpoint(trained, data_dir):
     assert meta.validation_source == "train"  # no episode is labelled split=validation
     assert len(meta.bounds.angle_min_rad) == 14 and meta.bounds.compensation_rad_per_nm[0] > 0
     assert meta.train_config.seed == 3 and meta.train_config.data_dir == str(data_dir)
+    assert meta.train_config.threads == 1
     model = checkpoint.build_model()
     assert sum(p.numel() for p in model.parameters()) > 10_000
     assert (trained / "last.pt").is_file() and (trained / "config.json").is_file()

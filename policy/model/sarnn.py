@@ -38,6 +38,14 @@ LSTMState = tuple[torch.Tensor, torch.Tensor]
 CONV_CHUNK_IMAGES = 96
 
 
+def bf16_supported() -> bool:
+    """True where bfloat16 convolutions run natively (oneDNN with AVX-512 BF16 / AMX)."""
+    try:
+        return bool(torch.backends.mkldnn.is_available()) and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    except (AttributeError, RuntimeError):
+        return False
+
+
 @dataclass
 class SarnnOutput:
     """One forward pass over ``B`` sequences of ``T`` steps.
@@ -138,7 +146,7 @@ class SARNN(nn.Module):
         """Images ``[N, 3, H, W]`` → attention points ``[N, K, 2]`` (left or right stack)."""
         stack = self.right_attention if right else self.left_attention
         with self._conv_precision():
-            features = stack(images.contiguous(memory_format=torch.channels_last), float32_last=True)
+            features = stack(images.contiguous(memory_format=torch.channels_last))
         return self.spatial_softmax(features)
 
     def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
@@ -186,6 +194,56 @@ class SARNN(nn.Module):
         return SarnnOutput(joints=y_joints, points_left=points_left.reshape(b, t, k, 2),
                            points_predicted=points_predicted, points_right=points_right.reshape(b, k, 2),
                            images=images, sk_a=sk_a, sk_b=sk_b, state=state)
+
+    def step(self, image_left: torch.Tensor, joints: torch.Tensor, points_right: torch.Tensor,
+             state: LSTMState | None = None, decode_image: bool = False) -> StepOutput:
+        """One closed-loop step: :meth:`forward` with B = T = 1, without its batching overhead.
+
+        Args:
+            image_left: ``[3, H, W]`` the left image in [0, 1].
+            joints: ``[2·joints]`` normalised J(t).
+            points_right: ``[K, 2]`` attention points of I_r(0) (:meth:`attention_points`).
+            state: The LSTM state from the previous step (None at the first).
+            decode_image: Also predict the next left image.
+        """
+        k = self.config.attention_points
+        image = image_left[None]
+        points_left = self.attention_points(image)[0]  # [K, 2]
+        sk_a = sk_b = None
+        if self.sknet is not None:
+            sk = self.sknet(joints[None])
+            proprio, sk_a, sk_b = sk.features[0], sk.a[0], sk.b[0]
+        else:
+            proprio = joints
+        rnn_in = torch.cat([points_left.reshape(2 * k), points_right.reshape(2 * k), proprio])
+        hidden, state = self.lstm(rnn_in.reshape(1, 1, -1), state)
+        hidden = hidden.reshape(-1)
+        points_predicted = self.point_head(hidden).reshape(k, 2)
+        predicted = self.predict_image(image, points_predicted[None])[0] if decode_image else None
+        return StepOutput(joints=self.joint_head(hidden), points_left=points_left, points_predicted=points_predicted,
+                          sk_a=sk_a, sk_b=sk_b, image=predicted, state=state)
+
+
+@dataclass
+class StepOutput:
+    """One closed-loop step of one sequence (see :meth:`SARNN.step`).
+
+    Attributes:
+        joints: ``[2·joints]`` predicted J(t+1) (normalised).
+        points_left: ``[K, 2]`` current attention points f̂(t).
+        points_predicted: ``[K, 2]`` predicted points f̂(t+1).
+        sk_a, sk_b: ``[channels]`` SKNet branch weights (None for the baseline).
+        image: ``[3, H, W]`` predicted next image, or None when not decoded.
+        state: LSTM (h, c) to carry to the next step.
+    """
+
+    joints: torch.Tensor
+    points_left: torch.Tensor
+    points_predicted: torch.Tensor
+    sk_a: torch.Tensor | None
+    sk_b: torch.Tensor | None
+    image: torch.Tensor | None
+    state: LSTMState
 
 
 def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
