@@ -54,7 +54,7 @@ class TrainConfig(BaseModel):
     data_dir: str = "recordings"
     selection: EpisodeSelection = EpisodeSelection()
     epochs: int = Field(default=DEFAULT_EPOCHS, ge=1, le=1_000_000)
-    batch_size: int = Field(default=3, ge=1, le=1024)
+    batch_size: int = Field(default=1, ge=1, le=1024)
     learning_rate: float = Field(default=2e-3, gt=0.0, le=1.0)
     grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
     loss_weights: LossWeights = LossWeights()

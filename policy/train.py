@@ -81,9 +81,10 @@ class ThreadChooser:
 
     On a machine whose cores are shared with other work, all-core OpenMP regions stall
     whenever one of their threads is descheduled, and one thread can be twice as fast; on
-    an idle machine all cores win. So the first epochs try both, the faster one is used,
-    and the other is re-tried every ``probe_every`` epochs in case the load changed.
-    Results do not depend on the choice beyond floating-point rounding.
+    an idle machine all cores win. So the first epochs try both (the very first epoch is a
+    warm-up and not counted), the faster one is used, and the other is re-tried every
+    ``probe_every`` epochs in case the load changed. Results do not depend on the choice
+    beyond floating-point rounding.
 
     Args:
         fixed: Always use this many threads (no probing).
@@ -96,6 +97,7 @@ class ThreadChooser:
         self.probe_every = probe_every
         self.seconds: dict[int, float] = {}
         self._epochs = 0
+        self._warm = False
         self.current = self.candidates[0]
 
     def choose(self) -> int:
@@ -113,6 +115,9 @@ class ThreadChooser:
 
     def record(self, seconds: float) -> None:
         """The training time of the epoch just run with :attr:`current` threads."""
+        if not self._warm:  # one-time costs (kernel set-up, first touch of memory) skew the first epoch
+            self._warm = True
+            return
         previous = self.seconds.get(self.current)
         # a light average: follow the load, but not one noisy epoch
         self.seconds[self.current] = seconds if previous is None else 0.5 * previous + 0.5 * seconds

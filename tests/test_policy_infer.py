@@ -14,17 +14,9 @@ from policy.infer import PolicyRunner, PolicySource
 from policy.model import SARNN, ModelConfig
 from policy.train import Trainer
 from studio.sim.types import ImpedanceMode, Observation
+from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 
 STEPS = 12
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors gain nothing from more threads, and on shared CI cores they stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")

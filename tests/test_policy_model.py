@@ -8,19 +8,11 @@ import torch
 from policy.model import SARNN, LossWeights, ModelConfig, prediction_loss
 from policy.model.layers import InverseSpatialSoftmax, SpatialSoftmax, conv_output_size
 from policy.model.sknet import SelectiveKernel
+from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 
 # Small images keep these tests fast; the architecture is the same at 64×64.
 SIZE = 24
 B, T = 2, 6
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors gain nothing from more threads, and on shared CI cores they stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
 
 
 def _model(kind: str = "sknet", **overrides) -> SARNN:
@@ -152,17 +144,28 @@ def test_chunked_convolutions_give_the_same_result():
         assert torch.allclose(a, b, atol=1e-5)
 
 
-def test_bfloat16_convolutions_stay_close_to_float32():
-    """bf16 autocast is used only where accuracy holds: the conv stacks and decoder."""
+def test_bfloat16_convolutions_change_less_than_one_grey_level_of_noise():
+    """bf16 autocast is used only where accuracy holds: the conv stacks and decoder move the
+    attention points less than a ±1/255 change of the image does in float32."""
+    import torch.nn.functional as F
+
     model = _model()
-    inputs = _inputs()
+    g = torch.Generator().manual_seed(1)
+    smooth = F.interpolate(torch.rand(B, 3, 4, 4, generator=g), size=(SIZE, SIZE), mode="bilinear",
+                           align_corners=False)  # images have structure, not per-pixel noise
+    images = smooth[:, None].expand(B, T, 3, SIZE, SIZE).contiguous()
+    one_grey_level = (images + torch.randn(images.shape, generator=g) / 255.0).clamp(0, 1)
+    _, right0, joints = _inputs()
     with torch.no_grad():
-        exact = model(*inputs)
+        exact = model(images, right0, joints)
+        nudged = model(one_grey_level, right0, joints)
         model.bf16_convolutions = True
-        fast = model(*inputs)
-    assert fast.joints.dtype == torch.float32
-    assert (fast.joints - exact.joints).abs().max() < 2e-2
-    assert (fast.points_left - exact.points_left).abs().max() < 2e-2
+        fast = model(images, right0, joints)
+    assert fast.joints.dtype == torch.float32 and fast.images.dtype == torch.float32
+    bf16_shift = (fast.points_left - exact.points_left).abs().mean()
+    noise_shift = (nudged.points_left - exact.points_left).abs().mean()
+    assert bf16_shift < noise_shift
+    assert (fast.joints - exact.joints).abs().max() < 1e-2
     assert (fast.images - exact.images).abs().max() < 2e-2
 
 

@@ -20,15 +20,7 @@ from studio import __version__
 from studio.cli import main as studio_main
 from studio.episodes import EpisodeLibrary
 from studio.recording.demo import record_scripted_episodes
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors gain nothing from more threads, and on shared CI cores they stall."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
 @pytest.fixture(scope="module")
@@ -154,3 +146,18 @@ def test_a_short_closed_loop_eval_of_the_checkpoint_prints_the_json_table(traine
     (row,) = out["results"]
     assert set(row) == {"bed_height_cm", "known", "trials", "reaching_success", "lifting_success"}
     assert row["bed_height_cm"] == 62 and row["known"] is False and row["trials"] == 1
+
+
+def test_the_thread_chooser_settles_on_the_faster_setting_and_re_probes():
+    from policy.train import ThreadChooser
+
+    chooser = ThreadChooser(probe_every=5)
+    chooser.candidates = [2, 1]  # as on a 2-core machine
+    timings = {2: 10.0, 1: 4.0}  # all-core epochs stall on shared cores
+    used = []
+    for _ in range(12):
+        used.append(chooser.choose())
+        chooser.record(timings[chooser.current])
+    assert used[:3] == [2, 2, 1]  # warm-up, then one counted epoch of each
+    assert used.count(1) == 8 and 2 in used[4:]  # mostly the faster one, the other re-tried now and then
+    assert ThreadChooser(fixed=3).candidates == [3]

@@ -40,7 +40,7 @@ class ModelConfig(BaseModel):
     hidden_size: int = Field(default=64, ge=4, le=1024)
     sk_channels_per_modality: int = Field(default=2, ge=1, le=32)
     sk_hidden_dim: int = Field(default=8, ge=1, le=256)
-    temperature: float = Field(default=1e-2, gt=0.0)
+    temperature: float = Field(default=1e-3, gt=0.0)
     heatmap_size: float = Field(default=0.1, gt=0.0)
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
 

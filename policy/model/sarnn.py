@@ -146,7 +146,7 @@ class SARNN(nn.Module):
         """Images ``[N, 3, H, W]`` → attention points ``[N, K, 2]`` (left or right stack)."""
         stack = self.right_attention if right else self.left_attention
         with self._conv_precision():
-            features = stack(images.contiguous(memory_format=torch.channels_last))
+            features = stack(images.contiguous(memory_format=torch.channels_last), float32_last=True)
         return self.spatial_softmax(features)
 
     def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
