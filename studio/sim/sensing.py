@@ -42,7 +42,8 @@ class ContactSensor:
             self._other[model.geom(geom).id] = self._other_names.index(part)
         self._knee_bodies = (model.body("mannequin_shin_l").id, model.body("mannequin_shin_r").id)
         self._knee_part = self._other_names.index("knee")
-        self._leg_array = np.array([self._other_names.index("thigh"), self._other_names.index("shin")])
+        self._is_leg = np.zeros(len(self._other_names) + 1, dtype=bool)
+        self._is_leg[[self._other_names.index("thigh"), self._other_names.index("shin")]] = True
         self._seen: dict[tuple[int, int], float] = {}
 
     def clear(self) -> None:
@@ -59,11 +60,12 @@ class ContactSensor:
         hits = np.nonzero(((r1 >= 0) | (r2 >= 0)) & (con.efc_address[:ncon] >= 0))[0]
         if hits.size == 0:
             return
-        robot = np.where(r1[hits] >= 0, r1[hits], r2[hits])
-        other = np.where(r1[hits] >= 0, self._other[g2[hits]], self._other[g1[hits]])
+        first = r1[hits] >= 0
+        robot = np.where(first, r1[hits], r2[hits])
+        other = np.where(first, self._other[g2[hits]], self._other[g1[hits]])
         # elliptic cones: the first constraint row of a contact is its normal force
         force = np.abs(data.efc_force[con.efc_address[hits]])
-        legs = np.isin(other, self._leg_array)
+        legs = self._is_leg[other]  # index -1 (not a part) lands on the trailing False
         if legs.any():
             pos = con.pos[hits[legs]]
             knees = data.xpos[list(self._knee_bodies)]
