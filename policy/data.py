@@ -6,7 +6,7 @@ Processing, the same at training and at run time:
   τ/K. As in the paper, the left arm's joints 1, 4 and 6 get ``angle += c × torque``. The
   paper's c = 0.001 rad/N·m is its robot's deviation per torque; ours is 1/K of our
   hard-mode gains (:func:`studio.control.impedance.compensation_rad_per_nm`):
-  j1 1/320 = 0.0031, j4 1/192 = 0.0052, j6 1/38.4 = 0.026 rad/N·m. Hard mode because the
+  j1 1/440 = 0.0023, j4 1/264 = 0.0038, j6 1/52.8 = 0.019 rad/N·m. Hard mode because the
   policy runs in hard mode throughout. The torque reading is the torque the joint exerts
   against the contact, so q + τ/K is the angle the controller was commanded to hold.
 * **Min-max normalisation** of angles and torques per joint to [0, 1] with bounds fitted on
