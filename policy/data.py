@@ -29,8 +29,8 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from policy.exceptions import EmptySelection, MismatchedEpisodes
-from studio.sim.types import JOINT_NAMES, N_JOINTS, ImpedanceMode  # before studio.control: import cycle
-from studio.control.impedance import compensation_rad_per_nm  # noqa: I001
+from studio.sim.types import JOINT_NAMES, N_JOINTS, ImpedanceMode
+from studio.control.impedance import compensation_rad_per_nm
 
 SEQUENCE_STEPS = 260
 #: Left-arm joints (1..7) whose angle is compensated by c × torque (paper §IV-B).

@@ -1,6 +1,15 @@
 """The simulated caregiving world: MJCF model, sensing and the one stepping API."""
 
 from studio.sim.types import Command, ContactReading, ImpedanceMode, Observation, WorldTruth
-from studio.sim.world import World, WorldConfig
 
 __all__ = ["Command", "ContactReading", "ImpedanceMode", "Observation", "World", "WorldConfig", "WorldTruth"]
+
+
+def __getattr__(name: str):
+    # World pulls in the controller, which needs studio.sim.types: import it on first use so
+    # `import studio.control.impedance` on its own does not meet a half-initialised package.
+    if name in ("World", "WorldConfig"):
+        from studio.sim import world
+
+        return getattr(world, name)
+    raise AttributeError(f"module 'studio.sim' has no attribute {name!r}")
