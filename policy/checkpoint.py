@@ -73,8 +73,11 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
     except Exception as exc:  # torch raises many types for a bad file
         raise CheckpointError(f"{path} is not a readable checkpoint ({type(exc).__name__}: "
                               f"{str(exc).splitlines()[0] if str(exc) else ''})") from exc
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+    found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+    if isinstance(found, str) and found.startswith("studio-policy/") and found != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path} was written by another studio version (format {found!r}, this one reads "
+                              f"{CHECKPOINT_FORMAT!r}); train it again with studio train")
+    if not isinstance(payload, dict) or found != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a studio policy checkpoint (format {found!r}, "
                               f"expected {CHECKPOINT_FORMAT!r})")
     try:

@@ -39,15 +39,24 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="only episodes with this tag (repeatable: all must match)")
     parser.add_argument("--source", metavar="SOURCE", help="only episodes from this source (scripted, gizmo, ...)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last.pt")
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size, metavar="B")
-    parser.add_argument("--lr", type=float, default=defaults.learning_rate, help="Adam learning rate")
-    parser.add_argument("--validate-every", type=int, default=defaults.validate_every, metavar="N")
-    parser.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
+    parser.add_argument("--seed", type=int, default=defaults.seed,
+                        help="seeds initialisation, shuffling and augmentation (default 0)")
+    parser.add_argument("--batch-size", type=int, default=defaults.batch_size, metavar="B",
+                        help=f"sequences per optimiser step (default {defaults.batch_size})")
+    parser.add_argument("--lr", type=float, default=defaults.learning_rate,
+                        help=f"Adam learning rate (default {defaults.learning_rate:g})")
+    parser.add_argument("--validate-every", type=int, default=defaults.validate_every, metavar="N",
+                        help=f"validation loss every N epochs and at the last (default {defaults.validate_every})")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="CPU threads (default: the faster of 1 and all cores, measured while training)")
     parser.add_argument("--no-bf16", action="store_true", help="keep the convolutions in float32")
-    parser.add_argument("--image-loss", type=float, default=LossWeights().image, metavar="W")
-    parser.add_argument("--joint-loss", type=float, default=LossWeights().joint, metavar="W")
-    parser.add_argument("--attention-loss", type=float, default=LossWeights().attention, metavar="W")
+    weights = LossWeights()
+    parser.add_argument("--image-loss", type=float, default=weights.image, metavar="W",
+                        help=f"weight of the image term of E (default {weights.image:g})")
+    parser.add_argument("--joint-loss", type=float, default=weights.joint, metavar="W",
+                        help=f"weight of the joint term of E (default {weights.joint:g})")
+    parser.add_argument("--attention-loss", type=float, default=weights.attention, metavar="W",
+                        help=f"weight of the attention term E_a (default {weights.attention:g})")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 

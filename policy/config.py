@@ -13,7 +13,8 @@ from policy.data import SEQUENCE_STEPS, Augmentation, EpisodeSelection, Normalis
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
 
-CHECKPOINT_FORMAT = "studio-policy/1"
+# /2: the joint head may predict the change of J (ModelConfig.joint_residual); /1 files predate it.
+CHECKPOINT_FORMAT = "studio-policy/2"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
 LOG_FILE = "log.jsonl"
@@ -70,7 +71,7 @@ class CheckpointMetadata(BaseModel):
     """What a ``*.pt`` checkpoint says about itself, beside the weights.
 
     Attributes:
-        format: ``studio-policy/1``.
+        format: ``studio-policy/2``.
         model: The architecture (rebuilds the network).
         bounds: Normalisation bounds and compensation of J.
         data_hash: SHA-256 of the training sequences (images, angles, torques).
@@ -89,7 +90,7 @@ class CheckpointMetadata(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    format: Literal["studio-policy/1"] = CHECKPOINT_FORMAT
+    format: Literal["studio-policy/2"] = CHECKPOINT_FORMAT
     model: ModelConfig
     bounds: NormalisationBounds
     data_hash: str

@@ -219,3 +219,14 @@ def test_tiny_overfit_loss_falls_tenfold(kind):
         loss.backward()
         opt.step()
     assert loss_now().item() < first / 10
+
+
+def test_the_residual_joint_head_predicts_the_change_and_starts_from_no_change():
+    residual, absolute = _model(joint_residual=True), _model(joint_residual=False)
+    images, right0, joints = _inputs()
+    with torch.no_grad():
+        assert torch.equal(residual(images, right0, joints, decode_images=False).joints, joints)
+        residual.joint_head.bias.fill_(0.1)
+        torch.testing.assert_close(residual(images, right0, joints, decode_images=False).joints, joints + 0.1)
+        out = absolute(images, right0, joints, decode_images=False).joints
+    assert not torch.allclose(out, joints, atol=1e-2)

@@ -108,6 +108,9 @@ def test_a_file_that_is_not_a_checkpoint_is_a_clear_error(tmp_path):
     torch.save({"something": 1}, tmp_path / "other.pt")
     with pytest.raises(CheckpointError, match="not a studio policy checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
+    torch.save({"format": "studio-policy/1", "metadata_json": "{}", "state_dict": {}}, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="another studio version.*train it again"):
+        load_checkpoint(tmp_path / "old.pt")
 
 
 def _short_dataset(data_dir) -> SequenceDataset:

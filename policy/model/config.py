@@ -28,6 +28,10 @@ class ModelConfig(BaseModel):
         temperature: Spatial softmax temperature (features are divided by it).
         heatmap_size: Width of the inverse spatial softmax bump (squared normalised distance).
         negative_slope: Leaky ReLU slope everywhere.
+        joint_residual: The joint head predicts the change of J: y_J(t) = J(t) + head(h).
+            A step moves a joint by a fraction of a degree while an absolute prediction
+            is off by degrees for hundreds of epochs; predicting the change lets a CPU-sized
+            training budget resolve the motion. The output is still J(t+1) itself.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -43,6 +47,7 @@ class ModelConfig(BaseModel):
     temperature: float = Field(default=1e-3, gt=0.0)
     heatmap_size: float = Field(default=0.1, gt=0.0)
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
+    joint_residual: bool = True
 
     @property
     def joint_channels(self) -> int:

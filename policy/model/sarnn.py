@@ -123,6 +123,9 @@ class SARNN(nn.Module):
             proprio_features = config.joint_channels
         self.lstm = nn.LSTM(4 * k + proprio_features, config.hidden_size, batch_first=True)
         self.joint_head = nn.Linear(config.hidden_size, config.joint_channels)
+        if config.joint_residual:  # start from "J stays as it is"
+            nn.init.zeros_(self.joint_head.weight)
+            nn.init.zeros_(self.joint_head.bias)
         self.point_head = nn.Linear(config.hidden_size, 2 * k)
         self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
         self.bf16_convolutions = False
@@ -185,6 +188,8 @@ class SARNN(nn.Module):
                             proprio.reshape(b, t, -1)], dim=-1)
         hidden, state = self.lstm(rnn_in, state)
         y_joints = self.joint_head(hidden)
+        if self.config.joint_residual:
+            y_joints = joints + y_joints
         points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
         images = None
         if decode_images:
@@ -220,7 +225,10 @@ class SARNN(nn.Module):
         hidden = hidden.reshape(-1)
         points_predicted = self.point_head(hidden).reshape(k, 2)
         predicted = self.predict_image(image, points_predicted[None])[0] if decode_image else None
-        return StepOutput(joints=self.joint_head(hidden), points_left=points_left, points_predicted=points_predicted,
+        y_joints = self.joint_head(hidden)
+        if self.config.joint_residual:
+            y_joints = joints + y_joints
+        return StepOutput(joints=y_joints, points_left=points_left, points_predicted=points_predicted,
                           sk_a=sk_a, sk_b=sk_b, image=predicted, state=state)
 
 
