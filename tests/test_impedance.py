@@ -17,7 +17,7 @@ def test_hand_moves_1_cm_under_3_n_soft_and_8_n_hard(headless_world, side, mode,
 
 def test_gravity_is_compensated_so_a_held_pose_does_not_sag(headless_world):
     w = headless_world
-    w.reset()
+    w.reset(bed_height_cm=65.0)  # the reference pose is above the mannequin at this height
     q = reference_pose(w)
     cmd = Command.from_array(q, ImpedanceMode.SOFT, "test")
     for _ in range(120):
@@ -28,7 +28,7 @@ def test_gravity_is_compensated_so_a_held_pose_does_not_sag(headless_world):
 
 def test_switching_mode_mid_motion_causes_no_jump_beyond_the_gains(headless_world):
     w = headless_world
-    w.reset()
+    w.reset(bed_height_cm=65.0)  # the reference pose is above the mannequin at this height
     q = reference_pose(w)
     soft = Command.from_array(q, ImpedanceMode.SOFT, "test")
     for _ in range(60):
