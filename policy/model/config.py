@@ -28,13 +28,10 @@ class ModelConfig(BaseModel):
         temperature: Spatial softmax temperature (features are divided by it).
         heatmap_size: Width of the inverse spatial softmax bump (squared normalised distance).
         negative_slope: Leaky ReLU slope everywhere.
-        joint_prediction: What the joint head adds its output to. ``absolute``: nothing,
-            y_J = head(h) (EIPL). ``change``: J(t). ``velocity``: J(t) with the angles moved
-            on at their current velocity, y = J(t) + [a(t) − a(t−1), 0] + head(h). A step
-            moves a joint by a fraction of a degree, and an absolute prediction is still off
-            by degrees after hundreds of epochs; with the velocity prior the head only learns
-            how the motion changes, which a CPU-sized budget resolves. The output is J(t+1)
-            itself either way; torques are not extrapolated (their steps are mostly noise).
+        joint_residual: The joint head predicts the change of J: y_J(t) = J(t) + head(h).
+            A step moves a joint by a fraction of a degree while an absolute prediction
+            is off by degrees for hundreds of epochs; predicting the change lets a CPU-sized
+            training budget resolve the motion. The output is still J(t+1) itself.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -50,7 +47,7 @@ class ModelConfig(BaseModel):
     temperature: float = Field(default=1e-3, gt=0.0)
     heatmap_size: float = Field(default=0.1, gt=0.0)
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
-    joint_prediction: Literal["absolute", "change", "velocity"] = "velocity"
+    joint_residual: bool = True
 
     @property
     def joint_channels(self) -> int:
