@@ -53,8 +53,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     weights = LossWeights()
     parser.add_argument("--image-loss", type=float, default=weights.image, metavar="W",
                         help=f"weight of the image term of E (default {weights.image:g})")
-    parser.add_argument("--joint-loss", type=float, default=weights.joint, metavar="W",
-                        help=f"weight of the joint term of E (default {weights.joint:g})")
+    parser.add_argument("--angle-loss", type=float, default=weights.angle, metavar="W",
+                        help=f"weight of the joint-angle half of the joint term (default {weights.angle:g})")
+    parser.add_argument("--torque-loss", type=float, default=weights.torque, metavar="W",
+                        help=f"weight of the torque half of the joint term (default {weights.torque:g})")
     parser.add_argument("--attention-loss", type=float, default=weights.attention, metavar="W",
                         help=f"weight of the attention term E_a (default {weights.attention:g})")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -82,7 +84,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
             validate_every=args.validate_every, seed=args.seed, threads=args.threads,
             bf16_convolutions=not args.no_bf16,
-            loss_weights=LossWeights(image=args.image_loss, joint=args.joint_loss, attention=args.attention_loss))
+            loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
+                                     attention=args.attention_loss))
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])

@@ -13,7 +13,7 @@ from policy.data import SEQUENCE_STEPS, Augmentation, EpisodeSelection, Normalis
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
 
-# /2: the joint head may predict the change of J (ModelConfig.joint_residual); /1 files predate it.
+# /2: the joint head adds to a prior (ModelConfig.joint_prediction); /1 files predate it.
 CHECKPOINT_FORMAT = "studio-policy/2"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
@@ -114,9 +114,11 @@ class EpochLogRow(BaseModel):
         epoch: Epochs completed (1-based).
         epochs: Planned epochs.
         train_loss: Mean training loss E over the epoch (augmented inputs).
-        train_image_loss, train_joint_loss, train_attention_loss: Its terms (unweighted).
+        train_image_loss, train_joint_loss, train_attention_loss: Its terms (unweighted;
+            joint = MSE over all 28 channels).
+        train_angle_loss, train_torque_loss: The joint MSE over angles and over torques.
         validation_loss: E on the validation sequences (None on epochs without validation).
-        validation_joint_loss: Its joint term.
+        validation_joint_loss, validation_angle_loss: Its joint and angle terms.
         best: This epoch's checkpoint became ``best.pt``.
         epoch_s: Wall time of the epoch (training + validation).
         elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.
@@ -133,8 +135,11 @@ class EpochLogRow(BaseModel):
     train_image_loss: float
     train_joint_loss: float
     train_attention_loss: float
+    train_angle_loss: float | None = None
+    train_torque_loss: float | None = None
     validation_loss: float | None = None
     validation_joint_loss: float | None = None
+    validation_angle_loss: float | None = None
     best: bool = False
     epoch_s: float
     elapsed_s: float

@@ -84,6 +84,7 @@ class PolicyRunner:
         self._px_scale = float(side - 1)
         self._state: LSTMState | None = None
         self._points_right: torch.Tensor | None = None
+        self._previous_joints: torch.Tensor | None = None
         self.steps = 0
 
     @classmethod
@@ -108,6 +109,7 @@ class PolicyRunner:
         right = self._image(first_observation.right_image, "right")[None]
         self._points_right = self.model.attention_points(right, right=True)[0]
         self._state = None
+        self._previous_joints = None
         self.steps = 0
 
     def _to_px(self, points: torch.Tensor) -> np.ndarray:
@@ -121,8 +123,8 @@ class PolicyRunner:
         decode = self.decode_images if decode_image is None else decode_image
         joints = torch.from_numpy(self.bounds.normalise(observation.joint_angles_rad, observation.joint_torques_nm))
         out = self.model.step(self._image(observation.left_image, "left"), joints, self._points_right,
-                              state=self._state, decode_image=decode)
-        self._state = out.state
+                              state=self._state, decode_image=decode, previous_joints=self._previous_joints)
+        self._state, self._previous_joints = out.state, joints
         self.steps += 1
         angles, torques = self.bounds.denormalise(out.joints)
         sk_a = sk_b = None

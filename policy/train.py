@@ -48,13 +48,15 @@ class EpochLosses:
     total: float
     image: float
     joint: float
+    angle: float
+    torque: float
     attention: float
 
     @classmethod
     def mean(cls, terms: list[tuple[LossTerms, int]]) -> "EpochLosses":
         n = sum(count for _, count in terms)
         return cls(*(sum(float(getattr(t, name)) * count for t, count in terms) / n
-                     for name in ("total", "image", "joint", "attention")))
+                     for name in ("total", "image", "joint", "angle", "torque", "attention")))
 
 
 @dataclass
@@ -222,7 +224,8 @@ class Trainer:
 
 
 def _detached(loss: LossTerms) -> LossTerms:
-    return LossTerms(*(t.detach() for t in (loss.total, loss.image, loss.joint, loss.attention)))
+    return LossTerms(total=loss.total.detach(), image=loss.image.detach(), joint=loss.joint.detach(),
+                     angle=loss.angle.detach(), torque=loss.torque.detach(), attention=loss.attention.detach())
 
 
 def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
@@ -315,8 +318,10 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
             row = EpochLogRow(
                 epoch=trainer.epoch, epochs=cfg.epochs, train_loss=losses.total, train_image_loss=losses.image,
                 train_joint_loss=losses.joint, train_attention_loss=losses.attention,
+                train_angle_loss=losses.angle, train_torque_loss=losses.torque,
                 validation_loss=validation.total if validation else None,
-                validation_joint_loss=validation.joint if validation else None, best=best,
+                validation_joint_loss=validation.joint if validation else None,
+                validation_angle_loss=validation.angle if validation else None, best=best,
                 epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent),
                 threads=threads.current)
             log.write(row.model_dump_json() + "\n")

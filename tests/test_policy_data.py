@@ -129,9 +129,11 @@ def test_sequences_are_260_steps_and_longer_episodes_are_cut(library):
 
 def test_augmentation_changes_inputs_only(dataset):
     clean = dataset.batch([0, 1])
-    noisy = dataset.batch([0, 1], Augmenter(Augmentation(), torch.Generator().manual_seed(5)))
+    settings = Augmentation()
+    noisy = dataset.batch([0, 1], Augmenter(settings, torch.Generator().manual_seed(5)))
     assert (noisy.images_left - clean.images_left).abs().mean() > 0.005
-    assert (noisy.joints - clean.joints).abs().mean() > 0.005
+    joint_noise = noisy.joints - clean.joints
+    assert joint_noise.std() == pytest.approx(settings.joint_noise_std, rel=0.1)
     assert (noisy.image_right0 - clean.image_right0).abs().mean() > 0.005
     torch.testing.assert_close(noisy.next_images, clean.next_images)
     torch.testing.assert_close(noisy.next_joints, clean.next_joints)

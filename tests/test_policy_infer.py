@@ -49,7 +49,7 @@ def test_the_command_is_the_denormalised_predicted_angle(tmp_path, episodes):
     obs = _observation(episodes[0], 0)
     step = runner.step(obs)
     b = dataset.bounds
-    # the head predicts the change of normalised J: y = J(t) + 0.25 in every channel
+    # the head predicts the step: y = J(t) + 0.25 in every channel
     span_angles = np.array(b.angle_max_rad) - np.array(b.angle_min_rad)
     span_torques = np.array(b.torque_max_nm) - np.array(b.torque_min_nm)
     compensated = obs.joint_angles_rad + np.array(b.compensation_rad_per_nm) * obs.joint_torques_nm

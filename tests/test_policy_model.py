@@ -125,7 +125,7 @@ def test_attention_error_compares_predicted_with_next_encoder_points():
     model = _model()
     out = model(*_inputs())
     terms = prediction_loss(out, torch.zeros_like(out.images), torch.zeros_like(out.joints),
-                            LossWeights(image=0.0, joint=0.0, attention=1.0))
+                            LossWeights(image=0.0, angle=0.0, torque=0.0, attention=1.0))
     expected = ((out.points_predicted[:, :-1] - out.points_left[:, 1:]) ** 2).mean()
     assert torch.allclose(terms.attention, expected)
     assert torch.allclose(terms.total, expected)
@@ -189,7 +189,8 @@ def test_a_step_at_a_time_equals_the_whole_sequence():
         state, points_right, steps = None, None, []
         for t in range(T):
             out = model(images[:, t:t + 1], right0 if points_right is None else None, joints[:, t:t + 1],
-                        state=state, decode_images=False, points_right=points_right)
+                        state=state, decode_images=False, points_right=points_right,
+                        previous_joints=joints[:, t - 1] if t else None)
             state, points_right = out.state, out.points_right
             steps.append(out.joints)
     assert torch.allclose(torch.cat(steps, dim=1), whole.joints, atol=1e-5)
@@ -221,12 +222,28 @@ def test_tiny_overfit_loss_falls_tenfold(kind):
     assert loss_now().item() < first / 10
 
 
-def test_the_residual_joint_head_predicts_the_change_and_starts_from_no_change():
-    residual, absolute = _model(joint_residual=True), _model(joint_residual=False)
+def test_the_joint_head_adds_to_its_prior_and_starts_from_it():
     images, right0, joints = _inputs()
+    previous = torch.rand(B, 28, generator=torch.Generator().manual_seed(9))
     with torch.no_grad():
-        assert torch.equal(residual(images, right0, joints, decode_images=False).joints, joints)
-        residual.joint_head.bias.fill_(0.1)
-        torch.testing.assert_close(residual(images, right0, joints, decode_images=False).joints, joints + 0.1)
-        out = absolute(images, right0, joints, decode_images=False).joints
-    assert not torch.allclose(out, joints, atol=1e-2)
+        change = _model(joint_prediction="change")
+        assert torch.equal(change(images, right0, joints, decode_images=False).joints, joints)
+        change.joint_head.bias.fill_(0.1)
+        torch.testing.assert_close(change(images, right0, joints, decode_images=False).joints, joints + 0.1)
+        # velocity: angles move on at their last step's velocity, torques are held
+        velocity = _model(joint_prediction="velocity")
+        out = velocity(images, right0, joints, decode_images=False, previous_joints=previous).joints
+        before = torch.cat([previous[:, None], joints[:, :-1]], dim=1)
+        torch.testing.assert_close(out[..., :14], 2 * joints[..., :14] - before[..., :14])
+        torch.testing.assert_close(out[..., 14:], joints[..., 14:])
+        still = velocity(images, right0, joints, decode_images=False).joints  # J(-1) = J(0): at rest
+        torch.testing.assert_close(still[:, 0], joints[:, 0])
+        absolute = _model(joint_prediction="absolute")(images, right0, joints, decode_images=False).joints
+    assert not torch.allclose(absolute, joints, atol=1e-2)
+
+
+def test_configs_written_before_the_joint_prior_and_loss_split_still_read():
+    assert ModelConfig.model_validate({"joint_residual": True}).joint_prediction == "change"
+    assert ModelConfig.model_validate({"joint_residual": False}).joint_prediction == "absolute"
+    old = LossWeights.model_validate({"image": 1.0, "joint": 2.0, "attention": 0.5})
+    assert (old.angle, old.torque, old.attention) == (2.0, 2.0, 0.5)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 ModelKind = Literal["sknet", "baseline"]
 
@@ -28,10 +28,14 @@ class ModelConfig(BaseModel):
         temperature: Spatial softmax temperature (features are divided by it).
         heatmap_size: Width of the inverse spatial softmax bump (squared normalised distance).
         negative_slope: Leaky ReLU slope everywhere.
-        joint_residual: The joint head predicts the change of J: y_J(t) = J(t) + head(h).
-            A step moves a joint by a fraction of a degree while an absolute prediction
-            is off by degrees for hundreds of epochs; predicting the change lets a CPU-sized
-            training budget resolve the motion. The output is still J(t+1) itself.
+        joint_prediction: What the joint head adds its output to. ``absolute``: nothing,
+            y_J = head(h) (EIPL). ``change`` (default): J(t), so the head predicts the step.
+            ``velocity``: J(t) with the angles carried on at their last step's velocity,
+            y = J(t) + [a(t) − a(t−1), 0] + head(h). The output is J(t+1) itself either way.
+            Measured on 9 demonstrations: after 250 epochs an absolute head is still off by
+            1–2° per step (a step moves a joint 0.2–0.6°); ``change`` is off by 0.2–0.6° after
+            30 epochs and drives the arm through the reach in closed loop; ``velocity`` fits
+            best teacher-forced (0.1°) but starts from rest in closed loop and stays there.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -47,7 +51,17 @@ class ModelConfig(BaseModel):
     temperature: float = Field(default=1e-3, gt=0.0)
     heatmap_size: float = Field(default=0.1, gt=0.0)
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
-    joint_residual: bool = True
+    joint_prediction: Literal["absolute", "change", "velocity"] = "change"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _older_fields(cls, data: object) -> object:
+        # checkpoints of format /2 written before joint_prediction had ``joint_residual``
+        if isinstance(data, dict) and "joint_residual" in data:
+            data = dict(data)
+            residual = data.pop("joint_residual")
+            data.setdefault("joint_prediction", "change" if residual else "absolute")
+        return data
 
     @property
     def joint_channels(self) -> int:

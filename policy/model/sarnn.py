@@ -23,7 +23,7 @@ from contextlib import nullcontext
 from dataclasses import dataclass
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
 from policy.model.config import ModelConfig
@@ -71,22 +71,44 @@ class SarnnOutput:
 
 
 class LossWeights(BaseModel):
-    """Weights of the terms of E = Σ_t (image MSE + joint MSE) + E_a."""
+    """Weights of the terms of E = Σ_t (image MSE + joint MSE) + E_a, the joint MSE split
+    into its angle and torque halves.
+
+    Why not all 1 (the paper's E): with the change-predicting joint head the joint errors
+    are per-step changes, about 1e-4 against image errors of 1e-2, so the joints get 30×
+    to weigh in; and torques a tenth of the angles, because their step-to-step change is
+    mostly contact noise (ten times the angles' variance on the demonstrations) that would
+    otherwise drown the angles the robot is commanded with.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     image: float = Field(default=1.0, ge=0.0)
-    joint: float = Field(default=1.0, ge=0.0)
+    angle: float = Field(default=30.0, ge=0.0)
+    torque: float = Field(default=3.0, ge=0.0)
     attention: float = Field(default=1.0, ge=0.0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _older_fields(cls, data: object) -> object:
+        # configs written before the split had one ``joint`` weight for both halves
+        if isinstance(data, dict) and "joint" in data:
+            data = dict(data)
+            joint = data.pop("joint")
+            data.setdefault("angle", joint)
+            data.setdefault("torque", joint)
+        return data
 
 
 @dataclass
 class LossTerms:
-    """The loss and its parts (each a scalar tensor)."""
+    """The loss and its parts (each a scalar tensor; ``joint`` is the unweighted MSE over all 28 channels)."""
 
     total: torch.Tensor
     image: torch.Tensor
     joint: torch.Tensor
+    angle: torch.Tensor
+    torque: torch.Tensor
     attention: torch.Tensor
 
 
@@ -123,7 +145,7 @@ class SARNN(nn.Module):
             proprio_features = config.joint_channels
         self.lstm = nn.LSTM(4 * k + proprio_features, config.hidden_size, batch_first=True)
         self.joint_head = nn.Linear(config.hidden_size, config.joint_channels)
-        if config.joint_residual:  # start from "J stays as it is"
+        if config.joint_prediction != "absolute":  # start from the prior itself
             nn.init.zeros_(self.joint_head.weight)
             nn.init.zeros_(self.joint_head.bias)
         self.point_head = nn.Linear(config.hidden_size, 2 * k)
@@ -152,9 +174,20 @@ class SARNN(nn.Module):
             features = stack(images.contiguous(memory_format=torch.channels_last), float32_last=True)
         return self.spatial_softmax(features)
 
+    def joint_prior(self, joints: torch.Tensor, previous_joints: torch.Tensor) -> torch.Tensor | None:
+        """What the joint head's output is added to (see ``ModelConfig.joint_prediction``)."""
+        mode = self.config.joint_prediction
+        if mode == "absolute":
+            return None
+        if mode == "change":
+            return joints
+        n = self.config.joints
+        velocity = joints[..., :n] - previous_joints[..., :n]
+        return torch.cat([joints[..., :n] + velocity, joints[..., n:]], dim=-1)
+
     def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
                 state: LSTMState | None = None, decode_images: bool = True,
-                points_right: torch.Tensor | None = None) -> SarnnOutput:
+                points_right: torch.Tensor | None = None, previous_joints: torch.Tensor | None = None) -> SarnnOutput:
         """Predict the next step for every step of ``B`` sequences.
 
         Args:
@@ -165,6 +198,8 @@ class SARNN(nn.Module):
             state: LSTM state to continue from (closed loop), or None to start.
             decode_images: Run the left feature extraction and the image decoder.
             points_right: Precomputed points of I_r(0), ``[B, K, 2]``.
+            previous_joints: ``[B, 2·joints]`` J one step before the first (None: the robot
+                was still, J(−1) = J(0)).
         """
         b, t = images_left.shape[:2]
         k = self.config.attention_points
@@ -188,8 +223,10 @@ class SARNN(nn.Module):
                             proprio.reshape(b, t, -1)], dim=-1)
         hidden, state = self.lstm(rnn_in, state)
         y_joints = self.joint_head(hidden)
-        if self.config.joint_residual:
-            y_joints = joints + y_joints
+        first = joints[:, :1] if previous_joints is None else previous_joints.reshape(b, 1, -1)
+        prior = self.joint_prior(joints, torch.cat([first, joints[:, :-1]], dim=1))
+        if prior is not None:
+            y_joints = prior + y_joints
         points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
         images = None
         if decode_images:
@@ -201,7 +238,8 @@ class SARNN(nn.Module):
                            images=images, sk_a=sk_a, sk_b=sk_b, state=state)
 
     def step(self, image_left: torch.Tensor, joints: torch.Tensor, points_right: torch.Tensor,
-             state: LSTMState | None = None, decode_image: bool = False) -> StepOutput:
+             state: LSTMState | None = None, decode_image: bool = False,
+             previous_joints: torch.Tensor | None = None) -> StepOutput:
         """One closed-loop step: :meth:`forward` with B = T = 1, without its batching overhead.
 
         Args:
@@ -210,6 +248,7 @@ class SARNN(nn.Module):
             points_right: ``[K, 2]`` attention points of I_r(0) (:meth:`attention_points`).
             state: The LSTM state from the previous step (None at the first).
             decode_image: Also predict the next left image.
+            previous_joints: ``[2·joints]`` J(t−1) (None at the first step: J(t)).
         """
         k = self.config.attention_points
         image = image_left[None]
@@ -226,8 +265,9 @@ class SARNN(nn.Module):
         points_predicted = self.point_head(hidden).reshape(k, 2)
         predicted = self.predict_image(image, points_predicted[None])[0] if decode_image else None
         y_joints = self.joint_head(hidden)
-        if self.config.joint_residual:
-            y_joints = joints + y_joints
+        prior = self.joint_prior(joints, joints if previous_joints is None else previous_joints)
+        if prior is not None:
+            y_joints = prior + y_joints
         return StepOutput(joints=y_joints, points_left=points_left, points_predicted=points_predicted,
                           sk_a=sk_a, sk_b=sk_b, image=predicted, state=state)
 
@@ -256,7 +296,7 @@ class StepOutput:
 
 def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
                     weights: LossWeights | None = None) -> LossTerms:
-    """E = w_i·MSE(y_I, I(t+1)) + w_j·MSE(y_J, J(t+1)) + w_a·E_a.
+    """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a.
 
     E_a = (1/K)‖f̂(t+1) − f̂(t+1)_enc‖² with K = 2 × points: the point predicted at step t
     against the point the encoder finds at step t+1, averaged over steps. MSEs are means
@@ -269,7 +309,10 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         weights: Term weights (all 1 by default, as in the paper's E).
     """
     weights = weights or LossWeights()
-    joint = torch.mean((output.joints - next_joints) ** 2)
+    squared = (output.joints - next_joints) ** 2
+    n = squared.shape[-1] // 2
+    angle, torque = squared[..., :n].mean(), squared[..., n:].mean()
+    joint = squared.mean()
     if output.images is not None:
         image = torch.mean((output.images - next_images) ** 2)
     else:
@@ -278,5 +321,5 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         attention = torch.mean((output.points_predicted[:, :-1] - output.points_left[:, 1:]) ** 2)
     else:
         attention = torch.zeros((), dtype=joint.dtype)
-    total = weights.image * image + weights.joint * joint + weights.attention * attention
-    return LossTerms(total=total, image=image, joint=joint, attention=attention)
+    total = weights.image * image + weights.angle * angle + weights.torque * torque + weights.attention * attention
+    return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention)
