@@ -47,22 +47,11 @@ class ConvStack(nn.Module):
         self.convs = nn.ModuleList(convs)
         self.act = nn.LeakyReLU(negative_slope, inplace=True)
 
-    def forward(self, images: torch.Tensor, float32_last: bool = False) -> torch.Tensor:
-        """``[N, C, H, W]`` → ``[N, channels[-1], H - 6, W - 6]``.
-
-        Args:
-            images: The input.
-            float32_last: Run the last layer in float32 even under autocast: its output feeds
-                a sharp spatial softmax, which turns bfloat16 rounding into point jitter.
-        """
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """``[N, C, H, W]`` → ``[N, channels[-1], H - 6, W - 6]``."""
         x = images
-        last = len(self.convs) - 1
-        for i, conv in enumerate(self.convs):
-            if float32_last and i == last:
-                with torch.autocast("cpu", enabled=False):
-                    x = self.act(conv(x.float()))
-            else:
-                x = self.act(conv(x))
+        for conv in self.convs:
+            x = self.act(conv(x))
         return x
 
 

@@ -171,7 +171,7 @@ class SARNN(nn.Module):
         """Images ``[N, 3, H, W]`` → attention points ``[N, K, 2]`` (left or right stack)."""
         stack = self.right_attention if right else self.left_attention
         with self._conv_precision():
-            features = stack(images.contiguous(memory_format=torch.channels_last), float32_last=True)
+            features = stack(images.contiguous(memory_format=torch.channels_last))
         return self.spatial_softmax(features)
 
     def joint_prior(self, joints: torch.Tensor, previous_joints: torch.Tensor) -> torch.Tensor | None:
