@@ -12,7 +12,7 @@ import json
 from pydantic import ValidationError
 
 from policy.config import DEFAULT_EPOCHS, TrainConfig
-from policy.data import EpisodeSelection
+from policy.data import Augmentation, EpisodeSelection
 from policy.exceptions import PolicyError
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
@@ -59,6 +59,12 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"weight of the torque half of the joint term (default {weights.torque:g})")
     parser.add_argument("--attention-loss", type=float, default=weights.attention, metavar="W",
                         help=f"weight of the attention term E_a (default {weights.attention:g})")
+    augmentation = Augmentation()
+    parser.add_argument("--joint-noise", type=float, default=augmentation.joint_noise_std, metavar="STD",
+                        help=f"per-step noise on normalised J inputs (default {augmentation.joint_noise_std:g})")
+    parser.add_argument("--angle-drift", type=float, default=augmentation.angle_drift_std, metavar="STD",
+                        help="slow offset on normalised angle inputs that the model learns to steer back from "
+                             f"(default {augmentation.angle_drift_std:g}; 0: off)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -84,6 +90,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
             validate_every=args.validate_every, seed=args.seed, threads=args.threads,
             bf16_convolutions=not args.no_bf16,
+            augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
                                      attention=args.attention_loss))
     except ValidationError as exc:

@@ -13,8 +13,9 @@ from policy.data import SEQUENCE_STEPS, Augmentation, EpisodeSelection, Normalis
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
 
+# /3: the joint head's steps are scaled per channel (the model's joint_step_scale buffer);
 # /2: the joint head adds to a prior (ModelConfig.joint_prediction); /1 files predate it.
-CHECKPOINT_FORMAT = "studio-policy/2"
+CHECKPOINT_FORMAT = "studio-policy/3"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
 LOG_FILE = "log.jsonl"
@@ -71,7 +72,7 @@ class CheckpointMetadata(BaseModel):
     """What a ``*.pt`` checkpoint says about itself, beside the weights.
 
     Attributes:
-        format: ``studio-policy/2``.
+        format: ``studio-policy/3``.
         model: The architecture (rebuilds the network).
         bounds: Normalisation bounds and compensation of J.
         data_hash: SHA-256 of the training sequences (images, angles, torques).
@@ -90,7 +91,7 @@ class CheckpointMetadata(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    format: Literal["studio-policy/2"] = CHECKPOINT_FORMAT
+    format: Literal["studio-policy/3"] = CHECKPOINT_FORMAT
     model: ModelConfig
     bounds: NormalisationBounds
     data_hash: str

@@ -39,6 +39,9 @@ COMPENSATED_LEFT_JOINTS = (1, 4, 6)
 # the demonstrations must not turn a little run-time noise into huge inputs.
 MIN_ANGLE_SPAN_RAD = 0.01
 MIN_TORQUE_SPAN_NM = 0.1
+# Smallest step unit of a normalised J channel (0.1 % of its range per step): a joint that
+# hardly moves must not make its tiny errors count a thousandfold.
+MIN_STEP_SCALE = 1e-3
 
 
 def compensation_coefficients_rad_per_nm() -> np.ndarray:
@@ -155,7 +158,13 @@ class Augmentation(BaseModel):
         contrast: Scale about mid-grey (0.5) in 1 ± contrast.
         channel_gain: Per-colour-channel gain in 1 ± channel_gain (a colour tint).
         pixel_noise_std: Gaussian noise per pixel (in [0, 1] units).
-        joint_noise_std: Gaussian noise on normalised J.
+        joint_noise_std: Gaussian noise on normalised J, fresh every step.
+        angle_drift_std: A slow offset on the normalised angle inputs (an Ornstein–Uhlenbeck
+            process, stationary std this, drawn per sequence): the arm "is" a little off the
+            demonstrated path for a second or so, as it will be in closed loop, while the
+            targets stay on the path, so the model learns to steer back (DART-style noise
+            injection, Laskey et al. 2017). 0 turns it off.
+        angle_drift_steps: Correlation time of that offset, in steps.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -165,10 +174,13 @@ class Augmentation(BaseModel):
     channel_gain: float = Field(default=0.05, ge=0.0, le=1.0)
     pixel_noise_std: float = Field(default=0.02, ge=0.0, le=1.0)
     joint_noise_std: float = Field(default=0.005, ge=0.0, le=1.0)
+    angle_drift_std: float = Field(default=0.0, ge=0.0, le=1.0)
+    angle_drift_steps: float = Field(default=20.0, gt=0.0)
 
     @classmethod
     def none(cls) -> "Augmentation":
-        return cls(brightness=0.0, contrast=0.0, channel_gain=0.0, pixel_noise_std=0.0, joint_noise_std=0.0)
+        return cls(brightness=0.0, contrast=0.0, channel_gain=0.0, pixel_noise_std=0.0, joint_noise_std=0.0,
+                   angle_drift_std=0.0)
 
 
 class Augmenter:
@@ -219,9 +231,29 @@ class Augmenter:
         return out.clamp_(0.0, 1.0)
 
     def joints(self, joints: torch.Tensor) -> torch.Tensor:
-        if not self.settings.joint_noise_std:
-            return joints
-        return joints + self.settings.joint_noise_std * torch.randn(joints.shape, generator=self.generator)
+        """Normalised J ``[B, T, 28]`` (angles then torques) with step noise and angle drift."""
+        s = self.settings
+        out = joints
+        if s.joint_noise_std:
+            out = out + s.joint_noise_std * torch.randn(joints.shape, generator=self.generator)
+        if s.angle_drift_std:
+            n = joints.shape[-1] // 2
+            drift = self._drift(joints.shape[:-1] + (n,))
+            out = torch.cat([out[..., :n] + drift, out[..., n:]], dim=-1)
+        return out
+
+    def _drift(self, shape: tuple[int, ...]) -> torch.Tensor:
+        """An Ornstein–Uhlenbeck process ``[B, T, n]`` along T with stationary std ``angle_drift_std``."""
+        s = self.settings
+        b, t, n = shape
+        a = float(np.exp(-1.0 / s.angle_drift_steps))
+        kicks = torch.randn((b, t, n), generator=self.generator) * (s.angle_drift_std * np.sqrt(1.0 - a * a))
+        kicks[:, 0] = torch.randn((b, n), generator=self.generator) * s.angle_drift_std  # start stationary
+        # x_t = a·x_{t-1} + kick_t, as a sum of kicks weighted by a^(t-k): one matmul, no Python loop
+        steps = torch.arange(t, dtype=torch.float32)
+        lag = steps[:, None] - steps[None, :]
+        weights = torch.where(lag >= 0, a ** lag.clamp(min=0), torch.zeros(()))  # [T, T]
+        return torch.einsum("ts,bsn->btn", weights, kicks)
 
 
 @dataclass
@@ -283,6 +315,13 @@ class SequenceDataset:
         self.images_left = torch.from_numpy(np.stack([np.asarray(e.images_left[:t], dtype=np.uint8) for e in episodes]))
         self.images_right0 = torch.from_numpy(np.stack([np.asarray(e.images_right[0], dtype=np.uint8) for e in episodes]))
         self.data_hash = _hash(self.images_left.numpy(), self.images_right0.numpy(), angles, torques)
+
+    def step_scale(self, floor: float = MIN_STEP_SCALE) -> torch.Tensor:
+        """``[28]`` RMS of one step's change of each normalised J channel over these sequences
+        (at least ``floor``): the unit a change-predicting joint head works in."""
+        steps = self.joints[:, 1:] - self.joints[:, :-1]
+        rms = steps.pow(2).mean(dim=(0, 1)).sqrt()
+        return rms.clamp(min=floor)
 
     def _check(self, episodes: Sequence[EpisodeLike], bounds: NormalisationBounds | None) -> None:
         first_shape = None

@@ -146,6 +146,8 @@ class Trainer:
         self.validation_set = validation_set
         torch.manual_seed(config.seed)
         self.model = SARNN(config.model)
+        if config.model.joint_prediction != "absolute":
+            self.model.joint_step_scale.copy_(train_set.step_scale())
         self.model.bf16_convolutions = config.bf16_convolutions and bf16_supported()
         self.input_dtype = torch.bfloat16 if self.model.bf16_convolutions else torch.float32
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)

@@ -49,12 +49,15 @@ def test_the_command_is_the_denormalised_predicted_angle(tmp_path, episodes):
     obs = _observation(episodes[0], 0)
     step = runner.step(obs)
     b = dataset.bounds
-    # the head predicts the step: y = J(t) + 0.25 in every channel
+    # the head predicts the step in units of each channel's typical step:
+    # y = J(t) + 0.25 · scale per channel, scale from the training data and stored in the checkpoint
+    scale = dataset.step_scale().numpy()
+    assert np.allclose(runner.model.joint_step_scale.numpy(), scale)
     span_angles = np.array(b.angle_max_rad) - np.array(b.angle_min_rad)
     span_torques = np.array(b.torque_max_nm) - np.array(b.torque_min_nm)
     compensated = obs.joint_angles_rad + np.array(b.compensation_rad_per_nm) * obs.joint_torques_nm
-    expected_angles = compensated + 0.25 * span_angles
-    expected_torques = obs.joint_torques_nm + 0.25 * span_torques
+    expected_angles = compensated + 0.25 * scale[:14] * span_angles
+    expected_torques = obs.joint_torques_nm + 0.25 * scale[14:] * span_torques
     assert step.joint_targets_rad.shape == (14,)
     np.testing.assert_allclose(step.joint_targets_rad, expected_angles, atol=1e-5)
     np.testing.assert_allclose(step.predicted_torques_nm, expected_torques, atol=1e-4)

@@ -58,6 +58,8 @@ class SarnnOutput:
         images: ``[B, T, 3, H, W]`` predicted I_l(t+1), or None when not decoded.
         sk_a, sk_b: ``[B, T, channels]`` SKNet branch weights (None for the baseline).
         state: LSTM (h, c) after the last step.
+        joint_scale: ``[2·joints]`` the unit each joint channel's error is measured in by
+            :func:`prediction_loss` (the model's step scale for change/velocity heads, else None).
     """
 
     joints: torch.Tensor
@@ -68,24 +70,27 @@ class SarnnOutput:
     sk_a: torch.Tensor | None
     sk_b: torch.Tensor | None
     state: LSTMState
+    joint_scale: torch.Tensor | None = None
 
 
 class LossWeights(BaseModel):
     """Weights of the terms of E = Σ_t (image MSE + joint MSE) + E_a, the joint MSE split
     into its angle and torque halves.
 
-    Why not all 1 (the paper's E): with the change-predicting joint head the joint errors
-    are per-step changes, about 1e-4 against image errors of 1e-2, so the joints get 30×
-    to weigh in; and torques a tenth of the angles, because their step-to-step change is
-    mostly contact noise (ten times the angles' variance on the demonstrations) that would
-    otherwise drown the angles the robot is commanded with.
+    With a change-predicting joint head the joint errors are measured in units of each
+    channel's typical step (``SarnnOutput.joint_scale``), so predicting "no change" costs
+    about 1 and a good fit a few hundredths. Unscaled, a step is ~0.005 of a channel's
+    range and its squared error (~1e-5) vanished beside the image term (~1e-2): after 70
+    epochs the teacher-forced step error was as large as the step itself. Torques weigh a
+    tenth of the angles: their step-to-step change is mostly contact noise, and the angles
+    are what the robot is commanded with.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     image: float = Field(default=1.0, ge=0.0)
-    angle: float = Field(default=30.0, ge=0.0)
-    torque: float = Field(default=3.0, ge=0.0)
+    angle: float = Field(default=1.0, ge=0.0)
+    torque: float = Field(default=0.1, ge=0.0)
     attention: float = Field(default=1.0, ge=0.0)
 
     @model_validator(mode="before")
@@ -148,6 +153,9 @@ class SARNN(nn.Module):
         if config.joint_prediction != "absolute":  # start from the prior itself
             nn.init.zeros_(self.joint_head.weight)
             nn.init.zeros_(self.joint_head.bias)
+        # per-channel size of a typical step of J (normalised units), set from the training
+        # data (Trainer); the change/velocity heads predict steps in these units
+        self.register_buffer("joint_step_scale", torch.ones(config.joint_channels))
         self.point_head = nn.Linear(config.hidden_size, 2 * k)
         self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
         self.bf16_convolutions = False
@@ -226,7 +234,7 @@ class SARNN(nn.Module):
         first = joints[:, :1] if previous_joints is None else previous_joints.reshape(b, 1, -1)
         prior = self.joint_prior(joints, torch.cat([first, joints[:, :-1]], dim=1))
         if prior is not None:
-            y_joints = prior + y_joints
+            y_joints = prior + self.joint_step_scale * y_joints
         points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
         images = None
         if decode_images:
@@ -235,7 +243,8 @@ class SARNN(nn.Module):
             images = decoded.reshape(b, t, *decoded.shape[1:])
         return SarnnOutput(joints=y_joints, points_left=points_left.reshape(b, t, k, 2),
                            points_predicted=points_predicted, points_right=points_right.reshape(b, k, 2),
-                           images=images, sk_a=sk_a, sk_b=sk_b, state=state)
+                           images=images, sk_a=sk_a, sk_b=sk_b, state=state,
+                           joint_scale=None if prior is None else self.joint_step_scale)
 
     def step(self, image_left: torch.Tensor, joints: torch.Tensor, points_right: torch.Tensor,
              state: LSTMState | None = None, decode_image: bool = False,
@@ -267,7 +276,7 @@ class SARNN(nn.Module):
         y_joints = self.joint_head(hidden)
         prior = self.joint_prior(joints, joints if previous_joints is None else previous_joints)
         if prior is not None:
-            y_joints = prior + y_joints
+            y_joints = prior + self.joint_step_scale * y_joints
         return StepOutput(joints=y_joints, points_left=points_left, points_predicted=points_predicted,
                           sk_a=sk_a, sk_b=sk_b, image=predicted, state=state)
 
@@ -309,7 +318,10 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         weights: Term weights (all 1 by default, as in the paper's E).
     """
     weights = weights or LossWeights()
-    squared = (output.joints - next_joints) ** 2
+    error = output.joints - next_joints
+    if output.joint_scale is not None:  # in units of a typical step: every joint counts alike
+        error = error / output.joint_scale
+    squared = error ** 2
     n = squared.shape[-1] // 2
     angle, torque = squared[..., :n].mean(), squared[..., n:].mean()
     joint = squared.mean()
