@@ -59,6 +59,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"weight of the torque half of the joint term (default {weights.torque:g})")
     parser.add_argument("--attention-loss", type=float, default=weights.attention, metavar="W",
                         help=f"weight of the attention term E_a (default {weights.attention:g})")
+    parser.add_argument("--compensation", choices=("paper", "all"), default=defaults.compensation,
+                        help="joints whose angle gets += torque / K_hard: paper = left j1, j4, j6; all = both "
+                             f"arms (default {defaults.compensation})")
     augmentation = Augmentation()
     parser.add_argument("--joint-noise", type=float, default=augmentation.joint_noise_std, metavar="STD",
                         help=f"per-step noise on normalised J inputs (default {augmentation.joint_noise_std:g})")
@@ -89,7 +92,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
             validate_every=args.validate_every, seed=args.seed, threads=args.threads,
-            bf16_convolutions=not args.no_bf16,
+            bf16_convolutions=not args.no_bf16, compensation=args.compensation,
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
                                      attention=args.attention_loss))

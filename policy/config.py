@@ -9,7 +9,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from policy.data import SEQUENCE_STEPS, Augmentation, EpisodeSelection, NormalisationBounds
+from policy.data import SEQUENCE_STEPS, Augmentation, CompensationScheme, EpisodeSelection, NormalisationBounds
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
 
@@ -43,6 +43,8 @@ class TrainConfig(BaseModel):
         loss_weights: Weights of image, joint and attention terms of E.
         augmentation: Input-only augmentation.
         sequence_steps: Steps per sequence (260).
+        compensation: Which joints get angle += c × torque (``paper``: left j1, j4, j6;
+            ``all``: both arms; see :func:`policy.data.compensation_coefficients_rad_per_nm`).
         validate_every: Compute the validation loss every this many epochs (and at the last).
         seed: Seeds initialisation, shuffling and augmentation.
         threads: CPU threads for torch (None: all cores).
@@ -62,6 +64,7 @@ class TrainConfig(BaseModel):
     loss_weights: LossWeights = LossWeights()
     augmentation: Augmentation = Augmentation()
     sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
+    compensation: CompensationScheme = "paper"
     validate_every: int = Field(default=5, ge=1)
     seed: int = 0
     threads: int | None = Field(default=None, ge=1, le=256)

@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 import torch
@@ -44,11 +44,23 @@ MIN_TORQUE_SPAN_NM = 0.1
 MIN_STEP_SCALE = 1e-3
 
 
-def compensation_coefficients_rad_per_nm() -> np.ndarray:
-    """c per joint (left j1..j7, right j1..j7): 1/K_hard at left j1, j4, j6, zero elsewhere."""
+CompensationScheme = Literal["paper", "all"]
+
+
+def compensation_coefficients_rad_per_nm(scheme: CompensationScheme = "paper") -> np.ndarray:
+    """c per joint (left j1..j7, right j1..j7), 1/K_hard where compensated, zero elsewhere.
+
+    ``paper``: left j1, j4, j6 (paper §IV-B). ``all``: every joint of both arms, so that in
+    hard mode the command q + τ/K reproduces the demonstrated torque at every joint (a
+    change-predicting head then holds loads the paper's scheme leaves to sag at j2, j3, j5
+    and the right arm).
+    """
     c = np.zeros(N_JOINTS)
-    for j in COMPENSATED_LEFT_JOINTS:
-        c[j - 1] = compensation_rad_per_nm(j, ImpedanceMode.HARD)
+    arm = N_JOINTS // 2
+    for index in range(N_JOINTS):
+        joint = index % arm + 1
+        if scheme == "all" or (index < arm and joint in COMPENSATED_LEFT_JOINTS):
+            c[index] = compensation_rad_per_nm(joint, ImpedanceMode.HARD)
     return c
 
 
@@ -231,16 +243,28 @@ class Augmenter:
         return out.clamp_(0.0, 1.0)
 
     def joints(self, joints: torch.Tensor) -> torch.Tensor:
-        """Normalised J ``[B, T, 28]`` (angles then torques) with step noise and angle drift."""
+        """Normalised J ``[B, T, 28]`` (angles then torques) as the network sees it: with
+        angle drift and per-step noise."""
+        return self.joints_and_prior(joints)[0]
+
+    def joints_and_prior(self, joints: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(network input, prior) for clean J ``[B, T, 28]``.
+
+        The drift moves both: the robot really is off the path, and the head must learn the
+        way back. The per-step noise is on the network input only: it stands for sensor
+        noise the features must shrug off, not for a place the arm is at, so the step is
+        still added to the clean reading.
+        """
         s = self.settings
-        out = joints
-        if s.joint_noise_std:
-            out = out + s.joint_noise_std * torch.randn(joints.shape, generator=self.generator)
+        prior = joints
         if s.angle_drift_std:
             n = joints.shape[-1] // 2
             drift = self._drift(joints.shape[:-1] + (n,))
-            out = torch.cat([out[..., :n] + drift, out[..., n:]], dim=-1)
-        return out
+            prior = torch.cat([joints[..., :n] + drift, joints[..., n:]], dim=-1)
+        inputs = prior
+        if s.joint_noise_std:
+            inputs = prior + s.joint_noise_std * torch.randn(joints.shape, generator=self.generator)
+        return inputs, prior
 
     def _drift(self, shape: tuple[int, ...]) -> torch.Tensor:
         """An Ornstein–Uhlenbeck process ``[B, T, n]`` along T with stationary std ``angle_drift_std``."""
@@ -266,6 +290,8 @@ class Batch:
         joints: ``[B, T-1, 28]`` normalised J inputs.
         next_images: ``[B, T-1, 3, H, W]`` clean targets (float32).
         next_joints: ``[B, T-1, 28]`` clean targets.
+        prior_joints: ``[B, T-1, 28]`` what a change head adds its step to: J without the
+            per-step input noise (see :meth:`Augmenter.joints_and_prior`).
     """
 
     images_left: torch.Tensor
@@ -273,6 +299,7 @@ class Batch:
     joints: torch.Tensor
     next_images: torch.Tensor
     next_joints: torch.Tensor
+    prior_joints: torch.Tensor | None = None
 
 
 class SequenceDataset:
@@ -292,7 +319,8 @@ class SequenceDataset:
     """
 
     def __init__(self, episodes: Sequence[EpisodeLike], episode_ids: Sequence[str] | None = None,
-                 bounds: NormalisationBounds | None = None, sequence_steps: int = SEQUENCE_STEPS) -> None:
+                 bounds: NormalisationBounds | None = None, sequence_steps: int = SEQUENCE_STEPS,
+                 compensation: CompensationScheme = "paper") -> None:
         if not episodes:
             raise EmptySelection("no episodes to build a dataset from")
         if sequence_steps < 2:
@@ -308,7 +336,7 @@ class SequenceDataset:
         angles = np.stack([np.asarray(e.joint_angles_rad[:t], dtype=np.float64) for e in episodes])
         torques = np.stack([np.asarray(e.joint_torques_nm[:t], dtype=np.float64) for e in episodes])
         if bounds is None:
-            c = compensation_coefficients_rad_per_nm()
+            c = compensation_coefficients_rad_per_nm(compensation)
             bounds = NormalisationBounds.fit(compensate_angles(angles, torques, c), torques, c)
         self.bounds = bounds
         self.joints = torch.from_numpy(bounds.normalise(angles, torques))
@@ -377,11 +405,13 @@ class SequenceDataset:
         if augmenter is not None:
             both = augmenter.images_from_uint8(torch.cat([raw_left[:, :-1], raw_right], dim=1))
             inputs, inputs_right = both[:, :-1], both[:, -1]
-            input_joints = augmenter.joints(joints[:, :-1])
+            input_joints, prior_joints = augmenter.joints_and_prior(joints[:, :-1])
         else:
             inputs, inputs_right, input_joints = images[:, :-1], images_to_tensor(raw_right[:, 0]), joints[:, :-1]
+            prior_joints = input_joints
         return Batch(images_left=inputs.to(input_dtype), image_right0=inputs_right.to(input_dtype),
-                     joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=joints[:, 1:].contiguous())
+                     joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=joints[:, 1:].contiguous(),
+                     prior_joints=prior_joints.contiguous())
 
 
 def _hash(*arrays: np.ndarray) -> str:
@@ -463,9 +493,10 @@ def select_episodes(library, selection: EpisodeSelection) -> tuple[list, list]:
 
 
 def load_dataset(library, summaries: Sequence, bounds: NormalisationBounds | None = None,
-                 sequence_steps: int = SEQUENCE_STEPS) -> SequenceDataset:
+                 sequence_steps: int = SEQUENCE_STEPS, compensation: CompensationScheme = "paper") -> SequenceDataset:
     """Read the episodes and build a :class:`SequenceDataset` (see its errors)."""
     if not summaries:
         raise EmptySelection("no episodes to build a dataset from")
     episodes = [library.read(s.id) for s in summaries]
-    return SequenceDataset(episodes, [s.id for s in summaries], bounds=bounds, sequence_steps=sequence_steps)
+    return SequenceDataset(episodes, [s.id for s in summaries], bounds=bounds, sequence_steps=sequence_steps,
+                           compensation=compensation)

@@ -167,7 +167,7 @@ class Trainer:
         for start in range(0, len(order), cfg.batch_size):
             chunk = order[start:start + cfg.batch_size]
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
-            output = self.model(batch.images_left, batch.image_right0, batch.joints)
+            output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints)
             loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights)
             self.optimizer.zero_grad(set_to_none=True)
             loss.total.backward()
@@ -271,7 +271,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         else:
             train_summaries, validation_summaries = select_episodes(library, config.selection)
         bounds = previous.metadata.bounds if previous is not None else None
-        train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps)
+        train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps,
+                                 compensation=config.compensation)
         validation_set = (load_dataset(library, validation_summaries, bounds=train_set.bounds,
                                        sequence_steps=config.sequence_steps) if validation_summaries else None)
     finally:

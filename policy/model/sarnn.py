@@ -195,7 +195,8 @@ class SARNN(nn.Module):
 
     def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
                 state: LSTMState | None = None, decode_images: bool = True,
-                points_right: torch.Tensor | None = None, previous_joints: torch.Tensor | None = None) -> SarnnOutput:
+                points_right: torch.Tensor | None = None, previous_joints: torch.Tensor | None = None,
+                prior_joints: torch.Tensor | None = None) -> SarnnOutput:
         """Predict the next step for every step of ``B`` sequences.
 
         Args:
@@ -208,6 +209,9 @@ class SARNN(nn.Module):
             points_right: Precomputed points of I_r(0), ``[B, K, 2]``.
             previous_joints: ``[B, 2·joints]`` J one step before the first (None: the robot
                 was still, J(−1) = J(0)).
+            prior_joints: ``[B, T, 2·joints]`` J the change head adds its step to, when it
+                differs from the network's input (training: the input has sensor noise the
+                prior has not); None: ``joints``.
         """
         b, t = images_left.shape[:2]
         k = self.config.attention_points
@@ -231,8 +235,9 @@ class SARNN(nn.Module):
                             proprio.reshape(b, t, -1)], dim=-1)
         hidden, state = self.lstm(rnn_in, state)
         y_joints = self.joint_head(hidden)
-        first = joints[:, :1] if previous_joints is None else previous_joints.reshape(b, 1, -1)
-        prior = self.joint_prior(joints, torch.cat([first, joints[:, :-1]], dim=1))
+        base = joints if prior_joints is None else prior_joints
+        first = base[:, :1] if previous_joints is None else previous_joints.reshape(b, 1, -1)
+        prior = self.joint_prior(base, torch.cat([first, base[:, :-1]], dim=1))
         if prior is not None:
             y_joints = prior + self.joint_step_scale * y_joints
         points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
