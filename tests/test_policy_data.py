@@ -66,6 +66,18 @@ def test_compensation_applied_on_the_right_joints(library, dataset):
     np.testing.assert_allclose(angles[:, untouched], raw_angles[:, untouched], atol=1e-5)
 
 
+def test_compensating_every_joint_uses_each_joints_hard_stiffness(library):
+    c = compensation_coefficients_rad_per_nm("all")
+    k_hard, _ = joint_gains(ImpedanceMode.HARD)
+    np.testing.assert_allclose(c, 1.0 / k_hard)  # left j1..j7, right j1..j7
+    ds = load_dataset(library, library.list()[:1], compensation="all")
+    assert ds.bounds.compensation_rad_per_nm == tuple(c)  # what run time will apply
+    episode = library.read(ds.episode_ids[0])
+    angles, _ = ds.bounds.denormalise(ds.joints[0].numpy())
+    raw = episode.joint_angles_rad[:SEQUENCE_STEPS] + c * episode.joint_torques_nm[:SEQUENCE_STEPS]
+    np.testing.assert_allclose(angles, raw, atol=1e-5)
+
+
 def test_compensated_angles_track_the_command_better_in_hard_mode(library):
     """The sign is right: q + c·τ is closer to what the controller was told to hold."""
     episode = library.read(library.list()[0].id)
@@ -138,6 +150,36 @@ def test_augmentation_changes_inputs_only(dataset):
     torch.testing.assert_close(noisy.next_images, clean.next_images)
     torch.testing.assert_close(noisy.next_joints, clean.next_joints)
     assert noisy.images_left.min() >= 0 and noisy.images_left.max() <= 1
+
+
+def test_per_step_noise_reaches_the_input_but_not_the_prior(dataset):
+    clean = dataset.batch([0])
+    noisy = dataset.batch([0], Augmenter(Augmentation(), torch.Generator().manual_seed(5)))
+    assert (noisy.joints - clean.joints).abs().max() > 0
+    torch.testing.assert_close(noisy.prior_joints, clean.joints)
+
+
+def test_angle_drift_is_a_slow_offset_shared_by_input_and_prior(dataset):
+    settings = Augmentation(joint_noise_std=0.0, angle_drift_std=0.02, angle_drift_steps=20.0)
+    clean = dataset.batch([0, 1, 2])
+    drifted = dataset.batch([0, 1, 2], Augmenter(settings, torch.Generator().manual_seed(3)))
+    offset = drifted.joints - clean.joints
+    torch.testing.assert_close(drifted.prior_joints, drifted.joints)
+    angles, torques = offset[..., :14], offset[..., 14:]
+    assert torch.all(torques == 0)  # torques are read, not placed
+    assert angles.std() == pytest.approx(0.02, rel=0.25)
+    lag1 = (angles[:, 1:] * angles[:, :-1]).mean() / angles.var()
+    assert lag1 > 0.9  # slow: a place the arm is at for a while, not noise
+    torch.testing.assert_close(drifted.next_joints, clean.next_joints)
+
+
+def test_step_scale_is_the_rms_step_of_each_channel(dataset):
+    scale = dataset.step_scale()
+    steps = dataset.joints[:, 1:] - dataset.joints[:, :-1]
+    assert scale.shape == (28,)
+    assert torch.all(scale >= 1e-3)
+    moving = steps.pow(2).mean(dim=(0, 1)).sqrt() > 1e-3
+    torch.testing.assert_close(scale[moving], steps.pow(2).mean(dim=(0, 1)).sqrt()[moving])
 
 
 def test_data_hash_depends_on_the_content(library, dataset):

@@ -246,6 +246,26 @@ def test_the_joint_head_adds_to_its_prior_and_starts_from_it():
     assert not torch.allclose(absolute, joints, atol=1e-2)
 
 
+def test_the_change_head_steps_in_units_of_the_step_scale_and_is_judged_in_them():
+    images, right0, joints = _inputs()
+    model = _model(joint_prediction="change")
+    scale = torch.linspace(0.001, 0.01, 28)
+    with torch.no_grad():
+        model.joint_step_scale.copy_(scale)
+        model.joint_head.bias.fill_(1.0)  # "one typical step up" in every channel
+        out = model(images, right0, joints, decode_images=False)
+        torch.testing.assert_close(out.joints, joints + scale)
+        # an error of one step counts 1 in every channel, however small the channel's steps
+        terms = prediction_loss(out, images, joints, LossWeights(image=0.0, angle=1.0, torque=1.0, attention=0.0))
+        assert terms.angle.item() == pytest.approx(1.0, rel=1e-4)
+        assert terms.torque.item() == pytest.approx(1.0, rel=1e-4)
+        # the prior the step is added to can differ from the input (noisy input, clean prior)
+        prior = joints + 0.05
+        moved = model(images, right0, joints, decode_images=False, prior_joints=prior)
+        torch.testing.assert_close(moved.joints, prior + scale)
+    assert "joint_step_scale" in model.state_dict()  # travels with the checkpoint
+
+
 def test_configs_written_before_the_joint_prior_and_loss_split_still_read():
     assert ModelConfig.model_validate({"joint_residual": True}).joint_prediction == "change"
     assert ModelConfig.model_validate({"joint_residual": False}).joint_prediction == "absolute"
