@@ -59,6 +59,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"weight of the torque half of the joint term (default {weights.torque:g})")
     parser.add_argument("--attention-loss", type=float, default=weights.attention, metavar="W",
                         help=f"weight of the attention term E_a (default {weights.attention:g})")
+    parser.add_argument("--joint-head", choices=("absolute", "change", "velocity"),
+                        default=defaults.model.joint_prediction,
+                        help="what the joint head predicts: J(t+1) itself, its change from J(t), or the change "
+                             f"beyond the last step's velocity (default {defaults.model.joint_prediction})")
     parser.add_argument("--compensation", choices=("paper", "all"), default=defaults.compensation,
                         help="joints whose angle gets += torque / K_hard: paper = left j1, j4, j6; all = both "
                              f"arms (default {defaults.compensation})")
@@ -86,7 +90,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` the command line asks for."""
     try:
         return TrainConfig(
-            model=ModelConfig(kind=args.model), data_dir=args.data,
+            model=ModelConfig(kind=args.model, joint_prediction=args.joint_head), data_dir=args.data,
             selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),

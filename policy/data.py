@@ -185,7 +185,7 @@ class Augmentation(BaseModel):
     contrast: float = Field(default=0.15, ge=0.0, le=1.0)
     channel_gain: float = Field(default=0.05, ge=0.0, le=1.0)
     pixel_noise_std: float = Field(default=0.02, ge=0.0, le=1.0)
-    joint_noise_std: float = Field(default=0.005, ge=0.0, le=1.0)
+    joint_noise_std: float = Field(default=0.01, ge=0.0, le=1.0)
     angle_drift_std: float = Field(default=0.0, ge=0.0, le=1.0)
     angle_drift_steps: float = Field(default=20.0, gt=0.0)
 

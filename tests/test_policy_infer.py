@@ -24,9 +24,10 @@ def episodes():
     return synthetic_episodes(2, STEPS, seed=4)
 
 
-def _checkpoint(tmp_path, episodes, kind="sknet", joint_output: float | None = None):
+def _checkpoint(tmp_path, episodes, kind="sknet", joint_output: float | None = None, joint_prediction="absolute"):
     dataset = SequenceDataset(episodes, sequence_steps=STEPS)
-    trainer = Trainer(TrainConfig(model=ModelConfig(kind=kind), sequence_steps=STEPS), dataset)
+    model = ModelConfig(kind=kind, joint_prediction=joint_prediction)
+    trainer = Trainer(TrainConfig(model=model, sequence_steps=STEPS), dataset)
     if joint_output is not None:  # a head that always predicts the same normalised J
         with torch.no_grad():
             trainer.model.joint_head.weight.zero_()
@@ -44,6 +45,20 @@ def _observation(episode, t: int, right_image=None) -> Observation:
 
 def test_the_command_is_the_denormalised_predicted_angle(tmp_path, episodes):
     path, dataset = _checkpoint(tmp_path, episodes, joint_output=0.25)
+    runner = PolicyRunner.load(path)
+    obs = _observation(episodes[0], 0)
+    runner.reset(obs)
+    step = runner.step(obs)
+    b = dataset.bounds
+    # the (default, absolute) head says J(t+1) = 0.25 in every normalised channel: a quarter up each range
+    lo_angles, hi_angles = np.array(b.angle_min_rad), np.array(b.angle_max_rad)
+    lo_torques, hi_torques = np.array(b.torque_min_nm), np.array(b.torque_max_nm)
+    np.testing.assert_allclose(step.joint_targets_rad, lo_angles + 0.25 * (hi_angles - lo_angles), atol=1e-5)
+    np.testing.assert_allclose(step.predicted_torques_nm, lo_torques + 0.25 * (hi_torques - lo_torques), atol=1e-4)
+
+
+def test_a_change_head_commands_the_compensated_reading_plus_its_step(tmp_path, episodes):
+    path, dataset = _checkpoint(tmp_path, episodes, joint_output=0.25, joint_prediction="change")
     runner = PolicyRunner.load(path)
     runner.reset(_observation(episodes[0], 0))
     obs = _observation(episodes[0], 0)

@@ -28,8 +28,8 @@ class ModelConfig(BaseModel):
         temperature: Spatial softmax temperature (features are divided by it).
         heatmap_size: Width of the inverse spatial softmax bump (squared normalised distance).
         negative_slope: Leaky ReLU slope everywhere.
-        joint_prediction: What the joint head adds its output to. ``absolute``: nothing,
-            y_J = head(h) (EIPL). ``change`` (default): J(t), so the head predicts the step.
+        joint_prediction: What the joint head adds its output to. ``absolute`` (default):
+            nothing, y_J = head(h) (EIPL). ``change``: J(t), so the head predicts the step.
             ``velocity``: J(t) with the angles carried on at their last step's velocity,
             y = J(t) + [a(t) − a(t−1), 0] + head(h). The output is J(t+1) itself either way.
             Measured on 9 demonstrations: after 250 epochs an absolute head is still off by
@@ -51,7 +51,7 @@ class ModelConfig(BaseModel):
     temperature: float = Field(default=1e-3, gt=0.0)
     heatmap_size: float = Field(default=0.1, gt=0.0)
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
-    joint_prediction: Literal["absolute", "change", "velocity"] = "change"
+    joint_prediction: Literal["absolute", "change", "velocity"] = "absolute"
 
     @model_validator(mode="before")
     @classmethod

@@ -89,8 +89,8 @@ class LossWeights(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     image: float = Field(default=1.0, ge=0.0)
-    angle: float = Field(default=1.0, ge=0.0)
-    torque: float = Field(default=0.1, ge=0.0)
+    angle: float = Field(default=30.0, ge=0.0)
+    torque: float = Field(default=3.0, ge=0.0)
     attention: float = Field(default=1.0, ge=0.0)
 
     @model_validator(mode="before")
