@@ -32,10 +32,14 @@ class ModelConfig(BaseModel):
             nothing, y_J = head(h) (EIPL). ``change``: J(t), so the head predicts the step.
             ``velocity``: J(t) with the angles carried on at their last step's velocity,
             y = J(t) + [a(t) − a(t−1), 0] + head(h). The output is J(t+1) itself either way.
-            Measured on 9 demonstrations: after 250 epochs an absolute head is still off by
-            1–2° per step (a step moves a joint 0.2–0.6°); ``change`` is off by 0.2–0.6° after
-            30 epochs and drives the arm through the reach in closed loop; ``velocity`` fits
-            best teacher-forced (0.1°) but starts from rest in closed loop and stays there.
+            Measured on the 9 headline demonstrations (offline: the model fed its own
+            commands back with the demonstrations' images, max error over the episode):
+            ``change`` fits each step best teacher-forced (0.1–0.2° after 70 epochs, against
+            1–3° for ``absolute`` after 30) but its errors compound when it is fed its own
+            commands (10–25° by the lift, even with steps in units of each channel's typical
+            step), while ``absolute`` errors stay bounded (2–8° after the approach); in the
+            world, at those epochs, only ``absolute`` raised the torso past 20° (2 of 12 trials). ``velocity`` starts from
+            rest in closed loop and stays there.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

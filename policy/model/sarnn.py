@@ -77,13 +77,13 @@ class LossWeights(BaseModel):
     """Weights of the terms of E = Σ_t (image MSE + joint MSE) + E_a, the joint MSE split
     into its angle and torque halves.
 
-    With a change-predicting joint head the joint errors are measured in units of each
-    channel's typical step (``SarnnOutput.joint_scale``), so predicting "no change" costs
-    about 1 and a good fit a few hundredths. Unscaled, a step is ~0.005 of a channel's
-    range and its squared error (~1e-5) vanished beside the image term (~1e-2): after 70
-    epochs the teacher-forced step error was as large as the step itself. Torques weigh a
-    tenth of the angles: their step-to-step change is mostly contact noise, and the angles
-    are what the robot is commanded with.
+    Why not all 1 (the paper's E): the joints are what the robot is commanded with, and with
+    all weights 1 the image term (~1e-2) outweighs the joint term (~5e-4 after a few hundred
+    epochs, a 1–2° error) 20:1, so within a CPU budget of a few hundred epochs the joints
+    stay loosely fitted; angles weigh 30 and torques 3 (a tenth: their step-to-step change
+    is mostly contact noise). With a change-predicting head (``ModelConfig.joint_prediction``)
+    the joint errors are measured in units of each channel's typical step
+    (``SarnnOutput.joint_scale``) instead, where "no change" costs about 1.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
