@@ -1,8 +1,11 @@
 """The scripted demonstrator: a programmatic operator that does the repositioning task.
 
-Reach in soft mode (left hand down beside the neck, slide it along the mattress into the gap
-under the neck; right hand onto the near knee), switch to hard, lift the upper body along an
-arc about the hip. It reads true positions (``World.truth``) to plan, like a sighted human
+Reach in soft mode (left hand down beside the neck — quickly to a hover a few centimetres
+above the mattress, then slowly the rest of the way — slide it along the mattress into the
+gap under the neck; right hand onto the near knee), switch to hard, lift the upper body along
+an arc about the hip. The slow last few centimetres are what a careful operator does, and
+what leaves a learned policy that misjudges the height by a centimetre or two a gentle touch
+instead of an impact. It reads true positions (``World.truth``) to plan, like a sighted human
 operator; the learned policy never does. Timing and path vary with the seed.
 """
 
@@ -27,6 +30,14 @@ CONTROL_PERIOD_S = 0.05
 PALM_UP = rot_z(-0.20) @ rot_x(np.pi / 2)
 PALM_DOWN = rot_y(np.pi) @ rot_x(np.pi / 2)  # fingers +y, palm normal -z
 _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
+# the palm (its upper surface, palm up) slides this high above the mattress: the 2.2 cm thick
+# hand then sits in the middle of the ~5 cm gap under the neck, ~1.4 cm clear of the mattress
+# below and of the neck above
+SLIDE_HEIGHT_M = 0.036
+# the fast descent beside the neck stops this far above the slide height
+HOVER_M = 0.045
+# and the rest is covered in this long
+SETTLE_S = 0.8
 
 
 def _quat(rot: np.ndarray) -> np.ndarray:
@@ -61,6 +72,7 @@ class DemoPlan:
 
     t_left_pre: float
     t_left_down: float
+    t_left_low: float
     t_slide_end: float
     t_switch_hard: float
     t_lift_start: float
@@ -101,9 +113,11 @@ class ScriptedDemonstrator(CommandSource):
     def _draw_plan(self) -> DemoPlan:
         r = self._rng
         scale = r.uniform(0.92, 1.08)
+        t_left_down = scale * r.uniform(3.6, 3.9)
         return DemoPlan(
             t_left_pre=scale * r.uniform(2.6, 3.0),
-            t_left_down=scale * r.uniform(3.9, 4.3),
+            t_left_down=t_left_down,
+            t_left_low=t_left_down + scale * SETTLE_S,
             t_slide_end=scale * r.uniform(6.4, 6.9),
             t_switch_hard=scale * r.uniform(7.1, 7.4),
             t_lift_start=scale * r.uniform(7.5, 7.8),
@@ -126,8 +140,8 @@ class ScriptedDemonstrator(CommandSource):
         side_y = neck[1] - 0.27
         self._waypoints = {
             "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
-            "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + 0.026]),
-            "left_under": np.array([neck[0] + j[2, 0], neck[1] + self.plan.slide_depth_m, bed_z + 0.026]),
+            "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + SLIDE_HEIGHT_M]),
+            "left_under": np.array([neck[0] + j[2, 0], neck[1] + self.plan.slide_depth_m, bed_z + SLIDE_HEIGHT_M]),
             "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.20]) + j[3],
             "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - 0.025]) + j[3] * [1, 1, 0],
         }
@@ -155,12 +169,16 @@ class ScriptedDemonstrator(CommandSource):
         if t < p.t_left_pre:
             return self._approach("left", self._left_start_pos, self._left_start_quat, w["left_via"],
                                   PALM_UP, t / p.t_left_pre, q_prev)
+        hover = w["left_pre"] + np.array([0.0, 0.0, HOVER_M])
         if t < p.t_left_down:
-            return self._cartesian("left", w["left_via"], w["left_pre"],
+            return self._cartesian("left", w["left_via"], hover,
                                    (t - p.t_left_pre) / (p.t_left_down - p.t_left_pre), PALM_UP, q_prev)
+        if t < p.t_left_low:
+            return self._cartesian("left", hover, w["left_pre"],
+                                   (t - p.t_left_down) / (p.t_left_low - p.t_left_down), PALM_UP, q_prev)
         if t < p.t_lift_start:
             return self._cartesian("left", w["left_pre"], w["left_under"],
-                                   (t - p.t_left_down) / (p.t_slide_end - p.t_left_down), PALM_UP, q_prev)
+                                   (t - p.t_left_low) / (p.t_slide_end - p.t_left_low), PALM_UP, q_prev)
         # lift: carry the neck along an arc about the hip, aiming above it by the expected sag
         s = _min_jerk((t - p.t_lift_start) / (p.t_lift_end - p.t_lift_start))
         hip = self._truth.hip_pos_m
