@@ -16,6 +16,7 @@ from policy.data import (
     EpisodeSelection,
     NormalisationBounds,
     SequenceDataset,
+    compensate_angles,
     compensation_coefficients_rad_per_nm,
     load_dataset,
     select_episodes,
@@ -236,3 +237,49 @@ def test_mismatched_episodes_are_clear_errors():
         SequenceDataset([_fake(260), _fake(261, size=32)])
     with pytest.raises(MismatchedEpisodes, match="expected 14 joint"):
         SequenceDataset([_fake(260, joints=7)])
+
+
+def test_hard_mode_replay_of_compensated_demonstration_succeeds(library):
+    """The premise of compensation (paper §IV-B): a soft-mode demonstration's compensated
+    angles, commanded open loop in hard mode — what a perfect policy would output — still
+    reach without pressing (< 1 N·m at the wrist) and lift the upper body."""
+    from studio.control.loop import ControlLoop
+    from studio.evaluation.success import Trajectory, judge
+    from studio.sim import World, WorldConfig
+    from studio.sim.types import Command
+    from studio.sim.world import MannequinPlacement
+    from studio.teleop.base import CommandSource
+
+    summary = library.list()[0]
+    episode = library.read(summary.id)
+    targets = compensate_angles(episode.joint_angles_rad, episode.joint_torques_nm,
+                                compensation_coefficients_rad_per_nm())
+
+    class Replay(CommandSource):
+        name = "replay"
+
+        def __init__(self) -> None:
+            self.k = 0
+
+        def reset(self, observation) -> None:
+            self.k = 0
+
+        def command(self, observation) -> Command:
+            self.k += 1
+            return Command.from_array(targets[min(self.k, len(targets) - 1)], ImpedanceMode.HARD, self.name)
+
+    meta = episode.metadata
+    world = World(WorldConfig())
+    try:
+        obs = world.reset(bed_height_cm=summary.bed_height_cm,
+                          placement=MannequinPlacement(dx_m=meta.placement_dx_m, dy_m=meta.placement_dy_m,
+                                                       dyaw_rad=meta.placement_dyaw_rad))
+        source, loop, trajectory = Replay(), ControlLoop(world, obs), Trajectory()
+        source.reset(obs)
+        for _ in range(SEQUENCE_STEPS):
+            loop.step(source)
+            trajectory.append(loop.observation, world.truth())
+    finally:
+        world.close()
+    verdict = judge(trajectory)
+    assert verdict.reaching_success and verdict.lifting_success, verdict.reasons
