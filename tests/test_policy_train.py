@@ -88,6 +88,22 @@ def test_an_existing_run_is_not_overwritten_without_resume(trained, capsys):
     assert "holds a training run already" in err and "--resume" in err and len(err.strip().splitlines()) == 1
 
 
+def test_training_options_reach_the_run_config(data_dir, tmp_path):
+    """--joint-head, --compensation, --angle-drift and --joint-noise land in config.json and the checkpoint."""
+    run_dir = tmp_path / "change"
+    code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
+                        "--joint-head", "change", "--compensation", "all", "--angle-drift", "0.01",
+                        "--joint-noise", "0.002"])
+    assert code == 0
+    config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
+    assert config.model.joint_prediction == "change" and config.compensation == "all"
+    assert config.augmentation.angle_drift_std == 0.01 and config.augmentation.joint_noise_std == 0.002
+    checkpoint = load_checkpoint(run_dir / "best.pt")
+    assert all(c > 0 for c in checkpoint.metadata.bounds.compensation_rad_per_nm)  # every joint compensated
+    model = checkpoint.build_model()
+    assert not torch.all(model.joint_step_scale == 1.0)  # the step unit came from the data
+
+
 def test_train_errors_are_one_line(tmp_path, capsys):
     assert studio_main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "run")]) == 2
     assert "no training episodes" in capsys.readouterr().err
