@@ -22,7 +22,7 @@ LOG_FILE = "log.jsonl"
 CONFIG_FILE = "config.json"
 
 #: Default epochs: 9 demos × 260 steps train in well under an hour on the 2-core CPU.
-DEFAULT_EPOCHS = 500
+DEFAULT_EPOCHS = 400
 
 
 def utc_now() -> datetime:

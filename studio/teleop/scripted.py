@@ -38,6 +38,8 @@ SLIDE_HEIGHT_M = 0.036
 HOVER_M = 0.045
 # and the rest is covered in this long
 SETTLE_S = 0.8
+# each leg of the reach starts this long before the previous one ends (no pauses)
+OVERLAP_S = 0.35
 
 
 def _quat(rot: np.ndarray) -> np.ndarray:
@@ -119,8 +121,8 @@ class ScriptedDemonstrator(CommandSource):
             t_left_down=t_left_down,
             t_left_low=t_left_down + scale * SETTLE_S,
             t_slide_end=scale * r.uniform(6.4, 6.9),
-            t_switch_hard=scale * r.uniform(7.1, 7.4),
-            t_lift_start=scale * r.uniform(7.5, 7.8),
+            t_switch_hard=scale * r.uniform(6.0, 6.2),
+            t_lift_start=scale * r.uniform(6.3, 6.5),
             t_lift_end=min(12.2, scale * r.uniform(11.0, 11.5)),
             t_right_above=scale * r.uniform(2.4, 2.9),
             t_right_press=scale * r.uniform(4.0, 4.6),
@@ -152,51 +154,47 @@ class ScriptedDemonstrator(CommandSource):
         self._right_start_quat = _quat(right_start_rot)
         self._plan_trajectory()
 
-    def _cartesian(self, side: str, a: np.ndarray, b: np.ndarray, s: float, rot: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
-        target = a + (b - a) * _min_jerk(s)
-        return self._ik[side].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
-
-    def _approach(self, side: str, start_pos: np.ndarray, start_quat: np.ndarray, goal_pos: np.ndarray,
-                  goal_rot: np.ndarray, s: float, q_prev: np.ndarray) -> np.ndarray:
-        """Straight line from the start palm pose to a via point, turning the palm on the way."""
-        s = _min_jerk(s)
-        rot = _slerp_rot(start_quat, _quat(goal_rot), s)
-        target = start_pos + (goal_pos - start_pos) * s
-        return self._ik[side].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
+    def _left_reach(self, t: float) -> np.ndarray:
+        """Palm position while reaching: a sum of overlapping minimum-jerk sub-movements
+        (start → via → hover → slide height → under the neck), each starting before the
+        previous one ends, so the hand never comes to rest on the way. A policy that sees
+        only the arm's state cannot tell how long a demonstrator paused; a pause in the
+        demonstrations is where a learned policy stalls."""
+        p, w = self.plan, self._waypoints
+        hover = w["left_pre"] + np.array([0.0, 0.0, HOVER_M])
+        legs = ((self._left_start_pos, w["left_via"], 0.0, p.t_left_pre),
+                (w["left_via"], hover, p.t_left_pre - OVERLAP_S, p.t_left_down),
+                (hover, w["left_pre"], p.t_left_down - OVERLAP_S, p.t_left_low),
+                (w["left_pre"], w["left_under"], p.t_left_low - OVERLAP_S, p.t_slide_end))
+        pos = self._left_start_pos.copy()
+        for a, b, t0, t1 in legs:
+            pos = pos + (b - a) * _min_jerk((t - t0) / (t1 - t0))
+        return pos
 
     def _left(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
-        if t < p.t_left_pre:
-            return self._approach("left", self._left_start_pos, self._left_start_quat, w["left_via"],
-                                  PALM_UP, t / p.t_left_pre, q_prev)
-        hover = w["left_pre"] + np.array([0.0, 0.0, HOVER_M])
-        if t < p.t_left_down:
-            return self._cartesian("left", w["left_via"], hover,
-                                   (t - p.t_left_pre) / (p.t_left_down - p.t_left_pre), PALM_UP, q_prev)
-        if t < p.t_left_low:
-            return self._cartesian("left", hover, w["left_pre"],
-                                   (t - p.t_left_down) / (p.t_left_low - p.t_left_down), PALM_UP, q_prev)
-        if t < p.t_lift_start:
-            return self._cartesian("left", w["left_pre"], w["left_under"],
-                                   (t - p.t_left_low) / (p.t_slide_end - p.t_left_low), PALM_UP, q_prev)
-        # lift: carry the neck along an arc about the hip, aiming above it by the expected sag
-        s = _min_jerk((t - p.t_lift_start) / (p.t_lift_end - p.t_lift_start))
-        hip = self._truth.hip_pos_m
-        rel = w["left_under"] - hip
-        angle = p.lift_angle_rad * s
-        c, sn = np.cos(angle), np.sin(angle)
-        rel_rot = np.array([rel[0] * c + rel[2] * sn, rel[1], -rel[0] * sn + rel[2] * c])
-        target = hip + rel_rot + np.array([0.0, 0.0, p.lift_sag_m * s])
-        return self._ik["left"].solve(target, PALM_UP @ rot_x(0.0), q_prev, q_posture=_POSTURE,
-                                      iterations=20).joint_angles_rad
+        rot = _slerp_rot(self._left_start_quat, _quat(PALM_UP), _min_jerk(t / p.t_left_pre))
+        target = self._left_reach(t)
+        if t > p.t_lift_start:
+            # lift: carry the neck along an arc about the hip, aiming above it by the expected
+            # sag; added to the reach so the two blend where they overlap
+            s = _min_jerk((t - p.t_lift_start) / (p.t_lift_end - p.t_lift_start))
+            hip = self._truth.hip_pos_m
+            rel = w["left_under"] - hip
+            angle = p.lift_angle_rad * s
+            c, sn = np.cos(angle), np.sin(angle)
+            rel_rot = np.array([rel[0] * c + rel[2] * sn, rel[1], -rel[0] * sn + rel[2] * c])
+            target = target + (rel_rot - rel) + np.array([0.0, 0.0, p.lift_sag_m * s])
+        return self._ik["left"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
 
     def _right(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
-        if t < p.t_right_above:
-            return self._approach("right", self._right_start_pos, self._right_start_quat, w["right_above"],
-                                  PALM_DOWN, t / p.t_right_above, q_prev)
-        return self._cartesian("right", w["right_above"], w["right_press"],
-                               (t - p.t_right_above) / (p.t_right_press - p.t_right_above), PALM_DOWN, q_prev)
+        s = _min_jerk(t / p.t_right_above)
+        rot = _slerp_rot(self._right_start_quat, _quat(PALM_DOWN), s)
+        target = (self._right_start_pos + (w["right_above"] - self._right_start_pos) * s
+                  + (w["right_press"] - w["right_above"])
+                  * _min_jerk((t - p.t_right_above + OVERLAP_S) / (p.t_right_press - p.t_right_above + OVERLAP_S)))
+        return self._ik["right"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
 
     def _plan_trajectory(self) -> None:
         """Solve the whole motion once, on the 20 Hz grid: the operator plans, then executes."""
