@@ -9,7 +9,9 @@ The left feature extraction and the image decoder run only when the predicted im
 
 :class:`PolicySource` wraps it as a :class:`~studio.teleop.base.CommandSource`, commanding
 hard mode throughout, so evaluation and the live demo drive the world through the one
-command path.
+command path. It adds a velocity feed-forward to the predicted angles (see
+:class:`PolicySource`): compensation turns the demonstrations' static deflection under load
+into the hard-mode command, the feed-forward does the same for the lag of a moving joint.
 """
 
 from __future__ import annotations
@@ -26,7 +28,9 @@ from policy.checkpoint import Checkpoint, load_checkpoint
 from policy.data import NormalisationBounds
 from policy.model.layers import KERNEL_SIZE
 from policy.model.sarnn import SARNN, LSTMState, bf16_supported
+from studio.control.impedance import joint_gains
 from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.sim.world import CONTROL_PERIOD_S
 from studio.teleop.base import CommandSource
 
 # A feature-map pixel of three valid 3×3 convs is centred this many image pixels in.
@@ -150,29 +154,47 @@ def _cached_checkpoint(path: str, mtime_ns: int) -> Checkpoint:
 class PolicySource(CommandSource):
     """The learned policy as a command source: hard impedance throughout (paper §IV-C).
 
+    The prediction y(t) is where the arm should be at the next step. Under
+    τ = K(q_cmd − q) − D q̇ a joint moving at speed v settles D·v/K behind its target, so
+    commanding y(t) itself leaves the arm short every step; as the next prediction starts
+    from where the arm got to, the shortfall compounds and the motion slows to a crawl
+    (measured: the hand reached the mattress ~60 steps late). The command is therefore
+    y(t) + (D/(K·Δt))·(y(t) − y(t−1)), which under the impedance law equals velocity
+    feed-forward K(y − q) + D(ẏ − q̇); D/(K·Δt) is 0.5–1.15 for our hard-mode gains.
+
     Args:
         runner: The policy.
+        velocity_feedforward: Add the lead above (False: command y(t) as is).
 
     Attributes:
         name: ``sknet`` or ``baseline`` (written into recordings and eval reports).
         last_step: The latest :class:`PolicyStep` (attention points, a/b) for the UI.
     """
 
-    def __init__(self, runner: PolicyRunner) -> None:
+    def __init__(self, runner: PolicyRunner, velocity_feedforward: bool = True) -> None:
         self.runner = runner
         self.name = runner.kind
         self.last_step: PolicyStep | None = None
+        k, d = joint_gains(ImpedanceMode.HARD)
+        self.lead = d / (k * CONTROL_PERIOD_S) if velocity_feedforward else np.zeros_like(k)
+        self._previous_targets: np.ndarray | None = None
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, threads: int | None = 1,
-                        decode_images: bool = False) -> "PolicySource":
+                        decode_images: bool = False, velocity_feedforward: bool = True) -> "PolicySource":
         """Load the checkpoint at ``path`` (cheap to call per trial: reads are cached per process)."""
-        return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images))
+        return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images), velocity_feedforward)
 
     def reset(self, observation: Observation) -> None:
         self.runner.reset(observation)
         self.last_step = None
+        self._previous_targets = None
 
     def command(self, observation: Observation) -> Command:
         self.last_step = self.runner.step(observation)
-        return Command.from_array(self.last_step.joint_targets_rad, ImpedanceMode.HARD, self.name)
+        targets = self.last_step.joint_targets_rad
+        command = targets
+        if self._previous_targets is not None:
+            command = targets + self.lead * (targets - self._previous_targets)
+        self._previous_targets = targets
+        return Command.from_array(command, ImpedanceMode.HARD, self.name)

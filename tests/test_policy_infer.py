@@ -78,6 +78,32 @@ def test_a_change_head_commands_the_compensated_reading_plus_its_step(tmp_path, 
     np.testing.assert_allclose(step.predicted_torques_nm, expected_torques, atol=1e-4)
 
 
+def test_policy_source_leads_the_prediction_by_the_impedance_lag(tmp_path, episodes):
+    """Command = y(t) + D/(K·Δt)·(y(t) − y(t−1)): velocity feed-forward through the position
+    command, so a moving joint does not settle D·v/K short of the prediction."""
+    from studio.control.impedance import joint_gains
+
+    path, _ = _checkpoint(tmp_path, episodes)
+    plain = PolicySource.from_checkpoint(path, velocity_feedforward=False)
+    lead = PolicySource.from_checkpoint(path)
+    k, d = joint_gains(ImpedanceMode.HARD)
+    np.testing.assert_allclose(lead.lead, d / (k * 0.05))
+    assert 0.4 < lead.lead.min() and lead.lead.max() < 1.3
+    for source in (plain, lead):
+        source.reset(_observation(episodes[0], 0))
+    previous = None
+    for t in range(4):
+        obs = _observation(episodes[0], 3 * t)
+        as_is = plain.command(obs).joint_targets_rad
+        led = lead.command(obs).joint_targets_rad
+        y = lead.last_step.joint_targets_rad
+        np.testing.assert_allclose(as_is, y, atol=1e-6)  # the same model, the same prediction
+        expected = y if previous is None else y + lead.lead * (y - previous)
+        np.testing.assert_allclose(led, expected, atol=1e-6)
+        previous = y
+    assert not np.allclose(led, as_is)  # the prediction moved, so the command leads it
+
+
 @pytest.mark.parametrize("kind", ["sknet", "baseline"])
 def test_policy_source_commands_hard_mode_under_the_model_name(tmp_path, episodes, kind):
     path, _ = _checkpoint(tmp_path, episodes, kind=kind)

@@ -31,6 +31,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
     src.add_argument("--checkpoint", type=Path, help="evaluate a trained policy checkpoint (*.pt)")
+    parser.add_argument("--no-feedforward", action="store_true",
+                        help="command the predicted angles as they are, without the velocity feed-forward "
+                             "that keeps a moving joint from lagging its target")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
                         help="comma-separated cm (default 56,59,62,65,68,71; known: 59,65,71)")
@@ -52,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint is not None:
         if not args.checkpoint.is_file():
             raise CommandError(f"checkpoint not found: {args.checkpoint}")
-        spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()))
+        spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()),
+                          velocity_feedforward=not args.no_feedforward)
     else:
         spec = PolicySpec(kind="scripted")
     total = args.trials * len(args.bed_heights)

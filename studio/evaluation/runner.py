@@ -33,6 +33,7 @@ class PolicySpec(BaseModel):
 
     kind: Literal["scripted", "checkpoint"]
     checkpoint: str | None = None
+    velocity_feedforward: bool = True  # see policy.infer.PolicySource
 
 
 class TrialResult(BaseModel):
@@ -71,7 +72,7 @@ def make_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
         return ScriptedDemonstrator(world, seed=seed)
     from policy.infer import PolicySource
 
-    return PolicySource.from_checkpoint(spec.checkpoint)
+    return PolicySource.from_checkpoint(spec.checkpoint, velocity_feedforward=spec.velocity_feedforward)
 
 
 _WORLD: World | None = None
