@@ -38,8 +38,8 @@ class ModelConfig(BaseModel):
             1–3° for ``absolute`` after 30) but its errors compound when it is fed its own
             commands (10–25° by the lift, even with steps in units of each channel's typical
             step), while ``absolute`` errors stay bounded (2–8° after the approach); in the
-            world, at those epochs, only ``absolute`` raised the torso past 20° (2 of 12 trials). ``velocity`` starts from
-            rest in closed loop and stays there.
+            world, at those epochs, only ``absolute`` raised the torso past 20° (2 of 12
+            trials). ``velocity`` starts from rest in closed loop and stays there.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

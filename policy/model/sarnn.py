@@ -235,10 +235,11 @@ class SARNN(nn.Module):
                             proprio.reshape(b, t, -1)], dim=-1)
         hidden, state = self.lstm(rnn_in, state)
         y_joints = self.joint_head(hidden)
-        base = joints if prior_joints is None else prior_joints
-        first = base[:, :1] if previous_joints is None else previous_joints.reshape(b, 1, -1)
-        prior = self.joint_prior(base, torch.cat([first, base[:, :-1]], dim=1))
-        if prior is not None:
+        prior = None
+        if self.config.joint_prediction != "absolute":  # an absolute head needs no prior: skip the shifted copy
+            base = joints if prior_joints is None else prior_joints
+            first = base[:, :1] if previous_joints is None else previous_joints.reshape(b, 1, -1)
+            prior = self.joint_prior(base, torch.cat([first, base[:, :-1]], dim=1))
             y_joints = prior + self.joint_step_scale * y_joints
         points_predicted = self.point_head(hidden).reshape(b, t, k, 2)
         images = None

@@ -68,6 +68,15 @@ def _min_jerk(s: float) -> float:
     return s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 
 
+def _sum_of_legs(start: np.ndarray, legs, t: float) -> np.ndarray:
+    """Position at time ``t`` of a motion made of minimum-jerk legs ``(from, to, t0, t1)``
+    that may overlap in time: each adds its displacement ``to − from`` over ``[t0, t1]``."""
+    pos = np.asarray(start, dtype=np.float64).copy()
+    for a, b, t0, t1 in legs:
+        pos = pos + (b - a) * _min_jerk((t - t0) / (t1 - t0))
+    return pos
+
+
 @dataclass
 class DemoPlan:
     """Timings (s) and geometry of one demonstration, drawn from the seed."""
@@ -166,10 +175,7 @@ class ScriptedDemonstrator(CommandSource):
                 (w["left_via"], hover, p.t_left_pre - OVERLAP_S, p.t_left_down),
                 (hover, w["left_pre"], p.t_left_down - OVERLAP_S, p.t_left_low),
                 (w["left_pre"], w["left_under"], p.t_left_low - OVERLAP_S, p.t_slide_end))
-        pos = self._left_start_pos.copy()
-        for a, b, t0, t1 in legs:
-            pos = pos + (b - a) * _min_jerk((t - t0) / (t1 - t0))
-        return pos
+        return _sum_of_legs(self._left_start_pos, legs, t)
 
     def _left(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
@@ -189,11 +195,10 @@ class ScriptedDemonstrator(CommandSource):
 
     def _right(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
-        s = _min_jerk(t / p.t_right_above)
-        rot = _slerp_rot(self._right_start_quat, _quat(PALM_DOWN), s)
-        target = (self._right_start_pos + (w["right_above"] - self._right_start_pos) * s
-                  + (w["right_press"] - w["right_above"])
-                  * _min_jerk((t - p.t_right_above + OVERLAP_S) / (p.t_right_press - p.t_right_above + OVERLAP_S)))
+        rot = _slerp_rot(self._right_start_quat, _quat(PALM_DOWN), _min_jerk(t / p.t_right_above))
+        legs = ((self._right_start_pos, w["right_above"], 0.0, p.t_right_above),
+                (w["right_above"], w["right_press"], p.t_right_above - OVERLAP_S, p.t_right_press))
+        target = _sum_of_legs(self._right_start_pos, legs, t)
         return self._ik["right"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
 
     def _plan_trajectory(self) -> None:
