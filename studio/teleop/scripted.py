@@ -1,12 +1,13 @@
 """The scripted demonstrator: a programmatic operator that does the repositioning task.
 
-Reach in soft mode (left hand down beside the neck — quickly to a hover a few centimetres
-above the mattress, then slowly the rest of the way — slide it along the mattress into the
-gap under the neck; right hand onto the near knee), switch to hard, lift the upper body along
-an arc about the hip. The slow last few centimetres are what a careful operator does, and
-what leaves a learned policy that misjudges the height by a centimetre or two a gentle touch
-instead of an impact. It reads true positions (``World.truth``) to plan, like a sighted human
-operator; the learned policy never does. Timing and path vary with the seed.
+Reach in soft mode (left hand down beside the neck to a hover a few centimetres above the
+mattress, on down to the slide height, then along the mattress into the gap under the neck;
+right hand onto the near knee), switch to hard, lift the upper body along an arc about the hip.
+Each hand moves along one smooth path at a speed set by where it is on that path — slower from
+just above the hover on, as a careful operator is, and never at rest before the gap — so that
+a learned policy can tell from the arm's state how fast to go next. It reads true positions
+(``World.truth``) to plan, like a sighted human operator; the learned policy never does.
+Timing and path vary with the seed.
 """
 
 from __future__ import annotations
@@ -34,12 +35,17 @@ _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
 # hand then sits in the middle of the ~5 cm gap under the neck, ~1.4 cm clear of the mattress
 # below and of the neck above
 SLIDE_HEIGHT_M = 0.036
-# the fast descent beside the neck stops this far above the slide height
+# the descent beside the neck rounds a corner this far above the slide height
 HOVER_M = 0.045
-# and the rest is covered in this long
+# nominal time of the hover → slide-height leg (it shapes the corner; the speed is set below)
 SETTLE_S = 0.8
 # each leg of the reach starts this long before the previous one ends (no pauses)
 OVERLAP_S = 0.35
+# speed along the path: it rises over the first RAMP_IN_M, falls to zero over the last
+# RAMP_OUT_M, and is this fraction of the cruising speed from just above the hover on
+SLOW_FRACTION = 0.55
+RAMP_IN_M = 0.10
+RAMP_OUT_M = 0.06
 
 
 def _quat(rot: np.ndarray) -> np.ndarray:
@@ -75,6 +81,48 @@ def _sum_of_legs(start: np.ndarray, legs, t: float) -> np.ndarray:
     for a, b, t0, t1 in legs:
         pos = pos + (b - a) * _min_jerk((t - t0) / (t1 - t0))
     return pos
+
+
+class _PathTiming:
+    """A path traversed with a speed that is a function of where the hand is on it.
+
+    ``path(u)`` for ``u`` in ``[0, u_end]`` gives the geometry; the hand then moves along it so
+    that its speed depends only on the distance travelled ``s`` — rising from rest over the
+    first ``ramp_in_m``, cruising, slowed to ``slow_fraction`` of the cruise from ``slow_from_m``
+    on, and falling to rest over the last ``ramp_out_m`` — and arrives at ``duration_s``. Since
+    the speed is a function of position, a policy can read the phase of the motion off the
+    arm's state; timed legs with pauses or bursts between them leave it guessing.
+    """
+
+    def __init__(self, path, u_end: float, duration_s: float, ramp_in_m: float, ramp_out_m: float,
+                 slow_from_m: float | None = None, slow_fraction: float = 1.0, samples: int = 4000) -> None:
+        u = np.linspace(0.0, u_end, samples)
+        points = np.array([path(x) for x in u])
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+        length = max(s[-1], 1e-9)
+        speed = np.minimum(np.sqrt(np.maximum(s, 1e-6) / ramp_in_m), np.sqrt(np.maximum(length - s, 1e-6) / ramp_out_m))
+        speed = np.minimum(speed, 1.0)
+        if slow_from_m is not None:
+            blend = np.clip((s - slow_from_m) / 0.03, 0.0, 1.0)
+            speed = speed * (1.0 - (1.0 - slow_fraction) * blend * blend * (3.0 - 2.0 * blend))
+        # time to cover each sample interval at the mean of its end speeds
+        dt = np.diff(s) / np.maximum(0.5 * (speed[1:] + speed[:-1]), 1e-3)
+        tau = np.concatenate([[0.0], np.cumsum(dt)])
+        self._tau = tau * (duration_s / tau[-1])
+        self._u, self._s, self._points = u, s, points
+        self.length_m = length
+
+    def distance(self, t: float) -> float:
+        """Distance travelled along the path at time ``t``."""
+        return float(np.interp(t, self._tau, self._s))
+
+    def distance_at(self, u: float) -> float:
+        """Distance travelled when the geometric parameter reaches ``u``."""
+        return float(np.interp(u, self._u, self._s))
+
+    def position(self, t: float) -> np.ndarray:
+        s = self.distance(t)
+        return np.array([np.interp(s, self._s, self._points[:, i]) for i in range(3)])
 
 
 @dataclass
@@ -161,26 +209,43 @@ class ScriptedDemonstrator(CommandSource):
         self._left_start_quat = _quat(left_start_rot)
         self._right_start_pos, right_start_rot = self._ik["right"].forward(qr)
         self._right_start_quat = _quat(right_start_rot)
+        self._time_paths()
         self._plan_trajectory()
 
-    def _left_reach(self, t: float) -> np.ndarray:
-        """Palm position while reaching: a sum of overlapping minimum-jerk sub-movements
-        (start → via → hover → slide height → under the neck), each starting before the
-        previous one ends, so the hand never comes to rest on the way. A policy that sees
-        only the arm's state cannot tell how long a demonstrator paused; a pause in the
-        demonstrations is where a learned policy stalls."""
+    def _left_legs(self, u: float) -> np.ndarray:
+        """Geometry of the reach: overlapping minimum-jerk sub-movements (start → via →
+        hover → slide height → under the neck) summed, which rounds every corner."""
         p, w = self.plan, self._waypoints
         hover = w["left_pre"] + np.array([0.0, 0.0, HOVER_M])
         legs = ((self._left_start_pos, w["left_via"], 0.0, p.t_left_pre),
                 (w["left_via"], hover, p.t_left_pre - OVERLAP_S, p.t_left_down),
                 (hover, w["left_pre"], p.t_left_down - OVERLAP_S, p.t_left_low),
                 (w["left_pre"], w["left_under"], p.t_left_low - OVERLAP_S, p.t_slide_end))
-        return _sum_of_legs(self._left_start_pos, legs, t)
+        return _sum_of_legs(self._left_start_pos, legs, u)
+
+    def _right_legs(self, u: float) -> np.ndarray:
+        p, w = self.plan, self._waypoints
+        legs = ((self._right_start_pos, w["right_above"], 0.0, p.t_right_above),
+                (w["right_above"], w["right_press"], p.t_right_above - OVERLAP_S, p.t_right_press))
+        return _sum_of_legs(self._right_start_pos, legs, u)
+
+    def _time_paths(self) -> None:
+        """Traverse each hand's path with a speed set by the position on it (see
+        :class:`_PathTiming`): slower from just above the hover to the end of the slide."""
+        p = self.plan
+        self._left_timing = _PathTiming(self._left_legs, p.t_slide_end, p.t_slide_end, RAMP_IN_M, RAMP_OUT_M)
+        slow_from = self._left_timing.distance_at(p.t_left_down) - 0.05
+        self._left_timing = _PathTiming(self._left_legs, p.t_slide_end, p.t_slide_end, RAMP_IN_M, RAMP_OUT_M,
+                                        slow_from_m=slow_from, slow_fraction=SLOW_FRACTION)
+        self._left_turned_m = self._left_timing.distance_at(p.t_left_pre - OVERLAP_S)
+        self._right_timing = _PathTiming(self._right_legs, p.t_right_press, p.t_right_press, RAMP_IN_M, RAMP_OUT_M)
+        self._right_turned_m = self._right_timing.distance_at(p.t_right_above - OVERLAP_S)
 
     def _left(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
-        rot = _slerp_rot(self._left_start_quat, _quat(PALM_UP), _min_jerk(t / p.t_left_pre))
-        target = self._left_reach(t)
+        turned = _min_jerk(self._left_timing.distance(t) / self._left_turned_m)
+        rot = _slerp_rot(self._left_start_quat, _quat(PALM_UP), turned)
+        target = self._left_timing.position(t)
         if t > p.t_lift_start:
             # lift: carry the neck along an arc about the hip, aiming above it by the expected
             # sag; added to the reach so the two blend where they overlap
@@ -195,10 +260,9 @@ class ScriptedDemonstrator(CommandSource):
 
     def _right(self, t: float, q_prev: np.ndarray) -> np.ndarray:
         p, w = self.plan, self._waypoints
-        rot = _slerp_rot(self._right_start_quat, _quat(PALM_DOWN), _min_jerk(t / p.t_right_above))
-        legs = ((self._right_start_pos, w["right_above"], 0.0, p.t_right_above),
-                (w["right_above"], w["right_press"], p.t_right_above - OVERLAP_S, p.t_right_press))
-        target = _sum_of_legs(self._right_start_pos, legs, t)
+        turned = _min_jerk(self._right_timing.distance(t) / self._right_turned_m)
+        rot = _slerp_rot(self._right_start_quat, _quat(PALM_DOWN), turned)
+        target = self._right_timing.position(t)
         return self._ik["right"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
 
     def _plan_trajectory(self) -> None:
