@@ -47,6 +47,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"Adam learning rate (default {defaults.learning_rate:g})")
     parser.add_argument("--validate-every", type=int, default=defaults.validate_every, metavar="N",
                         help=f"validation loss every N epochs and at the last (default {defaults.validate_every})")
+    parser.add_argument("--snapshot-every", type=int, default=defaults.snapshot_every, metavar="N",
+                        help="also keep RUN_DIR/epoch_NNNN.pt every N epochs, to pick one by "
+                             "`studio eval` (default: only best.pt and last.pt)")
     parser.add_argument("--threads", type=int, default=None,
                         help="CPU threads (default: the faster of 1 and all cores, measured while training)")
     parser.add_argument("--no-bf16", action="store_true", help="keep the convolutions in float32")
@@ -95,7 +98,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
-            validate_every=args.validate_every, seed=args.seed, threads=args.threads,
+            validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
+            threads=args.threads,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,

@@ -18,6 +18,11 @@ from policy.model.sarnn import LossWeights
 CHECKPOINT_FORMAT = "studio-policy/3"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
+
+
+def snapshot_name(epoch: int) -> str:
+    """File name of the snapshot kept after ``epoch`` (``--snapshot-every``)."""
+    return f"epoch_{epoch:04d}.pt"
 LOG_FILE = "log.jsonl"
 CONFIG_FILE = "config.json"
 
@@ -46,6 +51,9 @@ class TrainConfig(BaseModel):
         compensation: Which joints get angle += c × torque (``paper``: left j1, j4, j6;
             ``all``: both arms; see :func:`policy.data.compensation_coefficients_rad_per_nm`).
         validate_every: Compute the validation loss every this many epochs (and at the last).
+        snapshot_every: Also keep ``epoch_NNNN.pt`` every this many epochs (0: never), for
+            choosing among them by closed-loop evaluation: here the teacher-forced validation
+            loss does not rank policies by how well they do the task.
         seed: Seeds initialisation, shuffling and augmentation.
         threads: CPU threads for torch (None: all cores).
         bf16_convolutions: Run the conv stacks and image decoder in bfloat16 (AMX/AVX-512
@@ -66,6 +74,7 @@ class TrainConfig(BaseModel):
     sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
     compensation: CompensationScheme = "paper"
     validate_every: int = Field(default=5, ge=1)
+    snapshot_every: int = Field(default=0, ge=0)
     seed: int = 0
     threads: int | None = Field(default=None, ge=1, le=256)
     bf16_convolutions: bool = True

@@ -7,6 +7,7 @@ A run folder holds::
         log.jsonl      one EpochLogRow per epoch (the UI tails it)
         best.pt        the checkpoint of the best validation loss so far
         last.pt        the latest epoch, with optimiser and random states (for --resume)
+        epoch_NNNN.pt  snapshots every ``snapshot_every`` epochs, if asked for
 
 Why it is fast: with teacher forcing the conv stacks never see the LSTM state, so
 :meth:`policy.model.sarnn.SARNN.forward` runs them over all B×T images at once (channels-last,
@@ -31,6 +32,7 @@ from policy.config import (
     BEST_CHECKPOINT,
     CONFIG_FILE,
     LAST_CHECKPOINT,
+    snapshot_name,
     LOG_FILE,
     CheckpointMetadata,
     EpochLogRow,
@@ -317,6 +319,9 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
             save_checkpoint(run_dir / LAST_CHECKPOINT, trainer.model,
                             trainer.metadata(losses.total, validation.total if validation else None),
                             resume=trainer.resume_state(elapsed_s))
+            if cfg.snapshot_every and trainer.epoch % cfg.snapshot_every == 0:
+                save_checkpoint(run_dir / snapshot_name(trainer.epoch), trainer.model,
+                                trainer.metadata(losses.total, validation.total if validation else None))
             recent = session_times[-10:]
             row = EpochLogRow(
                 epoch=trainer.epoch, epochs=cfg.epochs, train_loss=losses.total, train_image_loss=losses.image,

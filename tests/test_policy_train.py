@@ -89,15 +89,19 @@ def test_an_existing_run_is_not_overwritten_without_resume(trained, capsys):
 
 
 def test_training_options_reach_the_run_config(data_dir, tmp_path):
-    """--joint-head, --compensation, --angle-drift and --joint-noise land in config.json and the checkpoint."""
+    """--joint-head, --compensation, --angle-drift, --joint-noise and --snapshot-every land in config.json
+    and the checkpoint; the snapshot is a loadable checkpoint of its epoch."""
     run_dir = tmp_path / "change"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-head", "change", "--compensation", "all", "--angle-drift", "0.01",
-                        "--joint-noise", "0.002"])
+                        "--joint-noise", "0.002", "--snapshot-every", "1"])
     assert code == 0
+    snapshot = load_checkpoint(run_dir / "epoch_0001.pt")
+    assert snapshot.metadata.epoch == 1 and snapshot.resume == {}  # weights only, not for --resume
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.model.joint_prediction == "change" and config.compensation == "all"
     assert config.augmentation.angle_drift_std == 0.01 and config.augmentation.joint_noise_std == 0.002
+    assert config.snapshot_every == 1
     checkpoint = load_checkpoint(run_dir / "best.pt")
     assert all(c > 0 for c in checkpoint.metadata.bounds.compensation_rad_per_nm)  # every joint compensated
     model = checkpoint.build_model()
