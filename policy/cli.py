@@ -45,6 +45,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"sequences per optimiser step (default {defaults.batch_size})")
     parser.add_argument("--lr", type=float, default=defaults.learning_rate,
                         help=f"Adam learning rate (default {defaults.learning_rate:g})")
+    parser.add_argument("--lr-schedule", choices=("cosine", "constant"), default=defaults.lr_schedule,
+                        help="cosine: the learning rate falls to "
+                             f"{defaults.lr_final_fraction:g}× by the last epoch (default); constant: it stays")
     parser.add_argument("--validate-every", type=int, default=defaults.validate_every, metavar="N",
                         help=f"validation loss every N epochs and at the last (default {defaults.validate_every})")
     parser.add_argument("--snapshot-every", type=int, default=defaults.snapshot_every, metavar="N",
@@ -97,7 +100,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),
-            epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr,
+            epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, lr_schedule=args.lr_schedule,
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
             threads=args.threads,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,

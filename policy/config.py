@@ -43,7 +43,12 @@ class TrainConfig(BaseModel):
         selection: Which episodes train and validate.
         epochs: Passes over the training sequences.
         batch_size: Sequences per optimiser step.
-        learning_rate: Adam's step size.
+        learning_rate: Adam's step size (at the start of the run).
+        lr_schedule: ``cosine``: the step size falls along a half cosine to
+            ``lr_final_fraction`` of it at the last epoch; ``constant``: it stays. With batch 1
+            and nine sequences, a constant step leaves the weights jittering about the
+            minimum by about one joint step per prediction — and a closed loop integrates that.
+        lr_final_fraction: Where the cosine ends, as a fraction of ``learning_rate``.
         grad_clip_norm: Largest gradient norm per step (None: no clipping).
         loss_weights: Weights of image, joint and attention terms of E.
         augmentation: Input-only augmentation.
@@ -68,6 +73,8 @@ class TrainConfig(BaseModel):
     epochs: int = Field(default=DEFAULT_EPOCHS, ge=1, le=1_000_000)
     batch_size: int = Field(default=1, ge=1, le=1024)
     learning_rate: float = Field(default=2e-3, gt=0.0, le=1.0)
+    lr_schedule: Literal["cosine", "constant"] = "cosine"
+    lr_final_fraction: float = Field(default=0.02, gt=0.0, le=1.0)
     grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
     loss_weights: LossWeights = LossWeights()
     augmentation: Augmentation = Augmentation()

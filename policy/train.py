@@ -160,10 +160,21 @@ class Trainer:
         self.best_epoch = 0
 
     # ------------------------------------------------------------- stepping
+    def learning_rate(self, epoch: int) -> float:
+        """Step size for the epoch that follows ``epoch`` completed ones (see ``lr_schedule``)."""
+        cfg = self.config
+        if cfg.lr_schedule == "constant" or cfg.epochs <= 1:
+            return cfg.learning_rate
+        progress = min(epoch / (cfg.epochs - 1), 1.0)
+        low = cfg.learning_rate * cfg.lr_final_fraction
+        return low + (cfg.learning_rate - low) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
     def train_epoch(self) -> EpochLosses:
         """One pass over the training sequences in shuffled batches."""
         self.model.train()
         cfg = self.config
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate(self.epoch)
         order = torch.randperm(len(self.train_set), generator=self.generator).tolist()
         terms: list[tuple[LossTerms, int]] = []
         for start in range(0, len(order), cfg.batch_size):

@@ -94,14 +94,14 @@ def test_training_options_reach_the_run_config(data_dir, tmp_path):
     run_dir = tmp_path / "change"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-head", "change", "--compensation", "all", "--angle-drift", "0.01",
-                        "--joint-noise", "0.002", "--snapshot-every", "1"])
+                        "--joint-noise", "0.002", "--snapshot-every", "1", "--lr-schedule", "constant"])
     assert code == 0
     snapshot = load_checkpoint(run_dir / "epoch_0001.pt")
     assert snapshot.metadata.epoch == 1 and snapshot.resume == {}  # weights only, not for --resume
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.model.joint_prediction == "change" and config.compensation == "all"
     assert config.augmentation.angle_drift_std == 0.01 and config.augmentation.joint_noise_std == 0.002
-    assert config.snapshot_every == 1
+    assert config.snapshot_every == 1 and config.lr_schedule == "constant"
     checkpoint = load_checkpoint(run_dir / "best.pt")
     assert all(c > 0 for c in checkpoint.metadata.bounds.compensation_rad_per_nm)  # every joint compensated
     model = checkpoint.build_model()
@@ -157,6 +157,21 @@ def test_training_lowers_the_loss_on_real_episodes(data_dir):
     for _ in range(15):
         trainer.train_epoch()
     assert trainer.validation_loss().total < 0.5 * first
+
+
+def test_the_cosine_schedule_falls_from_the_set_rate_to_its_final_fraction(data_dir):
+    dataset = _short_dataset(data_dir)
+    config = TrainConfig(epochs=5, learning_rate=1e-3, lr_final_fraction=0.1, sequence_steps=24,
+                         model=ModelConfig(conv_channels=(4, 8)))
+    trainer = Trainer(config, dataset)
+    rates = [trainer.learning_rate(e) for e in range(5)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-4)
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+    trainer.train_epoch()
+    trainer.train_epoch()  # the optimiser steps at the rate of the epoch it is in
+    assert trainer.optimizer.param_groups[0]["lr"] == pytest.approx(rates[1])
+    flat = Trainer(config.model_copy(update={"lr_schedule": "constant"}), dataset)
+    assert {flat.learning_rate(e) for e in range(5)} == {1e-3}
 
 
 def test_a_short_closed_loop_eval_of_the_checkpoint_prints_the_json_table(trained):
