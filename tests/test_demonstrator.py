@@ -88,7 +88,7 @@ def test_path_timing_arrives_on_time_with_position_set_speed():
     from studio.teleop.scripted import _PathTiming
 
     line = lambda u: np.array([u, 0.0, 0.0])  # noqa: E731 — 1 m straight, any parametrisation
-    slow, fast = (_PathTiming(line, 1.0, d, 0.1, 0.1, slow_from_m=0.5, slow_fraction=0.5) for d in (4.0, 2.0))
+    slow, fast = (_PathTiming(line, 1.0, d, 0.1, 0.1, slow_from_u=0.5, slow_fraction=0.5) for d in (4.0, 2.0))
     assert slow.distance(0.0) == pytest.approx(0.0, abs=1e-6)
     assert slow.distance(4.0) == pytest.approx(1.0, abs=1e-6) and fast.distance(2.0) == pytest.approx(1.0, abs=1e-6)
     # same shape, twice the speed: where the fast one is at t, the slow one is at 2t

@@ -88,21 +88,24 @@ class _PathTiming:
 
     ``path(u)`` for ``u`` in ``[0, u_end]`` gives the geometry; the hand then moves along it so
     that its speed depends only on the distance travelled ``s`` — rising from rest over the
-    first ``ramp_in_m``, cruising, slowed to ``slow_fraction`` of the cruise from ``slow_from_m``
-    on, and falling to rest over the last ``ramp_out_m`` — and arrives at ``duration_s``. Since
+    first ``ramp_in_m``, cruising, slowed to ``slow_fraction`` of the cruise from
+    ``slow_before_m`` ahead of the point ``path(slow_from_u)`` on, and falling to rest over the
+    last ``ramp_out_m`` — and arrives at ``duration_s``. Since
     the speed is a function of position, a policy can read the phase of the motion off the
     arm's state; timed legs with pauses or bursts between them leave it guessing.
     """
 
     def __init__(self, path, u_end: float, duration_s: float, ramp_in_m: float, ramp_out_m: float,
-                 slow_from_m: float | None = None, slow_fraction: float = 1.0, samples: int = 4000) -> None:
+                 slow_from_u: float | None = None, slow_before_m: float = 0.0, slow_fraction: float = 1.0,
+                 samples: int = 4000) -> None:
         u = np.linspace(0.0, u_end, samples)
         points = np.array([path(x) for x in u])
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
         length = max(s[-1], 1e-9)
         speed = np.minimum(np.sqrt(np.maximum(s, 1e-6) / ramp_in_m), np.sqrt(np.maximum(length - s, 1e-6) / ramp_out_m))
         speed = np.minimum(speed, 1.0)
-        if slow_from_m is not None:
+        if slow_from_u is not None:
+            slow_from_m = np.interp(slow_from_u, u, s) - slow_before_m
             blend = np.clip((s - slow_from_m) / 0.03, 0.0, 1.0)
             speed = speed * (1.0 - (1.0 - slow_fraction) * blend * blend * (3.0 - 2.0 * blend))
         # time to cover each sample interval at the mean of its end speeds
@@ -233,10 +236,8 @@ class ScriptedDemonstrator(CommandSource):
         """Traverse each hand's path with a speed set by the position on it (see
         :class:`_PathTiming`): slower from just above the hover to the end of the slide."""
         p = self.plan
-        self._left_timing = _PathTiming(self._left_legs, p.t_slide_end, p.t_slide_end, RAMP_IN_M, RAMP_OUT_M)
-        slow_from = self._left_timing.distance_at(p.t_left_down) - 0.05
         self._left_timing = _PathTiming(self._left_legs, p.t_slide_end, p.t_slide_end, RAMP_IN_M, RAMP_OUT_M,
-                                        slow_from_m=slow_from, slow_fraction=SLOW_FRACTION)
+                                        slow_from_u=p.t_left_down, slow_before_m=0.05, slow_fraction=SLOW_FRACTION)
         self._left_turned_m = self._left_timing.distance_at(p.t_left_pre - OVERLAP_S)
         self._right_timing = _PathTiming(self._right_legs, p.t_right_press, p.t_right_press, RAMP_IN_M, RAMP_OUT_M)
         self._right_turned_m = self._right_timing.distance_at(p.t_right_above - OVERLAP_S)
