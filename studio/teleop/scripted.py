@@ -90,9 +90,9 @@ class _PathTiming:
     that its speed depends only on the distance travelled ``s`` — rising from rest over the
     first ``ramp_in_m``, cruising, slowed to ``slow_fraction`` of the cruise from
     ``slow_before_m`` ahead of the point ``path(slow_from_u)`` on, and falling to rest over the
-    last ``ramp_out_m`` — and arrives at ``duration_s``. Since
-    the speed is a function of position, a policy can read the phase of the motion off the
-    arm's state; timed legs with pauses or bursts between them leave it guessing.
+    last ``ramp_out_m`` — and arrives at ``duration_s``. Since the speed is a function of
+    position, a policy can read the phase of the motion off the arm's state; timed legs with
+    pauses or bursts between them leave it guessing.
     """
 
     def __init__(self, path, u_end: float, duration_s: float, ramp_in_m: float, ramp_out_m: float,
@@ -102,8 +102,9 @@ class _PathTiming:
         points = np.array([path(x) for x in u])
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
         length = max(s[-1], 1e-9)
-        speed = np.minimum(np.sqrt(np.maximum(s, 1e-6) / ramp_in_m), np.sqrt(np.maximum(length - s, 1e-6) / ramp_out_m))
-        speed = np.minimum(speed, 1.0)
+        ramp_in = np.sqrt(np.maximum(s, 1e-6) / ramp_in_m)  # constant acceleration from rest
+        ramp_out = np.sqrt(np.maximum(length - s, 1e-6) / ramp_out_m)  # and deceleration to rest
+        speed = np.minimum(np.minimum(ramp_in, ramp_out), 1.0)
         if slow_from_u is not None:
             slow_from_m = np.interp(slow_from_u, u, s) - slow_before_m
             blend = np.clip((s - slow_from_m) / 0.03, 0.0, 1.0)
