@@ -52,7 +52,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"validation loss every N epochs and at the last (default {defaults.validate_every})")
     parser.add_argument("--snapshot-every", type=int, default=defaults.snapshot_every, metavar="N",
                         help="also keep RUN_DIR/epoch_NNNN.pt every N epochs, to pick one by "
-                             "`studio eval` (default: only best.pt and last.pt)")
+                             f"`studio eval` (default {defaults.snapshot_every}; 0: only best.pt and last.pt)")
     parser.add_argument("--threads", type=int, default=None,
                         help="CPU threads (default: the faster of 1 and all cores, measured while training)")
     parser.add_argument("--no-bf16", action="store_true", help="keep the convolutions in float32")

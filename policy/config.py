@@ -58,7 +58,7 @@ class TrainConfig(BaseModel):
         validate_every: Compute the validation loss every this many epochs (and at the last).
         snapshot_every: Also keep ``epoch_NNNN.pt`` every this many epochs (0: never), for
             choosing among them by closed-loop evaluation: here the teacher-forced validation
-            loss does not rank policies by how well they do the task.
+            loss does not rank policies by how well they do the task (each file is ~0.2 MB).
         seed: Seeds initialisation, shuffling and augmentation.
         threads: CPU threads for torch (None: all cores).
         bf16_convolutions: Run the conv stacks and image decoder in bfloat16 (AMX/AVX-512
@@ -81,7 +81,7 @@ class TrainConfig(BaseModel):
     sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
     compensation: CompensationScheme = "paper"
     validate_every: int = Field(default=5, ge=1)
-    snapshot_every: int = Field(default=0, ge=0)
+    snapshot_every: int = Field(default=50, ge=0)
     seed: int = 0
     threads: int | None = Field(default=None, ge=1, le=256)
     bf16_convolutions: bool = True

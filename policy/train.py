@@ -7,7 +7,7 @@ A run folder holds::
         log.jsonl      one EpochLogRow per epoch (the UI tails it)
         best.pt        the checkpoint of the best validation loss so far
         last.pt        the latest epoch, with optimiser and random states (for --resume)
-        epoch_NNNN.pt  snapshots every ``snapshot_every`` epochs, if asked for
+        epoch_NNNN.pt  snapshots every ``snapshot_every`` epochs (50 by default)
 
 Why it is fast: with teacher forcing the conv stacks never see the LSTM state, so
 :meth:`policy.model.sarnn.SARNN.forward` runs them over all B×T images at once (channels-last,
