@@ -24,7 +24,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", choices=["sknet", "baseline"], default="sknet",
                         help="sknet: the paper's model (SKNet proprioceptive attention); baseline: EIPL's SARNN")
     parser.add_argument("--out", required=True, metavar="RUN_DIR",
-                        help="run folder: config.json, log.jsonl, best.pt, last.pt")
+                        help="run folder: config.json, log.jsonl, best.pt, last.pt, epoch_NNNN.pt snapshots")
     parser.add_argument("--epochs", type=int, default=DEFAULT_EPOCHS, metavar="N",
                         help=f"epochs (default {DEFAULT_EPOCHS}; with --resume: the new total)")
     parser.add_argument("--data", default=defaults.data_dir, metavar="DIR",

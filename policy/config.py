@@ -18,13 +18,13 @@ from policy.model.sarnn import LossWeights
 CHECKPOINT_FORMAT = "studio-policy/3"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
+LOG_FILE = "log.jsonl"
+CONFIG_FILE = "config.json"
 
 
 def snapshot_name(epoch: int) -> str:
     """File name of the snapshot kept after ``epoch`` (``--snapshot-every``)."""
     return f"epoch_{epoch:04d}.pt"
-LOG_FILE = "log.jsonl"
-CONFIG_FILE = "config.json"
 
 #: Default epochs: 9 demos × 260 steps train in well under an hour on the 2-core CPU.
 DEFAULT_EPOCHS = 400
@@ -49,6 +49,9 @@ class TrainConfig(BaseModel):
             and nine sequences, a constant step leaves the weights jittering about the
             minimum by about one joint step per prediction — and a closed loop integrates that.
         lr_final_fraction: Where the cosine ends, as a fraction of ``learning_rate``.
+        lr_schedule_epochs: Length of the cosine in epochs (None: ``epochs``). A resume to a
+            larger total keeps the first run's length, so the rate stays at its final value
+            instead of climbing back up.
         grad_clip_norm: Largest gradient norm per step (None: no clipping).
         loss_weights: Weights of image, joint and attention terms of E.
         augmentation: Input-only augmentation.
@@ -75,6 +78,7 @@ class TrainConfig(BaseModel):
     learning_rate: float = Field(default=2e-3, gt=0.0, le=1.0)
     lr_schedule: Literal["cosine", "constant"] = "cosine"
     lr_final_fraction: float = Field(default=0.02, gt=0.0, le=1.0)
+    lr_schedule_epochs: int | None = Field(default=None, ge=1)
     grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
     loss_weights: LossWeights = LossWeights()
     augmentation: Augmentation = Augmentation()

@@ -32,11 +32,11 @@ from policy.config import (
     BEST_CHECKPOINT,
     CONFIG_FILE,
     LAST_CHECKPOINT,
-    snapshot_name,
     LOG_FILE,
     CheckpointMetadata,
     EpochLogRow,
     TrainConfig,
+    snapshot_name,
 )
 from policy.data import Augmenter, SequenceDataset, load_dataset, select_episodes
 from policy.exceptions import RunDirError
@@ -163,9 +163,10 @@ class Trainer:
     def learning_rate(self, epoch: int) -> float:
         """Step size for the epoch that follows ``epoch`` completed ones (see ``lr_schedule``)."""
         cfg = self.config
-        if cfg.lr_schedule == "constant" or cfg.epochs <= 1:
+        length = cfg.lr_schedule_epochs or cfg.epochs
+        if cfg.lr_schedule == "constant" or length <= 1:
             return cfg.learning_rate
-        progress = min(epoch / (cfg.epochs - 1), 1.0)
+        progress = min(epoch / (length - 1), 1.0)
         low = cfg.learning_rate * cfg.lr_final_fraction
         return low + (cfg.learning_rate - low) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
@@ -243,6 +244,17 @@ def _detached(loss: LossTerms) -> LossTerms:
                      angle=loss.angle.detach(), torque=loss.torque.detach(), attention=loss.attention.detach())
 
 
+def _resumed_config(saved: TrainConfig, epochs: int) -> TrainConfig:
+    """The saved run's configuration with the new epoch total. The learning-rate schedule
+    keeps its first length, and a run saved before schedules existed stays constant."""
+    update: dict = {"epochs": epochs}
+    if "lr_schedule" not in saved.model_fields_set:
+        update["lr_schedule"] = "constant"
+    if saved.lr_schedule_epochs is None:
+        update["lr_schedule_epochs"] = saved.epochs
+    return saved.model_copy(update=update)
+
+
 def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
           on_epoch: Callable[[EpochLogRow], None] | None = None, library=None) -> TrainResult:
     """Train (or resume training) into ``run_dir``.
@@ -267,7 +279,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         if not last_path.is_file():
             raise RunDirError(f"nothing to resume in {run_dir}: no {LAST_CHECKPOINT} (start a run with --out)")
         previous = load_checkpoint(last_path)
-        config = previous.metadata.train_config.model_copy(update={"epochs": config.epochs})
+        config = _resumed_config(previous.metadata.train_config, config.epochs)
     elif last_path.exists() or best_path.exists():
         raise RunDirError(f"{run_dir} holds a training run already; pass --resume to continue it "
                           "or choose another --out")

@@ -65,7 +65,7 @@ def test_demonstrator_follows_a_displaced_mannequin(headless_world):
 def test_left_hand_never_rests_between_the_start_and_the_gap(headless_world):
     """A learned policy stalls wherever the demonstrations pause: the planned palm keeps moving
     (≥ 3 cm/s) from the first half second until it is within the last few centimetres of the gap,
-    and its speed there is set by its place on the path, not by a clock."""
+    and never bursts (≤ 0.35 m/s)."""
     from studio.control.ik import ArmIK
     from studio.teleop.scripted import CONTROL_PERIOD_S, RAMP_OUT_M
 
@@ -78,24 +78,28 @@ def test_left_hand_never_rests_between_the_start_and_the_gap(headless_world):
     under = demo._waypoints["left_under"]
     speed = np.linalg.norm(np.diff(palm, axis=0), axis=1) / CONTROL_PERIOD_S
     far = np.linalg.norm(palm[1:] - under, axis=1) > RAMP_OUT_M + 0.02
+    assert (~far[10:]).any(), "the planned palm never gets near the gap"
     arrive = int(np.argmax(~far[10:])) + 10  # first step near the gap
     assert arrive * CONTROL_PERIOD_S < demo.plan.t_lift_start
     assert speed[10:arrive].min() > 0.03, f"the palm nearly stops at step {10 + int(np.argmin(speed[10:arrive]))}"
     assert speed[10:arrive].max() < 0.35  # no bursts either
 
 
-def test_path_timing_arrives_on_time_with_position_set_speed():
+def test_path_timing_starts_and_ends_at_rest_and_slows_where_asked():
     from studio.teleop.scripted import _PathTiming
 
     line = lambda u: np.array([u, 0.0, 0.0])  # noqa: E731 — 1 m straight, any parametrisation
-    slow, fast = (_PathTiming(line, 1.0, d, 0.1, 0.1, slow_from_u=0.5, slow_fraction=0.5) for d in (4.0, 2.0))
-    assert slow.distance(0.0) == pytest.approx(0.0, abs=1e-6)
-    assert slow.distance(4.0) == pytest.approx(1.0, abs=1e-6) and fast.distance(2.0) == pytest.approx(1.0, abs=1e-6)
-    # same shape, twice the speed: where the fast one is at t, the slow one is at 2t
-    for t in (0.3, 0.9, 1.5):
-        assert fast.distance(t) == pytest.approx(slow.distance(2 * t), abs=1e-3)
-    # the second half (slowed to half the cruise) takes about twice as long as the cruise part
-    t_half = np.interp(0.5, slow._s, slow._tau)
-    t_3q = np.interp(0.75, slow._s, slow._tau)
-    t_q = np.interp(0.25, slow._s, slow._tau)
-    assert (t_3q - np.interp(0.55, slow._s, slow._tau)) / 0.2 == pytest.approx(2 * (t_half - t_q) / 0.25, rel=0.05)
+    slow = _PathTiming(line, 1.0, 4.0, 0.1, 0.1, slow_from_u=0.6, slow_before_m=0.1, slow_fraction=0.5)
+
+    def speed(t: float) -> float:
+        return (slow.distance(t + 0.01) - slow.distance(t - 0.01)) / 0.02
+
+    assert slow.distance(3.9) < 0.999 and speed(0.02) < 0.2 * speed(1.0) and speed(3.98) < 0.2 * speed(3.0)
+    # the slow-down begins slow_before_m ahead of path(slow_from_u), blends over 3 cm, then halves the speed
+    t_at = lambda s: float(np.interp(s, slow._s, slow._tau))  # noqa: E731
+    cruise = 0.1 / (t_at(0.45) - t_at(0.35))
+    slowed = 0.1 / (t_at(0.7) - t_at(0.6))
+    assert slowed == pytest.approx(0.5 * cruise, rel=0.03)
+    assert 0.1 / (t_at(0.5) - t_at(0.4)) == pytest.approx(cruise, rel=0.03)  # not yet slowed before 0.5 m
+    with pytest.raises(ValueError, match="length"):
+        _PathTiming(lambda u: np.zeros(3), 1.0, 1.0, 0.1, 0.1)

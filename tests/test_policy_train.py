@@ -174,6 +174,22 @@ def test_the_cosine_schedule_falls_from_the_set_rate_to_its_final_fraction(data_
     assert {flat.learning_rate(e) for e in range(5)} == {1e-3}
 
 
+def test_resuming_to_more_epochs_keeps_the_schedule_at_its_final_rate(data_dir):
+    from policy.train import _resumed_config
+
+    dataset = _short_dataset(data_dir)
+    saved = TrainConfig(epochs=5, learning_rate=1e-3, lr_final_fraction=0.1, sequence_steps=24,
+                        model=ModelConfig(conv_channels=(4, 8)))
+    longer = _resumed_config(TrainConfig.model_validate_json(saved.model_dump_json()), 9)
+    assert longer.epochs == 9 and longer.lr_schedule == "cosine" and longer.lr_schedule_epochs == 5
+    trainer = Trainer(longer, dataset)
+    assert [trainer.learning_rate(e) for e in (4, 6, 8)] == pytest.approx([1e-4] * 3)
+    # a run saved before schedules existed resumes at its constant rate
+    old = saved.model_dump(mode="json")
+    del old["lr_schedule"], old["lr_final_fraction"], old["lr_schedule_epochs"]
+    assert _resumed_config(TrainConfig.model_validate(old), 9).lr_schedule == "constant"
+
+
 def test_a_short_closed_loop_eval_of_the_checkpoint_prints_the_json_table(trained):
     proc = subprocess.run([sys.executable, "-m", "studio", "eval", "--checkpoint", str(trained / "best.pt"),
                            "--trials", "1", "--bed-heights", "62", "--steps", "12", "--workers", "1", "--json"],

@@ -90,9 +90,10 @@ class _PathTiming:
     that its speed depends only on the distance travelled ``s`` — rising from rest over the
     first ``ramp_in_m``, cruising, slowed to ``slow_fraction`` of the cruise from
     ``slow_before_m`` ahead of the point ``path(slow_from_u)`` on, and falling to rest over the
-    last ``ramp_out_m`` — and arrives at ``duration_s``. Since the speed is a function of
-    position, a policy can read the phase of the motion off the arm's state; timed legs with
-    pauses or bursts between them leave it guessing.
+    last ``ramp_out_m`` (the slow-down itself blends in over 3 cm) — and arrives at
+    ``duration_s``. Since the speed is a function of position, a policy can read the phase of
+    the motion off the arm's state; timed legs with pauses or bursts between them leave it
+    guessing.
     """
 
     def __init__(self, path, u_end: float, duration_s: float, ramp_in_m: float, ramp_out_m: float,
@@ -101,7 +102,9 @@ class _PathTiming:
         u = np.linspace(0.0, u_end, samples)
         points = np.array([path(x) for x in u])
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-        length = max(s[-1], 1e-9)
+        length = s[-1]
+        if length <= 0.0:
+            raise ValueError("a timed path must have a length: its start and end coincide")
         ramp_in = np.sqrt(np.maximum(s, 1e-6) / ramp_in_m)  # constant acceleration from rest
         ramp_out = np.sqrt(np.maximum(length - s, 1e-6) / ramp_out_m)  # and deceleration to rest
         speed = np.minimum(np.minimum(ramp_in, ramp_out), 1.0)
@@ -131,7 +134,11 @@ class _PathTiming:
 
 @dataclass
 class DemoPlan:
-    """Timings (s) and geometry of one demonstration, drawn from the seed."""
+    """Timings (s) and geometry of one demonstration, drawn from the seed.
+
+    ``t_slide_end`` and ``t_right_press`` are when each hand arrives, and the switch and lift
+    times are times; the other reach times only shape the paths (as nominal leg ends: the
+    speed along a path comes from :class:`_PathTiming`)."""
 
     t_left_pre: float
     t_left_down: float
