@@ -339,12 +339,10 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
             epoch_s = time.perf_counter() - started
             session_times.append(epoch_s)
             elapsed_s += epoch_s
-            save_checkpoint(run_dir / LAST_CHECKPOINT, trainer.model,
-                            trainer.metadata(losses.total, validation.total if validation else None),
-                            resume=trainer.resume_state(elapsed_s))
+            metadata = trainer.metadata(losses.total, validation.total if validation else None)
+            save_checkpoint(run_dir / LAST_CHECKPOINT, trainer.model, metadata, resume=trainer.resume_state(elapsed_s))
             if cfg.snapshot_every and trainer.epoch % cfg.snapshot_every == 0:
-                save_checkpoint(run_dir / snapshot_name(trainer.epoch), trainer.model,
-                                trainer.metadata(losses.total, validation.total if validation else None))
+                save_checkpoint(run_dir / snapshot_name(trainer.epoch), trainer.model, metadata)
             recent = session_times[-10:]
             row = EpochLogRow(
                 epoch=trainer.epoch, epochs=cfg.epochs, train_loss=losses.total, train_image_loss=losses.image,

@@ -117,7 +117,6 @@ class _PathTiming:
         tau = np.concatenate([[0.0], np.cumsum(dt)])
         self._tau = tau * (duration_s / tau[-1])
         self._u, self._s, self._points = u, s, points
-        self.length_m = length
 
     def distance(self, t: float) -> float:
         """Distance travelled along the path at time ``t``."""
@@ -268,7 +267,6 @@ class ScriptedDemonstrator(CommandSource):
         return self._ik["left"].solve(target, rot, q_prev, q_posture=_POSTURE, iterations=20).joint_angles_rad
 
     def _right(self, t: float, q_prev: np.ndarray) -> np.ndarray:
-        p, w = self.plan, self._waypoints
         turned = _min_jerk(self._right_timing.distance(t) / self._right_turned_m)
         rot = _slerp_rot(self._right_start_quat, _quat(PALM_DOWN), turned)
         target = self._right_timing.position(t)
