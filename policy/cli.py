@@ -78,6 +78,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--angle-drift", type=float, default=augmentation.angle_drift_std, metavar="STD",
                         help="slow offset on normalised angle inputs that the model learns to steer back from "
                              f"(default {augmentation.angle_drift_std:g}; 0: off)")
+    parser.add_argument("--attention-temperature", type=float, default=ModelConfig().temperature, metavar="T",
+                        help="spatial softmax temperature: the attention-point features are divided by it "
+                             f"(default {ModelConfig().temperature:g}; smaller is sharper)")
+    parser.add_argument("--joint-input-mix", type=float, default=defaults.joint_input_mix, metavar="ALPHA",
+                        help="the LSTM reads ALPHA × the recorded J + (1 − ALPHA) × its own previous "
+                             f"prediction (EIPL's input_param; default {defaults.joint_input_mix:g}: teacher forcing)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -96,11 +102,13 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` the command line asks for."""
     try:
         return TrainConfig(
-            model=ModelConfig(kind=args.model, joint_prediction=args.joint_head), data_dir=args.data,
+            model=ModelConfig(kind=args.model, joint_prediction=args.joint_head,
+                              temperature=args.attention_temperature), data_dir=args.data,
             selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, lr_schedule=args.lr_schedule,
+            joint_input_mix=args.joint_input_mix,
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
             threads=args.threads,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,

@@ -7,7 +7,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from policy.data import SEQUENCE_STEPS, Augmentation, CompensationScheme, EpisodeSelection, NormalisationBounds
 from policy.model.config import ModelConfig
@@ -53,6 +53,9 @@ class TrainConfig(BaseModel):
             larger total keeps the first run's length, so the rate stays at its final value
             instead of climbing back up.
         grad_clip_norm: Largest gradient norm per step (None: no clipping).
+        joint_input_mix: α of EIPL's input_param: the LSTM reads α·J(t) + (1 − α)·ŷ_J(t),
+            part its own previous prediction, so it learns from the kind of state its
+            own commands lead to (1: pure teacher forcing; see ``SARNN.forward``).
         loss_weights: Weights of image, joint and attention terms of E.
         augmentation: Input-only augmentation.
         sequence_steps: Steps per sequence (260).
@@ -80,6 +83,7 @@ class TrainConfig(BaseModel):
     lr_final_fraction: float = Field(default=0.02, gt=0.0, le=1.0)
     lr_schedule_epochs: int | None = Field(default=None, ge=1)
     grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
+    joint_input_mix: float = Field(default=1.0, gt=0.0, le=1.0)
     loss_weights: LossWeights = LossWeights()
     augmentation: Augmentation = Augmentation()
     sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
@@ -89,6 +93,12 @@ class TrainConfig(BaseModel):
     seed: int = 0
     threads: int | None = Field(default=None, ge=1, le=256)
     bf16_convolutions: bool = True
+
+    @model_validator(mode="after")
+    def _mixing_needs_the_absolute_head(self) -> "TrainConfig":
+        if self.joint_input_mix < 1.0 and self.model.joint_prediction != "absolute":
+            raise ValueError(f"joint_input_mix < 1 needs the absolute joint head, not {self.model.joint_prediction!r}")
+        return self
 
 
 class CheckpointMetadata(BaseModel):

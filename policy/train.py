@@ -181,7 +181,8 @@ class Trainer:
         for start in range(0, len(order), cfg.batch_size):
             chunk = order[start:start + cfg.batch_size]
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
-            output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints)
+            output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints,
+                                joint_input_mix=cfg.joint_input_mix)
             loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights)
             self.optimizer.zero_grad(set_to_none=True)
             loss.total.backward()

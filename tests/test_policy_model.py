@@ -271,3 +271,59 @@ def test_configs_written_before_the_joint_prior_and_loss_split_still_read():
     assert ModelConfig.model_validate({"joint_residual": False}).joint_prediction == "absolute"
     old = LossWeights.model_validate({"image": 1.0, "joint": 2.0, "attention": 0.5})
     assert (old.angle, old.torque, old.attention) == (2.0, 2.0, 0.5)
+
+
+@pytest.mark.parametrize("kind", ["sknet", "baseline"])
+def test_the_stepped_recurrence_equals_the_batched_lstm_when_it_reads_only_the_recording(kind):
+    """The mixed-input path steps an LSTM cell by hand; with α = 1 it must be nn.LSTM's result."""
+    model = _model(kind)
+    images, right0, joints = _inputs()
+    with torch.no_grad():
+        batched = model(images, right0, joints, decode_images=False)
+        visual = torch.cat([batched.points_left.reshape(B, T, -1),
+                            batched.points_right.reshape(B, 1, -1).expand(B, T, -1)], dim=-1)
+        _, stepped, sk_a, _, state = model._mixed_recurrence(visual, joints, None, 1.0)
+    assert torch.allclose(stepped, batched.joints, atol=1e-5)
+    assert torch.allclose(state[0], batched.state[0], atol=1e-5)
+    if kind == "sknet":
+        assert torch.allclose(sk_a, batched.sk_a, atol=1e-6)
+
+
+def test_mixed_input_reads_the_models_own_predictions_and_backpropagates_through_them():
+    model = _model()
+    images, right0, joints = _inputs()
+    teacher = model(images, right0, joints, decode_images=False)
+    mixed = model(images, right0, joints, decode_images=False, joint_input_mix=0.5)
+    # the first step reads only the recording; later steps read part prediction
+    assert torch.allclose(mixed.joints[:, 0], teacher.joints[:, 0], atol=1e-6)
+    assert (mixed.joints[:, 1:] - teacher.joints[:, 1:]).abs().max() > 1e-4
+    # teacher forced, the joint head's bias reaches the last output only directly (gradient 1);
+    # mixed, also through every fed-back prediction before it
+    bias = model.joint_head.bias
+    teacher.joints[:, -1].sum().backward()
+    assert torch.allclose(bias.grad, torch.full_like(bias, float(B)))
+    bias.grad = None
+    mixed.joints[:, -1].sum().backward()
+    assert (bias.grad - float(B)).abs().max() > 1e-3
+
+
+def test_mixed_input_needs_the_absolute_joint_head():
+    model = _model(joint_prediction="change")
+    images, right0, joints = _inputs()
+    with pytest.raises(ValueError, match="absolute joint head"):
+        model(images, right0, joints, joint_input_mix=0.8)
+
+
+def test_sknet_branch_maps_give_the_convolutions_result_and_gradients():
+    torch.manual_seed(3)
+    sk = SelectiveKernel(14, 2, 8, 0.01)
+    joints = torch.rand(5, 28)
+    by_conv = sk(joints)
+    by_maps = sk(joints, sk.branch_maps())
+    assert torch.allclose(by_maps.features, by_conv.features, atol=1e-6)
+    assert torch.allclose(by_maps.a, by_conv.a, atol=1e-6)
+    by_conv.features.sum().backward()
+    conv_grad = sk.branch5.weight.grad.clone()
+    sk.zero_grad()
+    sk(joints, sk.branch_maps()).features.sum().backward()
+    assert torch.allclose(sk.branch5.weight.grad, conv_grad, atol=1e-5)

@@ -108,6 +108,22 @@ def test_training_options_reach_the_run_config(data_dir, tmp_path):
     assert not torch.all(model.joint_step_scale == 1.0)  # the step unit came from the data
 
 
+def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data_dir, tmp_path, capsys):
+    run_dir = tmp_path / "mixed"
+    code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
+                        "--joint-input-mix", "0.8", "--attention-temperature", "0.05", "--snapshot-every", "0"])
+    assert code == 0
+    config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
+    assert config.joint_input_mix == 0.8
+    assert load_checkpoint(run_dir / "best.pt").build_model().spatial_softmax.temperature == 0.05
+    for bad, says in ((["--joint-input-mix", "0"], "joint_input_mix"),
+                      (["--joint-input-mix", "0.8", "--joint-head", "change"], "absolute joint head"),
+                      (["--attention-temperature", "-1"], "temperature")):
+        assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), *bad]) == 2
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_train_errors_are_one_line(tmp_path, capsys):
     assert studio_main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "run")]) == 2
     assert "no training episodes" in capsys.readouterr().err

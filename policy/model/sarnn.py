@@ -28,7 +28,7 @@ from torch import nn
 
 from policy.model.config import ModelConfig
 from policy.model.layers import ConvStack, ImageDecoder, InverseSpatialSoftmax, SpatialSoftmax, conv_output_size
-from policy.model.sknet import SelectiveKernel
+from policy.model.sknet import BranchMaps, SelectiveKernel
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 
@@ -196,7 +196,7 @@ class SARNN(nn.Module):
     def forward(self, images_left: torch.Tensor, image_right0: torch.Tensor | None, joints: torch.Tensor,
                 state: LSTMState | None = None, decode_images: bool = True,
                 points_right: torch.Tensor | None = None, previous_joints: torch.Tensor | None = None,
-                prior_joints: torch.Tensor | None = None) -> SarnnOutput:
+                prior_joints: torch.Tensor | None = None, joint_input_mix: float = 1.0) -> SarnnOutput:
         """Predict the next step for every step of ``B`` sequences.
 
         Args:
@@ -212,6 +212,12 @@ class SARNN(nn.Module):
             prior_joints: ``[B, T, 2·joints]`` J the change head adds its step to, when it
                 differs from the network's input (training: the input has sensor noise the
                 prior has not); None: ``joints``.
+            joint_input_mix: α of EIPL's "input_param": from the second step on the LSTM reads
+                α·J(t) + (1 − α)·ŷ_J(t) — partly its own previous prediction, as in closed
+                loop, where it reads the state its own commands produced — and the
+                gradient flows back through those predictions. 1 is pure teacher forcing.
+                Below 1 the proprioceptive path steps through time (the conv stacks stay
+                batched); only the ``absolute`` joint head supports it.
         """
         b, t = images_left.shape[:2]
         k = self.config.attention_points
@@ -222,19 +228,16 @@ class SARNN(nn.Module):
                 raise ValueError("give image_right0 or points_right")
             points_right = self.attention_points(image_right0, right=True)
         points_left = torch.cat([self.attention_points(c) for c in chunks])
-        flat_joints = joints.reshape(b * t, -1)
-        sk_a = sk_b = None
-        if self.sknet is not None:
-            sk = self.sknet(flat_joints)
-            proprio = sk.features
-            sk_a, sk_b = sk.a.reshape(b, t, -1), sk.b.reshape(b, t, -1)
+        visual = torch.cat([points_left.reshape(b, t, 2 * k),
+                            points_right.reshape(b, 1, 2 * k).expand(b, t, 2 * k)], dim=-1)
+        if joint_input_mix < 1.0 and t > 1:
+            hidden, y_joints, sk_a, sk_b, state = self._mixed_recurrence(visual, joints, state, joint_input_mix)
         else:
-            proprio = flat_joints
-        rnn_in = torch.cat([points_left.reshape(b, t, 2 * k),
-                            points_right.reshape(b, 1, 2 * k).expand(b, t, 2 * k),
-                            proprio.reshape(b, t, -1)], dim=-1)
-        hidden, state = self.lstm(rnn_in, state)
-        y_joints = self.joint_head(hidden)
+            proprio, sk_a, sk_b = self._proprioception(joints.reshape(b * t, -1))
+            if sk_a is not None:
+                sk_a, sk_b = sk_a.reshape(b, t, -1), sk_b.reshape(b, t, -1)
+            hidden, state = self.lstm(torch.cat([visual, proprio.reshape(b, t, -1)], dim=-1), state)
+            y_joints = self.joint_head(hidden)
         prior = None
         if self.config.joint_prediction != "absolute":  # an absolute head needs no prior: skip the shifted copy
             base = joints if prior_joints is None else prior_joints
@@ -252,6 +255,47 @@ class SARNN(nn.Module):
                            images=images, sk_a=sk_a, sk_b=sk_b, state=state,
                            joint_scale=None if prior is None else self.joint_step_scale)
 
+    def _proprioception(self, joints: torch.Tensor, maps: BranchMaps | None = None
+                        ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """J ``[N, 2·joints]`` → (LSTM proprioceptive input, SKNet a, b): raw J for the baseline."""
+        if self.sknet is None:
+            return joints, None, None
+        sk = self.sknet(joints, maps)
+        return sk.features, sk.a, sk.b
+
+    def _mixed_recurrence(self, visual: torch.Tensor, joints: torch.Tensor, state: LSTMState | None,
+                          mix: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None,
+                                               torch.Tensor | None, LSTMState]:
+        """The LSTM stepped through time reading α·J(t) + (1 − α)·ŷ_J(t) (see :meth:`forward`)."""
+        if self.config.joint_prediction != "absolute":
+            raise ValueError("joint_input_mix < 1 needs the absolute joint head "
+                             f"(this model's is {self.config.joint_prediction!r})")
+        b, t = joints.shape[:2]
+        lstm = self.lstm
+        if state is None:
+            zeros = visual.new_zeros(b, lstm.hidden_size)
+            h, c = zeros, zeros
+        else:
+            h, c = state[0][0], state[1][0]
+        maps = self.sknet.branch_maps() if self.sknet is not None else None
+        hiddens, outputs, a_steps, b_steps = [], [], [], []
+        y = None
+        for s in range(t):
+            j = joints[:, s] if y is None else mix * joints[:, s] + (1.0 - mix) * y
+            proprio, a, bw = self._proprioception(j, maps)
+            h, c = torch.lstm_cell(torch.cat([visual[:, s], proprio], dim=-1), (h, c),
+                                   lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
+            y = self.joint_head(h)
+            hiddens.append(h)
+            outputs.append(y)
+            a_steps.append(a)
+            b_steps.append(bw)
+        sk_a = sk_b = None
+        if self.sknet is not None:
+            sk_a, sk_b = torch.stack(a_steps, dim=1), torch.stack(b_steps, dim=1)
+        return (torch.stack(hiddens, dim=1), torch.stack(outputs, dim=1), sk_a, sk_b,
+                (h[None], c[None]))
+
     def step(self, image_left: torch.Tensor, joints: torch.Tensor, points_right: torch.Tensor,
              state: LSTMState | None = None, decode_image: bool = False,
              previous_joints: torch.Tensor | None = None) -> StepOutput:
@@ -268,12 +312,10 @@ class SARNN(nn.Module):
         k = self.config.attention_points
         image = image_left[None]
         points_left = self.attention_points(image)[0]  # [K, 2]
-        sk_a = sk_b = None
-        if self.sknet is not None:
-            sk = self.sknet(joints[None])
-            proprio, sk_a, sk_b = sk.features[0], sk.a[0], sk.b[0]
-        else:
-            proprio = joints
+        proprio, sk_a, sk_b = self._proprioception(joints[None])
+        proprio = proprio[0]
+        if sk_a is not None:
+            sk_a, sk_b = sk_a[0], sk_b[0]
         rnn_in = torch.cat([points_left.reshape(2 * k), points_right.reshape(2 * k), proprio])
         hidden, state = self.lstm(rnn_in.reshape(1, 1, -1), state)
         hidden = hidden.reshape(-1)

@@ -14,9 +14,11 @@ the torques" — what the paper plots — are well defined: the mean over that m
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 MODALITIES = ("angle", "torque")
 
@@ -34,6 +36,15 @@ class SelectiveKernelOutput:
     features: torch.Tensor
     a: torch.Tensor
     b: torch.Tensor
+
+
+class BranchMaps(NamedTuple):
+    """SKNet's two branch convolutions as ``J @ matrix + bias`` (see :meth:`SelectiveKernel.branch_maps`)."""
+
+    matrix3: torch.Tensor
+    bias3: torch.Tensor
+    matrix5: torch.Tensor
+    bias5: torch.Tensor
 
 
 class SelectiveKernel(nn.Module):
@@ -61,12 +72,36 @@ class SelectiveKernel(nn.Module):
     def out_features(self) -> int:
         return len(MODALITIES) * self.channels_per_modality * self.joints
 
-    def forward(self, joints: torch.Tensor) -> SelectiveKernelOutput:
-        """``joints [N, 2 * joints]`` (angles then torques) → fused features and a, b."""
+    def branch_maps(self) -> BranchMaps:
+        """The two branch convolutions as dense linear maps (exact: a convolution is linear).
+
+        For many calls on a few rows each — the proprioceptive path stepped through time —
+        two small matrix products are several times cheaper than two tiny convolutions; the
+        maps are built once per sequence and gradients reach the conv weights through them.
+        """
+        n = len(MODALITIES) * self.joints
+        weight = self.branch3.weight
+        basis = torch.eye(n, dtype=weight.dtype, device=weight.device).reshape(n, len(MODALITIES), self.joints, 1)
+        maps = []
+        for conv in (self.branch3, self.branch5):
+            matrix = F.conv2d(basis, conv.weight, None, padding=conv.padding, groups=conv.groups).reshape(n, -1)
+            maps += [matrix, conv.bias.repeat_interleave(self.joints)]
+        return BranchMaps(*maps)
+
+    def forward(self, joints: torch.Tensor, maps: BranchMaps | None = None) -> SelectiveKernelOutput:
+        """``joints [N, 2 * joints]`` (angles then torques) → fused features and a, b.
+
+        ``maps`` (from :meth:`branch_maps`) computes the branches as matrix products instead.
+        """
         n = joints.shape[0]
-        x = joints.reshape(n, len(MODALITIES), self.joints, 1)
-        u3 = self.act(self.branch3(x))
-        u5 = self.act(self.branch5(x))
+        if maps is None:
+            x = joints.reshape(n, len(MODALITIES), self.joints, 1)
+            u3 = self.act(self.branch3(x))
+            u5 = self.act(self.branch5(x))
+        else:
+            shape = (n, len(MODALITIES) * self.channels_per_modality, self.joints, 1)
+            u3 = self.act(torch.addmm(maps.bias3, joints, maps.matrix3)).reshape(shape)
+            u5 = self.act(torch.addmm(maps.bias5, joints, maps.matrix5)).reshape(shape)
         f_ga = (u3 + u5).mean(dim=(2, 3))
         f_fc = self.act(self.squeeze(f_ga))
         weights = torch.softmax(self.select(f_fc).reshape(n, 2, -1), dim=1)
