@@ -78,6 +78,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--angle-drift", type=float, default=augmentation.angle_drift_std, metavar="STD",
                         help="slow offset on normalised angle inputs that the model learns to steer back from "
                              f"(default {augmentation.angle_drift_std:g}; 0: off)")
+    parser.add_argument("--joint-horizon", type=int, default=ModelConfig().joint_horizon, metavar="H",
+                        help="the joint head predicts J(t+1) … J(t+H) (action chunks; the first is commanded, "
+                             f"the rest are auxiliary targets; default {ModelConfig().joint_horizon})")
     parser.add_argument("--attention-temperature", type=float, default=ModelConfig().temperature, metavar="T",
                         help="spatial softmax temperature: the attention-point features are divided by it "
                              f"(default {ModelConfig().temperature:g}; smaller is sharper)")
@@ -102,7 +105,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` the command line asks for."""
     try:
         return TrainConfig(
-            model=ModelConfig(kind=args.model, joint_prediction=args.joint_head,
+            model=ModelConfig(kind=args.model, joint_prediction=args.joint_head, joint_horizon=args.joint_horizon,
                               temperature=args.attention_temperature), data_dir=args.data,
             selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),

@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from policy.model import SARNN, LossWeights, ModelConfig, prediction_loss
+from policy.model.sarnn import SarnnOutput
 from policy.model.layers import InverseSpatialSoftmax, SpatialSoftmax, conv_output_size
 from policy.model.sknet import SelectiveKernel
 from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
@@ -282,8 +283,8 @@ def test_the_stepped_recurrence_equals_the_batched_lstm_when_it_reads_only_the_r
         batched = model(images, right0, joints, decode_images=False)
         visual = torch.cat([batched.points_left.reshape(B, T, -1),
                             batched.points_right.reshape(B, 1, -1).expand(B, T, -1)], dim=-1)
-        _, stepped, sk_a, _, state = model._mixed_recurrence(visual, joints, None, 1.0)
-    assert torch.allclose(stepped, batched.joints, atol=1e-5)
+        hidden, sk_a, _, state = model._mixed_recurrence(visual, joints, None, 1.0)
+    assert torch.allclose(model.joint_head(hidden), batched.joints, atol=1e-5)
     assert torch.allclose(state[0], batched.state[0], atol=1e-5)
     if kind == "sknet":
         assert torch.allclose(sk_a, batched.sk_a, atol=1e-6)
@@ -327,3 +328,26 @@ def test_sknet_branch_maps_give_the_convolutions_result_and_gradients():
     sk.zero_grad()
     sk(joints, sk.branch_maps()).features.sum().backward()
     assert torch.allclose(sk.branch5.weight.grad, conv_grad, atol=1e-5)
+
+
+def test_a_multi_step_head_commands_its_first_step_and_learns_the_later_ones():
+    """joint_horizon H: J(t+1) is the output (and the closed-loop command), J(t+2..t+H) are
+    trained against the recording shifted by 1..H-1 steps."""
+    model = _model(joint_horizon=3)
+    images, right0, joints = _inputs()
+    out = model(images, right0, joints, decode_images=False)
+    assert out.joints.shape == (B, T, 28) and out.joints_ahead.shape == (B, T, 2, 28)
+    next_joints = torch.rand(B, T, 28)
+    plain = prediction_loss(out, images, next_joints)
+    # put the two-steps-ahead prediction exactly on its target: the total falls, the one-step terms stay
+    exact = out.joints_ahead.detach().clone()
+    exact[:, :-1, 0] = next_joints[:, 1:]
+    better = prediction_loss(SarnnOutput(**{**out.__dict__, "joints_ahead": exact}), images, next_joints)
+    assert better.total < plain.total and torch.equal(better.angle, plain.angle)
+    # the closed-loop step gives the same first step as the sequence pass
+    with torch.no_grad():
+        points_right = model.attention_points(right0[:1], right=True)[0]
+        step = model.step(images[0, 0], joints[0, 0], points_right)
+    assert torch.allclose(step.joints, out.joints[0, 0], atol=1e-5)
+    with pytest.raises(ValueError, match="absolute joint head"):
+        ModelConfig(joint_horizon=3, joint_prediction="change")

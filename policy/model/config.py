@@ -40,6 +40,10 @@ class ModelConfig(BaseModel):
             step), while ``absolute`` errors stay bounded (2–8° after the approach); in the
             world, at those epochs, only ``absolute`` raised the torso past 20° (2 of 12
             trials). ``velocity`` starts from rest in closed loop and stays there.
+        joint_horizon: Steps of J the joint head predicts, J(t+1) … J(t+H) (action chunks);
+            only J(t+1) is commanded, the rest is an auxiliary target that makes the state
+            carry where the motion is going. 1: the paper's single step. Needs the
+            ``absolute`` head.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -56,6 +60,7 @@ class ModelConfig(BaseModel):
     heatmap_size: float = Field(default=0.1, gt=0.0)
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
     joint_prediction: Literal["absolute", "change", "velocity"] = "absolute"
+    joint_horizon: int = Field(default=1, ge=1, le=50)
 
     @model_validator(mode="before")
     @classmethod
@@ -66,6 +71,12 @@ class ModelConfig(BaseModel):
             residual = data.pop("joint_residual")
             data.setdefault("joint_prediction", "change" if residual else "absolute")
         return data
+
+    @model_validator(mode="after")
+    def _chunks_need_the_absolute_head(self) -> "ModelConfig":
+        if self.joint_horizon > 1 and self.joint_prediction != "absolute":
+            raise ValueError(f"joint_horizon > 1 needs the absolute joint head, not {self.joint_prediction!r}")
+        return self
 
     @property
     def joint_channels(self) -> int:

@@ -60,6 +60,8 @@ class SarnnOutput:
         state: LSTM (h, c) after the last step.
         joint_scale: ``[2·joints]`` the unit each joint channel's error is measured in by
             :func:`prediction_loss` (the model's step scale for change/velocity heads, else None).
+        joints_ahead: ``[B, T, H − 1, 2·joints]`` predicted J(t+2) … J(t+H) when the model's
+            ``joint_horizon`` H > 1, else None.
     """
 
     joints: torch.Tensor
@@ -71,6 +73,7 @@ class SarnnOutput:
     sk_b: torch.Tensor | None
     state: LSTMState
     joint_scale: torch.Tensor | None = None
+    joints_ahead: torch.Tensor | None = None
 
 
 class LossWeights(BaseModel):
@@ -149,7 +152,7 @@ class SARNN(nn.Module):
             self.sknet = None
             proprio_features = config.joint_channels
         self.lstm = nn.LSTM(4 * k + proprio_features, config.hidden_size, batch_first=True)
-        self.joint_head = nn.Linear(config.hidden_size, config.joint_channels)
+        self.joint_head = nn.Linear(config.hidden_size, config.joint_channels * config.joint_horizon)
         if config.joint_prediction != "absolute":  # start from the prior itself
             nn.init.zeros_(self.joint_head.weight)
             nn.init.zeros_(self.joint_head.bias)
@@ -231,13 +234,13 @@ class SARNN(nn.Module):
         visual = torch.cat([points_left.reshape(b, t, 2 * k),
                             points_right.reshape(b, 1, 2 * k).expand(b, t, 2 * k)], dim=-1)
         if joint_input_mix < 1.0 and t > 1:
-            hidden, y_joints, sk_a, sk_b, state = self._mixed_recurrence(visual, joints, state, joint_input_mix)
+            hidden, sk_a, sk_b, state = self._mixed_recurrence(visual, joints, state, joint_input_mix)
         else:
             proprio, sk_a, sk_b = self._proprioception(joints.reshape(b * t, -1))
             if sk_a is not None:
                 sk_a, sk_b = sk_a.reshape(b, t, -1), sk_b.reshape(b, t, -1)
             hidden, state = self.lstm(torch.cat([visual, proprio.reshape(b, t, -1)], dim=-1), state)
-            y_joints = self.joint_head(hidden)
+        y_joints, joints_ahead = self._joint_outputs(hidden)
         prior = None
         if self.config.joint_prediction != "absolute":  # an absolute head needs no prior: skip the shifted copy
             base = joints if prior_joints is None else prior_joints
@@ -253,7 +256,15 @@ class SARNN(nn.Module):
         return SarnnOutput(joints=y_joints, points_left=points_left.reshape(b, t, k, 2),
                            points_predicted=points_predicted, points_right=points_right.reshape(b, k, 2),
                            images=images, sk_a=sk_a, sk_b=sk_b, state=state,
-                           joint_scale=None if prior is None else self.joint_step_scale)
+                           joint_scale=None if prior is None else self.joint_step_scale, joints_ahead=joints_ahead)
+
+    def _joint_outputs(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Hidden states ``[..., hidden]`` → (J(t+1) ``[..., 2·joints]``, J(t+2…t+H) ``[..., H−1, 2·joints]`` or None)."""
+        out = self.joint_head(hidden)
+        if self.config.joint_horizon == 1:
+            return out, None
+        steps = out.reshape(*out.shape[:-1], self.config.joint_horizon, self.config.joint_channels)
+        return steps[..., 0, :], steps[..., 1:, :]
 
     def _proprioception(self, joints: torch.Tensor, maps: BranchMaps | None = None
                         ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
@@ -264,8 +275,7 @@ class SARNN(nn.Module):
         return sk.features, sk.a, sk.b
 
     def _mixed_recurrence(self, visual: torch.Tensor, joints: torch.Tensor, state: LSTMState | None,
-                          mix: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None,
-                                               torch.Tensor | None, LSTMState]:
+                          mix: float) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, LSTMState]:
         """The LSTM stepped through time reading α·J(t) + (1 − α)·ŷ_J(t) (see :meth:`forward`)."""
         if self.config.joint_prediction != "absolute":
             raise ValueError("joint_input_mix < 1 needs the absolute joint head "
@@ -278,23 +288,21 @@ class SARNN(nn.Module):
         else:
             h, c = state[0][0], state[1][0]
         maps = self.sknet.branch_maps() if self.sknet is not None else None
-        hiddens, outputs, a_steps, b_steps = [], [], [], []
+        hiddens, a_steps, b_steps = [], [], []
         y = None
         for s in range(t):
             j = joints[:, s] if y is None else mix * joints[:, s] + (1.0 - mix) * y
             proprio, a, bw = self._proprioception(j, maps)
             h, c = torch.lstm_cell(torch.cat([visual[:, s], proprio], dim=-1), (h, c),
                                    lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
-            y = self.joint_head(h)
+            y = self._joint_outputs(h)[0]
             hiddens.append(h)
-            outputs.append(y)
             a_steps.append(a)
             b_steps.append(bw)
         sk_a = sk_b = None
         if self.sknet is not None:
             sk_a, sk_b = torch.stack(a_steps, dim=1), torch.stack(b_steps, dim=1)
-        return (torch.stack(hiddens, dim=1), torch.stack(outputs, dim=1), sk_a, sk_b,
-                (h[None], c[None]))
+        return torch.stack(hiddens, dim=1), sk_a, sk_b, (h[None], c[None])
 
     def step(self, image_left: torch.Tensor, joints: torch.Tensor, points_right: torch.Tensor,
              state: LSTMState | None = None, decode_image: bool = False,
@@ -321,7 +329,7 @@ class SARNN(nn.Module):
         hidden = hidden.reshape(-1)
         points_predicted = self.point_head(hidden).reshape(k, 2)
         predicted = self.predict_image(image, points_predicted[None])[0] if decode_image else None
-        y_joints = self.joint_head(hidden)
+        y_joints = self._joint_outputs(hidden)[0]
         prior = self.joint_prior(joints, joints if previous_joints is None else previous_joints)
         if prior is not None:
             y_joints = prior + self.joint_step_scale * y_joints
@@ -355,6 +363,10 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
                     weights: LossWeights | None = None) -> LossTerms:
     """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a.
 
+    With a multi-step joint head (``joint_horizon`` H > 1) the total also holds the angle and
+    torque errors of J(t+2) … J(t+H), averaged over those horizons, with the same weights;
+    the ``angle``, ``torque`` and ``joint`` terms stay the one-step errors.
+
     E_a = (1/K)‖f̂(t+1) − f̂(t+1)_enc‖² with K = 2 × points: the point predicted at step t
     against the point the encoder finds at step t+1, averaged over steps. MSEs are means
     over steps too (a Σ_t up to a constant factor).
@@ -382,4 +394,12 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
     else:
         attention = torch.zeros((), dtype=joint.dtype)
     total = weights.image * image + weights.angle * angle + weights.torque * torque + weights.attention * attention
+    if output.joints_ahead is not None:  # J(t+h), h = 2..H, where the sequence has it
+        ahead_angle = ahead_torque = 0.0
+        horizons = output.joints_ahead.shape[2]
+        for h in range(1, min(horizons, next_joints.shape[1] - 1) + 1):
+            sq = (output.joints_ahead[:, :-h, h - 1] - next_joints[:, h:]) ** 2
+            ahead_angle = ahead_angle + sq[..., :n].mean() / horizons
+            ahead_torque = ahead_torque + sq[..., n:].mean() / horizons
+        total = total + weights.angle * ahead_angle + weights.torque * ahead_torque
     return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention)
