@@ -274,7 +274,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         EmptySelection, MismatchedEpisodes: The episodes cannot make a dataset.
     """
     run_dir = Path(run_dir)
-    last_path, best_path, log_path = run_dir / LAST_CHECKPOINT, run_dir / BEST_CHECKPOINT, run_dir / LOG_FILE
+    last_path, best_path = run_dir / LAST_CHECKPOINT, run_dir / BEST_CHECKPOINT
     previous = None
     if resume:
         if not last_path.is_file():
