@@ -121,7 +121,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
-        raise CommandError(f"invalid setting {where}: {first['msg']}") from exc
+        message = first["msg"].removeprefix("Value error, ")
+        raise CommandError(f"invalid setting {where}: {message}" if where else f"invalid settings: {message}") from exc
 
 
 def _train(args: argparse.Namespace) -> int:

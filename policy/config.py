@@ -97,7 +97,8 @@ class TrainConfig(BaseModel):
     @model_validator(mode="after")
     def _mixing_needs_the_absolute_head(self) -> "TrainConfig":
         if self.joint_input_mix < 1.0 and self.model.joint_prediction != "absolute":
-            raise ValueError(f"joint_input_mix < 1 needs the absolute joint head, not {self.model.joint_prediction!r}")
+            raise ValueError("joint_input_mix < 1 (--joint-input-mix) needs the absolute joint head "
+                             f"(--joint-head absolute), not {self.model.joint_prediction!r}")
         return self
 
 

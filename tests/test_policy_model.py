@@ -272,6 +272,10 @@ def test_configs_written_before_the_joint_prior_and_loss_split_still_read():
     assert ModelConfig.model_validate({"joint_residual": False}).joint_prediction == "absolute"
     old = LossWeights.model_validate({"image": 1.0, "joint": 2.0, "attention": 0.5})
     assert (old.angle, old.torque, old.attention) == (2.0, 2.0, 0.5)
+    # configs from before action chunks: one step, and the head keeps its old shape
+    before = ModelConfig.model_validate({"kind": "sknet", "joint_prediction": "absolute"})
+    assert before.joint_horizon == 1
+    assert SARNN(before).joint_head.weight.shape == (28, before.hidden_size)
 
 
 @pytest.mark.parametrize("kind", ["sknet", "baseline"])
@@ -288,6 +292,22 @@ def test_the_stepped_recurrence_equals_the_batched_lstm_when_it_reads_only_the_r
     assert torch.allclose(state[0], batched.state[0], atol=1e-5)
     if kind == "sknet":
         assert torch.allclose(sk_a, batched.sk_a, atol=1e-6)
+
+
+def test_the_stepped_recurrence_continues_a_carried_state():
+    """Closed-loop style: the first half batched, its (h, c) carried into the stepped second half."""
+    model = _model()
+    images, right0, joints = _inputs()
+    half = T // 2
+    with torch.no_grad():
+        whole = model(images, right0, joints, decode_images=False)
+        first = model(images[:, :half], right0, joints[:, :half], decode_images=False)
+        visual = torch.cat([whole.points_left[:, half:].reshape(B, T - half, -1),
+                            whole.points_right.reshape(B, 1, -1).expand(B, T - half, -1)], dim=-1)
+        hidden, _, _, state = model._mixed_recurrence(visual, joints[:, half:], first.state, 1.0)
+    assert torch.allclose(model.joint_head(hidden), whole.joints[:, half:], atol=1e-5)
+    assert torch.allclose(state[0], whole.state[0], atol=1e-5)
+    assert torch.allclose(state[1], whole.state[1], atol=1e-5)
 
 
 def test_mixed_input_reads_the_models_own_predictions_and_backpropagates_through_them():
@@ -338,12 +358,32 @@ def test_a_multi_step_head_commands_its_first_step_and_learns_the_later_ones():
     out = model(images, right0, joints, decode_images=False)
     assert out.joints.shape == (B, T, 28) and out.joints_ahead.shape == (B, T, 2, 28)
     next_joints = torch.rand(B, T, 28)
-    plain = prediction_loss(out, images, next_joints)
-    # put the two-steps-ahead prediction exactly on its target: the total falls, the one-step terms stay
+    weights = LossWeights(image=1.0, angle=5.0, torque=0.5, attention=1.0)
+
+    def extra(ahead: torch.Tensor) -> torch.Tensor:
+        terms = prediction_loss(SarnnOutput(**{**out.__dict__, "joints_ahead": ahead}), images, next_joints, weights)
+        base = (weights.image * terms.image + weights.angle * terms.angle + weights.torque * terms.torque
+                + weights.attention * terms.attention)
+        return terms.total - base
+
+    # J(t+1+h) is the target of horizon h: on it, nothing is added
     exact = out.joints_ahead.detach().clone()
-    exact[:, :-1, 0] = next_joints[:, 1:]
-    better = prediction_loss(SarnnOutput(**{**out.__dict__, "joints_ahead": exact}), images, next_joints)
-    assert better.total < plain.total and torch.equal(better.angle, plain.angle)
+    for h in (1, 2):
+        exact[:, :-h, h - 1] = next_joints[:, h:]
+    assert extra(exact).abs() < 1e-6
+    # off by 0.1 in every angle and 0.2 in every torque: the angle and torque weights, averaged over 2 horizons
+    off = exact.clone()
+    off[..., :14] += 0.1
+    off[..., 14:] += 0.2
+    torch.testing.assert_close(extra(off), torch.tensor(weights.angle * 0.01 + weights.torque * 0.04))
+    # the head's output is H blocks of 28 in horizon order, and the first is the one commanded
+    pinned = _model(joint_horizon=3)
+    with torch.no_grad():
+        pinned.joint_head.weight.zero_()
+        pinned.joint_head.bias.copy_(torch.arange(3.0).repeat_interleave(28))
+        blocks = pinned(images, right0, joints, decode_images=False)
+    assert torch.all(blocks.joints == 0.0)
+    assert torch.all(blocks.joints_ahead[:, :, 0] == 1.0) and torch.all(blocks.joints_ahead[:, :, 1] == 2.0)
     # the closed-loop step gives the same first step as the sequence pass
     with torch.no_grad():
         points_right = model.attention_points(right0[:1], right=True)[0]

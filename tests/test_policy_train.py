@@ -108,7 +108,17 @@ def test_training_options_reach_the_run_config(data_dir, tmp_path):
     assert not torch.all(model.joint_step_scale == 1.0)  # the step unit came from the data
 
 
-def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data_dir, tmp_path, capsys):
+def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data_dir, tmp_path, capsys, monkeypatch):
+    from policy.model.sarnn import SARNN
+
+    mixes = []
+    stepped = SARNN._mixed_recurrence
+
+    def recording(self, visual, joints, state, mix):
+        mixes.append(mix)
+        return stepped(self, visual, joints, state, mix)
+
+    monkeypatch.setattr(SARNN, "_mixed_recurrence", recording)
     run_dir = tmp_path / "mixed"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-input-mix", "0.8", "--attention-temperature", "0.05", "--joint-horizon", "4",
@@ -116,6 +126,7 @@ def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data
     assert code == 0
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.joint_input_mix == 0.8
+    assert mixes and set(mixes) == {0.8}  # training stepped the mixed recurrence (validation stays teacher-forced)
     model = load_checkpoint(run_dir / "best.pt").build_model()
     assert model.spatial_softmax.temperature == 0.05 and model.config.joint_horizon == 4
     for bad, says in ((["--joint-input-mix", "0"], "joint_input_mix"),

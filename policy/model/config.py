@@ -75,7 +75,8 @@ class ModelConfig(BaseModel):
     @model_validator(mode="after")
     def _chunks_need_the_absolute_head(self) -> "ModelConfig":
         if self.joint_horizon > 1 and self.joint_prediction != "absolute":
-            raise ValueError(f"joint_horizon > 1 needs the absolute joint head, not {self.joint_prediction!r}")
+            raise ValueError("joint_horizon > 1 (--joint-horizon) needs the absolute joint head "
+                             f"(--joint-head absolute), not {self.joint_prediction!r}")
         return self
 
     @property

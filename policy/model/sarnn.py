@@ -233,6 +233,9 @@ class SARNN(nn.Module):
         points_left = torch.cat([self.attention_points(c) for c in chunks])
         visual = torch.cat([points_left.reshape(b, t, 2 * k),
                             points_right.reshape(b, 1, 2 * k).expand(b, t, 2 * k)], dim=-1)
+        if joint_input_mix < 1.0 and self.config.joint_prediction != "absolute":
+            raise ValueError("joint_input_mix < 1 needs the absolute joint head "
+                             f"(this model's is {self.config.joint_prediction!r})")
         if joint_input_mix < 1.0 and t > 1:
             hidden, sk_a, sk_b, state = self._mixed_recurrence(visual, joints, state, joint_input_mix)
         else:
@@ -277,9 +280,6 @@ class SARNN(nn.Module):
     def _mixed_recurrence(self, visual: torch.Tensor, joints: torch.Tensor, state: LSTMState | None,
                           mix: float) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, LSTMState]:
         """The LSTM stepped through time reading α·J(t) + (1 − α)·ŷ_J(t) (see :meth:`forward`)."""
-        if self.config.joint_prediction != "absolute":
-            raise ValueError("joint_input_mix < 1 needs the absolute joint head "
-                             f"(this model's is {self.config.joint_prediction!r})")
         b, t = joints.shape[:2]
         lstm = self.lstm
         if state is None:
