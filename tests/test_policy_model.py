@@ -7,7 +7,8 @@ import torch
 
 from policy.model import SARNN, LossWeights, ModelConfig, prediction_loss
 from policy.model.sarnn import SarnnOutput
-from policy.model.layers import InverseSpatialSoftmax, SpatialSoftmax, conv_output_size
+from policy.model.layers import (ConvStack, ImageDecoder, InverseSpatialSoftmax, SpatialSoftmax, conv3x3,
+                                 conv_output_size, fused_convolutions_available)
 from policy.model.sknet import SelectiveKernel
 from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 
@@ -143,6 +144,55 @@ def test_chunked_convolutions_give_the_same_result():
     for a, b in ((whole.joints, chunked.joints), (whole.images, chunked.images),
                  (whole.points_left, chunked.points_left)):
         assert torch.allclose(a, b, atol=1e-5)
+
+
+def _conv_pass(conv, images, slope, fused, bf16):
+    """Output and (input, weight, bias) gradients of one conv3x3 call on a fixed loss."""
+    images = images.clone().requires_grad_()
+    conv.zero_grad(set_to_none=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        out = conv3x3(images, conv, slope, fused=fused)
+    (out.float() * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
+    return out.detach().float(), images.grad.float(), conv.weight.grad.clone(), conv.bias.grad.clone()
+
+
+@pytest.mark.skipif(not fused_convolutions_available(), reason="this torch build has no oneDNN fused convolutions")
+@pytest.mark.parametrize("transposed", [False, True])
+@pytest.mark.parametrize("slope", [0.01, None])
+def test_fused_convolutions_give_pytorchs_outputs_and_gradients(transposed, slope):
+    """The one-call conv + leaky ReLU (and its hand-written backward) must match PyTorch's
+    modules: exactly up to float32 rounding, and to bfloat16 rounding under autocast."""
+    torch.manual_seed(0)
+    conv = torch.nn.ConvTranspose2d(5, 16, 3) if transposed else torch.nn.Conv2d(5, 16, 3)
+    images = torch.randn(4, 5, 12, 12).contiguous(memory_format=torch.channels_last)
+    for bf16, tol in ((False, 1e-5), (True, 3e-2)):
+        fused = _conv_pass(conv, images, slope, True, bf16)
+        plain = _conv_pass(conv, images, slope, False, bf16)
+        for f, p in zip(fused, plain):
+            assert f.shape == p.shape
+            assert (f - p).abs().max() <= tol * p.abs().max(), (bf16, (f - p).abs().max(), p.abs().max())
+    assert (fused[0] < 0).any() and (fused[0] > 0).any()  # the activation's both sides were exercised
+
+
+@pytest.mark.skipif(not fused_convolutions_available(), reason="this torch build has no oneDNN fused convolutions")
+def test_the_model_trains_to_the_same_gradients_with_fused_and_plain_convolutions():
+    """Switching the conv stacks and decoder to PyTorch's modules changes nothing but speed."""
+    model = _model()
+    inputs = _inputs()
+    images, _, joints = _inputs(seed=2)  # targets
+    grads = {}
+    for fused in (True, False):
+        for module in model.modules():
+            if isinstance(module, (ConvStack, ImageDecoder)):
+                module.fused = fused
+        model.zero_grad(set_to_none=True)
+        out = model(*inputs)
+        loss = prediction_loss(out, images, joints)
+        loss.total.backward()
+        grads[fused] = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+    assert grads[True].keys() == grads[False].keys()
+    for name, g in grads[True].items():
+        assert torch.allclose(g, grads[False][name], rtol=1e-4, atol=1e-6), name
 
 
 def test_bfloat16_convolutions_move_points_far_less_than_the_training_noise_does():

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 KERNEL_SIZE = 3
 
@@ -46,13 +47,83 @@ class ConvStack(nn.Module):
             previous = out
         self.convs = nn.ModuleList(convs)
         self.act = nn.LeakyReLU(negative_slope, inplace=True)
+        self.fused = True  # one oneDNN call per layer where the build has it (a speed switch)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """``[N, C, H, W]`` → ``[N, channels[-1], H - 6, W - 6]``."""
         x = images
         for conv in self.convs:
-            x = self.act(conv(x))
+            x = conv3x3(x, conv, self.act.negative_slope, self.fused)
         return x
+
+
+def fused_convolutions_available() -> bool:
+    """True where oneDNN's convolution + activation ops are in this torch build (CPU builds with mkldnn)."""
+    ops = torch.ops.mkldnn
+    return (torch.backends.mkldnn.is_available() and hasattr(ops, "_convolution_pointwise")
+            and hasattr(ops, "_convolution_transpose_pointwise"))
+
+
+def _fused_conv3x3(images: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, transposed: bool,
+                   negative_slope: float | None) -> torch.Tensor:
+    attr, scalars = ("none", []) if negative_slope is None else ("leaky_relu", [negative_slope])
+    if transposed:
+        return torch.ops.mkldnn._convolution_transpose_pointwise(
+            images, weight, bias, [0, 0], [0, 0], [1, 1], [1, 1], 1, attr, scalars, "")
+    return torch.ops.mkldnn._convolution_pointwise(images, weight, bias, [0, 0], [1, 1], [1, 1], 1, attr, scalars, "")
+
+
+class _Conv3x3Function(torch.autograd.Function):
+    """A 3×3 convolution or transposed convolution (stride 1, no padding), optionally followed
+    by a leaky ReLU, as one oneDNN call.
+
+    Why not ``conv`` then ``leaky_relu_``: the fused call skips a pass over the activations
+    (measured 1.6 against 2.7 ms for a 96-image bfloat16 chunk of the 8→16 layer), and
+    PyTorch's own backward reduces a bfloat16 channels-last transposed convolution's bias
+    gradient through a slow path (~5 of its ~20 ms); here it is a plain sum. The leaky
+    ReLU's backward reads the output's sign, which is the input's for a positive slope.
+    """
+
+    @staticmethod
+    def forward(ctx, images: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, transposed: bool,
+                negative_slope: float | None) -> torch.Tensor:
+        out = _fused_conv3x3(images, weight, bias, transposed, negative_slope)
+        ctx.save_for_backward(images, weight, out)
+        ctx.transposed, ctx.negative_slope = transposed, negative_slope
+        return out
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):
+        images, weight, out = ctx.saved_tensors
+        if ctx.negative_slope is not None:
+            grad = torch.ops.aten.leaky_relu_backward(grad, out, ctx.negative_slope, True)
+        needs = ctx.needs_input_grad
+        grad_images, grad_weight, _ = torch.ops.aten.convolution_backward(
+            grad, images, weight, None, [1, 1], [0, 0], [1, 1], ctx.transposed, [0, 0], 1,
+            [needs[0], needs[1], False])
+        grad_bias = grad.sum((0, 2, 3)) if needs[2] else None
+        return grad_images, grad_weight, grad_bias, None, None
+
+
+def conv3x3(images: torch.Tensor, conv: nn.Conv2d | nn.ConvTranspose2d, negative_slope: float | None,
+            fused: bool = True) -> torch.Tensor:
+    """``conv`` (3×3, stride 1, no padding, with bias) on ``images``, then a leaky ReLU unless
+    ``negative_slope`` is None.
+
+    Training passes (gradients on) with ``fused`` run :class:`_Conv3x3Function` where the build
+    has oneDNN's fused ops; other passes run PyTorch's modules (on one closed-loop image the
+    fused call's per-call costs outweigh its gain: measured 1.6 against 1.5 ms a step). Under
+    CPU autocast the inputs are cast as autocast would cast them."""
+    transposed = isinstance(conv, nn.ConvTranspose2d)
+    if not (fused and torch.is_grad_enabled() and fused_convolutions_available()):
+        out = conv(images)
+        return out if negative_slope is None else F.leaky_relu(out, negative_slope, inplace=True)
+    weight, bias = conv.weight, conv.bias
+    if torch.is_autocast_enabled("cpu"):
+        dtype = torch.get_autocast_dtype("cpu")
+        images, weight, bias = images.to(dtype), weight.to(dtype), bias.to(dtype)
+    with torch.autocast("cpu", enabled=False):
+        return _Conv3x3Function.apply(images, weight, bias, transposed, negative_slope)
 
 
 class ImageDecoder(nn.Sequential):
@@ -76,6 +147,16 @@ class ImageDecoder(nn.Sequential):
             nn.LeakyReLU(negative_slope, inplace=True),
             nn.ConvTranspose2d(c2, out_channels, KERNEL_SIZE, stride=1, padding=0),
         )
+        self.fused = True  # see ConvStack.fused
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        """``[N, in_channels, h, w]`` → ``[N, out_channels, h + 6, w + 6]``."""
+        layers = list(self)
+        x = features
+        for i in range(0, len(layers), 2):
+            activation = layers[i + 1] if i + 1 < len(layers) else None
+            x = conv3x3(x, layers[i], activation.negative_slope if activation is not None else None, self.fused)
+        return x
 
 
 class SpatialSoftmax(nn.Module):

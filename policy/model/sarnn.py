@@ -175,7 +175,8 @@ class SARNN(nn.Module):
         heatmaps = self.inverse_spatial_softmax(points_predicted)
         with self._conv_precision():
             features = self.left_features(images.contiguous(memory_format=torch.channels_last))
-            decoded = self.image_decoder(heatmaps.to(features.dtype) * features)
+            weighted = features * heatmaps.to(features.dtype).contiguous(memory_format=torch.channels_last)
+            decoded = self.image_decoder(weighted)
         return decoded.float()
 
     def attention_points(self, images: torch.Tensor, right: bool = False) -> torch.Tensor:
