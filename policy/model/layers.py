@@ -80,8 +80,8 @@ class _Conv3x3Function(torch.autograd.Function):
     Why not ``conv`` then ``leaky_relu_``: the fused call skips a pass over the activations
     (measured 1.6 against 2.7 ms for a 96-image bfloat16 chunk of the 8→16 layer), and
     PyTorch's own backward reduces a bfloat16 channels-last transposed convolution's bias
-    gradient through a slow path (~5 of its ~20 ms); here it is a plain sum. The leaky
-    ReLU's backward reads the output's sign, which is the input's for a positive slope.
+    gradient through a slow path (~5 of its ~20 ms); for those it is a plain sum here. The
+    leaky ReLU's backward reads the output's sign, which is the input's for a positive slope.
     """
 
     @staticmethod
@@ -98,10 +98,13 @@ class _Conv3x3Function(torch.autograd.Function):
         if ctx.negative_slope is not None:
             grad = torch.ops.aten.leaky_relu_backward(grad, out, ctx.negative_slope, True)
         needs = ctx.needs_input_grad
-        grad_images, grad_weight, _ = torch.ops.aten.convolution_backward(
-            grad, images, weight, None, [1, 1], [0, 0], [1, 1], ctx.transposed, [0, 0], 1,
-            [needs[0], needs[1], False])
-        grad_bias = grad.sum((0, 2, 3)) if needs[2] else None
+        # oneDNN's own bias reduction is fast for a convolution, slow for a transposed one
+        own_bias = needs[2] and not ctx.transposed
+        grad_images, grad_weight, grad_bias = torch.ops.aten.convolution_backward(
+            grad, images, weight, [grad.shape[1]], [1, 1], [0, 0], [1, 1], ctx.transposed, [0, 0], 1,
+            [needs[0], needs[1], own_bias])
+        if needs[2] and ctx.transposed:
+            grad_bias = grad.sum((0, 2, 3))
         return grad_images, grad_weight, grad_bias, None, None
 
 
