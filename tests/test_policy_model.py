@@ -152,6 +152,7 @@ def _conv_pass(conv, images, slope, fused, bf16):
     conv.zero_grad(set_to_none=True)
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
         out = conv3x3(images, conv, slope, fused=fused)
+    assert (type(out.grad_fn).__name__ == "_Conv3x3FunctionBackward") == fused  # the path under test ran
     (out.float() * torch.linspace(-1, 1, out.numel()).reshape(out.shape)).sum().backward()
     return out.detach().float(), images.grad.float(), conv.weight.grad.clone(), conv.bias.grad.clone()
 
@@ -164,10 +165,11 @@ def test_fused_convolutions_give_pytorchs_outputs_and_gradients(transposed, slop
     modules: exactly up to float32 rounding, and to bfloat16 rounding under autocast."""
     torch.manual_seed(0)
     conv = torch.nn.ConvTranspose2d(5, 16, 3) if transposed else torch.nn.Conv2d(5, 16, 3)
-    images = torch.randn(4, 5, 12, 12).contiguous(memory_format=torch.channels_last)
-    for bf16, tol in ((False, 1e-5), (True, 3e-2)):
-        fused = _conv_pass(conv, images, slope, True, bf16)
-        plain = _conv_pass(conv, images, slope, False, bf16)
+    images = torch.randn(4, 5, 12, 12)
+    for layout, bf16, tol in ((torch.channels_last, False, 1e-5), (torch.contiguous_format, False, 1e-5),
+                              (torch.channels_last, True, 3e-2)):
+        fused = _conv_pass(conv, images.contiguous(memory_format=layout), slope, True, bf16)
+        plain = _conv_pass(conv, images.contiguous(memory_format=layout), slope, False, bf16)
         for f, p in zip(fused, plain):
             assert f.shape == p.shape
             assert (f - p).abs().max() <= tol * p.abs().max(), (bf16, (f - p).abs().max(), p.abs().max())
@@ -175,9 +177,14 @@ def test_fused_convolutions_give_pytorchs_outputs_and_gradients(transposed, slop
 
 
 @pytest.mark.skipif(not fused_convolutions_available(), reason="this torch build has no oneDNN fused convolutions")
-def test_the_model_trains_to_the_same_gradients_with_fused_and_plain_convolutions():
-    """Switching the conv stacks and decoder to PyTorch's modules changes nothing but speed."""
+@pytest.mark.parametrize("bf16", [False, True])
+def test_the_model_trains_to_the_same_gradients_with_fused_and_plain_convolutions(bf16):
+    """Switching the conv stacks and decoder to PyTorch's modules changes nothing but speed
+    (float32: every gradient up to rounding; bfloat16, which the two paths round at different
+    points: the whole gradient within 1 % — not each one, since the spatial softmax cancels a
+    channel's bias gradient to a residual that rounding decides)."""
     model = _model()
+    model.bf16_convolutions = bf16
     inputs = _inputs()
     images, _, joints = _inputs(seed=2)  # targets
     grads = {}
@@ -191,8 +198,13 @@ def test_the_model_trains_to_the_same_gradients_with_fused_and_plain_convolution
         loss.total.backward()
         grads[fused] = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
     assert grads[True].keys() == grads[False].keys()
-    for name, g in grads[True].items():
-        assert torch.allclose(g, grads[False][name], rtol=1e-4, atol=1e-6), name
+    if bf16:
+        fused_all = torch.cat([g.reshape(-1) for g in grads[True].values()])
+        plain_all = torch.cat([grads[False][name].reshape(-1) for name in grads[True]])
+        assert (fused_all - plain_all).norm() <= 0.01 * plain_all.norm()
+    else:
+        for name, g in grads[True].items():
+            assert torch.allclose(g, grads[False][name], rtol=1e-4, atol=1e-6), name
 
 
 def test_bfloat16_convolutions_move_points_far_less_than_the_training_noise_does():

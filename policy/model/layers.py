@@ -7,6 +7,8 @@ bottom-right one.
 
 from __future__ import annotations
 
+import functools
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -57,11 +59,25 @@ class ConvStack(nn.Module):
         return x
 
 
-def fused_convolutions_available() -> bool:
-    """True where oneDNN's convolution + activation ops are in this torch build (CPU builds with mkldnn)."""
+@functools.cache
+def _fused_ops_in_build() -> bool:
     ops = torch.ops.mkldnn
     return (torch.backends.mkldnn.is_available() and hasattr(ops, "_convolution_pointwise")
             and hasattr(ops, "_convolution_transpose_pointwise"))
+
+
+def fused_convolutions_available() -> bool:
+    """True where oneDNN's convolution + activation ops are in this torch build (CPU builds
+    with mkldnn) and oneDNN is not switched off (``torch.backends.mkldnn.flags``)."""
+    return torch.backends.mkldnn.enabled and _fused_ops_in_build()
+
+
+def _fusable(images: torch.Tensor, conv: nn.Conv2d | nn.ConvTranspose2d) -> bool:
+    """The layer and input are what :class:`_Conv3x3Function` is written for."""
+    geometry = (conv.kernel_size == (KERNEL_SIZE, KERNEL_SIZE) and conv.stride == (1, 1) and conv.padding == (0, 0)
+                and conv.dilation == (1, 1) and conv.groups == 1 and conv.bias is not None
+                and conv.padding_mode == "zeros" and tuple(conv.output_padding) == (0, 0))
+    return geometry and images.device.type == "cpu" and images.dim() == 4
 
 
 def _fused_conv3x3(images: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor, transposed: bool,
@@ -118,15 +134,14 @@ def conv3x3(images: torch.Tensor, conv: nn.Conv2d | nn.ConvTranspose2d, negative
     fused call's per-call costs outweigh its gain: measured 1.6 against 1.5 ms a step). Under
     CPU autocast the inputs are cast as autocast would cast them."""
     transposed = isinstance(conv, nn.ConvTranspose2d)
-    if not (fused and torch.is_grad_enabled() and fused_convolutions_available()):
+    weight, bias = conv.weight, conv.bias
+    fusable = fused and torch.is_grad_enabled() and fused_convolutions_available() and _fusable(images, conv)
+    dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else images.dtype
+    if not (fusable and dtype in (torch.float32, torch.bfloat16) and weight.dtype in (torch.float32, dtype)):
         out = conv(images)
         return out if negative_slope is None else F.leaky_relu(out, negative_slope, inplace=True)
-    weight, bias = conv.weight, conv.bias
-    if torch.is_autocast_enabled("cpu"):
-        dtype = torch.get_autocast_dtype("cpu")
-        images, weight, bias = images.to(dtype), weight.to(dtype), bias.to(dtype)
     with torch.autocast("cpu", enabled=False):
-        return _Conv3x3Function.apply(images, weight, bias, transposed, negative_slope)
+        return _Conv3x3Function.apply(images.to(dtype), weight.to(dtype), bias.to(dtype), transposed, negative_slope)
 
 
 class ImageDecoder(nn.Sequential):
