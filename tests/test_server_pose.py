@@ -206,6 +206,20 @@ def test_a_watcher_cannot_stream_poses_while_someone_else_holds_control(server, 
         api.post("/api/control/release", json={"client_id": "holder-tab"})
 
 
+def test_the_newest_pose_connection_owns_the_stream_while_it_is_open(server, api):
+    """An older sender still sending (a closed tab's backlog, a second phone) must not restart
+    the stream under a newer one, nor have its frames recorded as the newer one's input."""
+    with connect(_pose_url(server), open_timeout=5) as older:
+        _calibrate(older)
+        with connect(_pose_url(server), open_timeout=5) as newer:
+            _calibrate(newer)  # takes the stream over
+            older.send(_frame(TARGET_RAD, 5))
+            notice = _next_notice(older, code="Conflict", kind="error")
+            assert "newer pose connection" in notice["error"]
+            assert _state(api)["pose_stream"]["status"]["calibrated"] is True  # the newer stream is intact
+        _calibrate(older, seq=6)  # with the newer one gone, the older may stream again
+
+
 def test_a_recorded_pose_stream_episode_holds_the_frames_and_the_mode_switch(server, api):
     from studio.episodes.library import EpisodeLibrary
 

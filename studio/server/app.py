@@ -404,6 +404,7 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
         return
     await ws.accept()
     service.pose_connections += 1
+    service.pose_connected(ws)
     notices = _Notices(ws)
     limiter = TokenBucket(POSE_RATE_PER_S, POSE_BURST)
     counts = {"accepted": 0, "rejected": 0, "rate_limited": 0}

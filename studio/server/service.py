@@ -92,6 +92,9 @@ class StudioService:
         self.started_at = time.monotonic()
         self.pose_connections = 0
         self._pose_owner: object | None = None
+        self._pose_owner_serial = 0
+        self._pose_serials: dict[int, int] = {}  # id(connection) -> order of connection, while connected
+        self._pose_next_serial = 1
         self._pose_mutex = threading.Lock()
 
     # ------------------------------------------------------------ lifecycle
@@ -171,12 +174,22 @@ class StudioService:
         return closing.result(RECORD_STOP_TIMEOUT_S)
 
     # ---------------------------------------------------------- pose stream
+    def pose_connected(self, connection: object) -> None:
+        """A pose connection opened (its place in the order decides who owns the stream)."""
+        with self._pose_mutex:
+            self._pose_serials[id(connection)] = self._pose_next_serial
+            self._pose_next_serial += 1
+
     def pose_input(self, connection: object, client_id: str | None) -> PoseStreamSource:
         """The pose source, for a connection about to submit; a new sender starts a new stream.
 
+        The newest open connection owns the stream: an older one still sending (a closed
+        tab's backlog, a second device) is refused while the newer one is connected, so its
+        frames cannot restart the stream under it or be recorded as its input.
+
         Raises:
             ControlHeld: Another browser holds the control lock.
-            Conflict: The pose stream is unavailable.
+            Conflict: The pose stream is unavailable, or a newer connection owns it.
         """
         self.lock.check(client_id)
         pose = self.control.pose
@@ -184,7 +197,11 @@ class StudioService:
             raise Conflict("the pose stream is not available")
         with self._pose_mutex:
             if self._pose_owner is not connection:
-                self._pose_owner = connection
+                serial = self._pose_serials.get(id(connection), 0)
+                if self._pose_owner is not None and serial < self._pose_owner_serial:
+                    raise Conflict("a newer pose connection owns the stream; this one's frames are ignored "
+                                   "(close the other sender, or reconnect this one)")
+                self._pose_owner, self._pose_owner_serial = connection, serial
                 pose.start_stream()
         return pose
 
@@ -202,5 +219,6 @@ class StudioService:
 
     def pose_disconnected(self, connection: object) -> None:
         with self._pose_mutex:
+            self._pose_serials.pop(id(connection), None)
             if self._pose_owner is connection:
                 self._pose_owner = None

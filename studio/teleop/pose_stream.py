@@ -299,6 +299,7 @@ class PoseStreamSource(CommandSource):
         """
         with self._lock:
             self._forget_stream()
+            self.last_input = None  # the previous stream's last frame is not this one's input
 
     def submit(self, msg: PoseMessage, received_at_s: float | None = None) -> None:
         """Accept one frame (thread-safe); a ``seq`` not above the last accepted one is ignored and counted.
