@@ -84,6 +84,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--attention-temperature", type=float, default=ModelConfig().temperature, metavar="T",
                         help="spatial softmax temperature: the attention-point features are divided by it "
                              f"(default {ModelConfig().temperature:g}; smaller is sharper)")
+    parser.add_argument("--attention-points", type=int, default=ModelConfig().attention_points, metavar="K",
+                        help=f"attention points per image (default {ModelConfig().attention_points}, the paper's)")
     parser.add_argument("--joint-input-mix", type=float, default=defaults.joint_input_mix, metavar="ALPHA",
                         help="the LSTM reads ALPHA × the recorded J + (1 − ALPHA) × its own previous "
                              f"prediction (EIPL's input_param; default {defaults.joint_input_mix:g}: teacher forcing)")
@@ -106,7 +108,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     try:
         return TrainConfig(
             model=ModelConfig(kind=args.model, joint_prediction=args.joint_head, joint_horizon=args.joint_horizon,
-                              temperature=args.attention_temperature), data_dir=args.data,
+                              temperature=args.attention_temperature, attention_points=args.attention_points),
+            data_dir=args.data,
             selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),

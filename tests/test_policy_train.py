@@ -122,16 +122,18 @@ def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data
     run_dir = tmp_path / "mixed"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-input-mix", "0.8", "--attention-temperature", "0.05", "--joint-horizon", "4",
-                        "--snapshot-every", "0"])
+                        "--attention-points", "3", "--snapshot-every", "0"])
     assert code == 0
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.joint_input_mix == 0.8
     assert mixes and set(mixes) == {0.8}  # training stepped the mixed recurrence (validation stays teacher-forced)
     model = load_checkpoint(run_dir / "best.pt").build_model()
     assert model.spatial_softmax.temperature == 0.05 and model.config.joint_horizon == 4
+    assert model.config.attention_points == 3 and model.point_head.out_features == 6
     for bad, says in ((["--joint-input-mix", "0"], "joint_input_mix"),
                       (["--joint-input-mix", "0.8", "--joint-head", "change"], "absolute joint head"),
                       (["--attention-temperature", "-1"], "temperature"),
+                      (["--attention-points", "0"], "attention_points"),
                       (["--joint-horizon", "3", "--joint-head", "velocity"], "absolute joint head")):
         assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), *bad]) == 2
         assert says in capsys.readouterr().err
