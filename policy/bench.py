@@ -111,12 +111,18 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
               f"load average {load[0]:.2f} {load[1]:.2f} on {os.cpu_count()} cores", file=report)
     configure_threads(config.threads)
     return {
-        "train_seq_per_s": round(sequences / epoch_s, 3),
-        "epoch_s": round(epoch_s, 3),
+        "train_seq_per_s": _significant(sequences / epoch_s),
+        "epoch_s": _significant(epoch_s),
         "infer_ms_p50": round(float(np.percentile(infer_ms, 50)), 3),
         "infer_ms_p99": round(float(np.percentile(infer_ms, 99)), 3),
         "params": int(sum(p.numel() for p in trainer.model.parameters())),
     }
+
+
+def _significant(value: float, digits: int = 4) -> float:
+    """``value`` to ``digits`` significant figures (a fixed number of decimals would make a tiny
+    test-sized epoch time disagree with the sequences per second derived from it)."""
+    return float(f"{value:.{digits}g}")
 
 
 def run(args) -> dict:
