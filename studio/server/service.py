@@ -183,9 +183,10 @@ class StudioService:
     def pose_input(self, connection: object, client_id: str | None) -> PoseStreamSource:
         """The pose source, for a connection about to submit; a new sender starts a new stream.
 
-        The newest open connection owns the stream: an older one still sending (a closed
-        tab's backlog, a second device) is refused while the newer one is connected, so its
-        frames cannot restart the stream under it or be recorded as its input.
+        Once a connection has sent, no older connection can take the stream from it: an older
+        one still sending (a closed tab's backlog, a second device) is refused while the newer
+        one is connected, so its frames cannot restart the stream under it or be recorded as
+        its input.
 
         Raises:
             ControlHeld: Another browser holds the control lock.
