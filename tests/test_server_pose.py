@@ -216,8 +216,10 @@ def test_the_newest_pose_connection_owns_the_stream_while_it_is_open(server, api
             older.send(_frame(TARGET_RAD, 5))
             notice = _next_notice(older, code="Conflict", kind="error")
             assert "newer pose connection" in notice["error"]
-            assert _state(api)["pose_stream"]["status"]["calibrated"] is True  # the newer stream is intact
-        _calibrate(older, seq=6)  # with the newer one gone, the older may stream again
+            newer.send(_frame(INITIAL_JOINT_ANGLES_RAD, 1))
+            newer.send('{"type": "calibrate"}')
+            status = _next_notice(newer, code="calibrated")["detail"]
+            assert status["frames"] == 2 and status["last_seq"] == 1  # the newer stream went on, unrestarted
 
 
 def test_a_recorded_pose_stream_episode_holds_the_frames_and_the_mode_switch(server, api):
