@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import io
 import ipaddress
+import itertools
 import os
 import secrets
 import threading
@@ -92,9 +93,8 @@ class StudioService:
         self.started_at = time.monotonic()
         self.pose_connections = 0
         self._pose_owner: object | None = None
-        self._pose_owner_serial = 0
         self._pose_serials: dict[int, int] = {}  # id(connection) -> order of connection, while connected
-        self._pose_next_serial = 1
+        self._pose_order = itertools.count(1)
         self._pose_mutex = threading.Lock()
 
     # ------------------------------------------------------------ lifecycle
@@ -177,8 +177,7 @@ class StudioService:
     def pose_connected(self, connection: object) -> None:
         """A pose connection opened (its place in the order decides who owns the stream)."""
         with self._pose_mutex:
-            self._pose_serials[id(connection)] = self._pose_next_serial
-            self._pose_next_serial += 1
+            self._pose_serials[id(connection)] = next(self._pose_order)
 
     def pose_input(self, connection: object, client_id: str | None) -> PoseStreamSource:
         """The pose source, for a connection about to submit; a new sender starts a new stream.
@@ -198,11 +197,12 @@ class StudioService:
             raise Conflict("the pose stream is not available")
         with self._pose_mutex:
             if self._pose_owner is not connection:
-                serial = self._pose_serials.get(id(connection), 0)
-                if self._pose_owner is not None and serial < self._pose_owner_serial:
+                owner = self._pose_owner  # always a connected one: cleared when it disconnects
+                order = self._pose_serials.get
+                if owner is not None and order(id(connection), 0) < order(id(owner), 0):
                     raise Conflict("a newer pose connection owns the stream; this one's frames are ignored "
                                    "(close the other sender, or reconnect this one)")
-                self._pose_owner, self._pose_owner_serial = connection, serial
+                self._pose_owner = connection
                 pose.start_stream()
         return pose
 
