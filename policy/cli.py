@@ -89,6 +89,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--joint-input-mix", type=float, default=defaults.joint_input_mix, metavar="ALPHA",
                         help="the LSTM reads ALPHA × the recorded J + (1 − ALPHA) × its own previous "
                              f"prediction (EIPL's input_param; default {defaults.joint_input_mix:g}: teacher forcing)")
+    parser.add_argument("--right-point-norm", action="store_true",
+                        help="standardise the right-image attention points (running mean and spread over the "
+                             "training sequences) before the LSTM")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -108,7 +111,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     try:
         return TrainConfig(
             model=ModelConfig(kind=args.model, joint_prediction=args.joint_head, joint_horizon=args.joint_horizon,
-                              temperature=args.attention_temperature, attention_points=args.attention_points),
+                              temperature=args.attention_temperature, attention_points=args.attention_points,
+                              right_point_norm=args.right_point_norm),
             data_dir=args.data,
             selection=EpisodeSelection(ids=_ids(args.episodes, "--episodes"),
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),

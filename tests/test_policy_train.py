@@ -108,7 +108,7 @@ def test_training_options_reach_the_run_config(data_dir, tmp_path):
     assert not torch.all(model.joint_step_scale == 1.0)  # the step unit came from the data
 
 
-def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data_dir, tmp_path, capsys, monkeypatch):
+def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_model(data_dir, tmp_path, capsys, monkeypatch):
     from policy.model.sarnn import SARNN
 
     mixes = []
@@ -122,7 +122,7 @@ def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data
     run_dir = tmp_path / "mixed"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-input-mix", "0.8", "--attention-temperature", "0.05", "--joint-horizon", "4",
-                        "--attention-points", "3", "--snapshot-every", "0"])
+                        "--attention-points", "3", "--right-point-norm", "--snapshot-every", "0"])
     assert code == 0
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.joint_input_mix == 0.8
@@ -130,6 +130,7 @@ def test_input_mixing_and_attention_temperature_reach_the_run_and_the_model(data
     model = load_checkpoint(run_dir / "best.pt").build_model()
     assert model.spatial_softmax.temperature == 0.05 and model.config.joint_horizon == 4
     assert model.config.attention_points == 3 and model.point_head.out_features == 6
+    assert model.config.right_point_norm and int(model.right_point_count) > 0  # the running spread is saved
     for bad, says in ((["--joint-input-mix", "0"], "joint_input_mix"),
                       (["--joint-input-mix", "0.8", "--joint-head", "change"], "absolute joint head"),
                       (["--attention-temperature", "-1"], "temperature"),

@@ -44,6 +44,14 @@ class ModelConfig(BaseModel):
             only J(t+1) is commanded, the rest is an auxiliary target that makes the state
             carry where the motion is going. 1: the paper's single step. Needs the
             ``absolute`` head.
+        right_point_norm: Standardise the right-image points before the LSTM: subtract their
+            mean over the training sequences and divide by their spread (running estimates
+            kept in the model). I_r(0) is fixed per episode, so its points are one value per
+            episode, and the bed moves them by a pixel or less (the neck itself moves 4.4 px
+            in the right eye over 15 cm of bed): raw, that is a small offset on a constant
+            input; standardised, an input of unit size. Measured: it makes the policy's step
+            depend on the images far more, but did not raise closed-loop success (README),
+            so it is off by default.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -61,6 +69,7 @@ class ModelConfig(BaseModel):
     negative_slope: float = Field(default=0.01, ge=0.0, lt=1.0)
     joint_prediction: Literal["absolute", "change", "velocity"] = "absolute"
     joint_horizon: int = Field(default=1, ge=1, le=50)
+    right_point_norm: bool = False
 
     @model_validator(mode="before")
     @classmethod

@@ -37,6 +37,13 @@ LSTMState = tuple[torch.Tensor, torch.Tensor]
 # 2-core CPU than one call over all images, and than EIPL's 9 images per step).
 CONV_CHUNK_IMAGES = 96
 
+# Right-point standardisation (ModelConfig.right_point_norm): the running estimates move by
+# this share per training sequence once past the first ones (which are averaged), and the
+# spread divided by never goes below this (~0.6 px of the attention map), so points that
+# hardly vary between episodes are not blown up into noise.
+RIGHT_POINT_MOMENTUM = 0.05
+RIGHT_POINT_MIN_STD = 0.01
+
 
 def bf16_supported() -> bool:
     """True where bfloat16 convolutions run natively (oneDNN with AVX-512 BF16 / AMX)."""
@@ -161,6 +168,10 @@ class SARNN(nn.Module):
         self.register_buffer("joint_step_scale", torch.ones(config.joint_channels))
         self.point_head = nn.Linear(config.hidden_size, 2 * k)
         self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
+        if config.right_point_norm:
+            self.register_buffer("right_point_mean", torch.full((2 * k,), 0.5))
+            self.register_buffer("right_point_var", torch.zeros(2 * k))
+            self.register_buffer("right_point_count", torch.zeros((), dtype=torch.long))
         self.bf16_convolutions = False
         self.conv_chunk_images = CONV_CHUNK_IMAGES
 
@@ -185,6 +196,28 @@ class SARNN(nn.Module):
         with self._conv_precision():
             features = stack(images.contiguous(memory_format=torch.channels_last))
         return self.spatial_softmax(features)
+
+    def right_point_input(self, points_right: torch.Tensor) -> torch.Tensor:
+        """Right points ``[..., K, 2]`` → the LSTM's right-point input ``[..., 2K]``.
+
+        Raw coordinates, or with ``right_point_norm`` standardised by running estimates of
+        their mean and spread over training sequences, which every training pass updates
+        (each sequence counts once: I_r(0) is one image per episode).
+        """
+        flat = points_right.reshape(*points_right.shape[:-2], -1)
+        if not self.config.right_point_norm:
+            return flat
+        if self.training:
+            with torch.no_grad():
+                for x in flat.detach().reshape(-1, flat.shape[-1]).float():
+                    n = int(self.right_point_count)
+                    m = max(1.0 / (n + 1), RIGHT_POINT_MOMENTUM)
+                    delta = x - self.right_point_mean
+                    self.right_point_mean += m * delta
+                    self.right_point_var.copy_((1.0 - m) * (self.right_point_var + m * delta * delta))
+                    self.right_point_count += 1
+        std = self.right_point_var.sqrt().clamp(min=RIGHT_POINT_MIN_STD)
+        return (flat - self.right_point_mean) / std
 
     def joint_prior(self, joints: torch.Tensor, previous_joints: torch.Tensor) -> torch.Tensor | None:
         """What the joint head's output is added to (see ``ModelConfig.joint_prediction``)."""
@@ -232,8 +265,8 @@ class SARNN(nn.Module):
                 raise ValueError("give image_right0 or points_right")
             points_right = self.attention_points(image_right0, right=True)
         points_left = torch.cat([self.attention_points(c) for c in chunks])
-        visual = torch.cat([points_left.reshape(b, t, 2 * k),
-                            points_right.reshape(b, 1, 2 * k).expand(b, t, 2 * k)], dim=-1)
+        right = self.right_point_input(points_right.reshape(b, k, 2))
+        visual = torch.cat([points_left.reshape(b, t, 2 * k), right.reshape(b, 1, 2 * k).expand(b, t, 2 * k)], dim=-1)
         if joint_input_mix < 1.0 and self.config.joint_prediction != "absolute":
             raise ValueError("joint_input_mix < 1 needs the absolute joint head "
                              f"(this model's is {self.config.joint_prediction!r})")
@@ -325,7 +358,7 @@ class SARNN(nn.Module):
         proprio = proprio[0]
         if sk_a is not None:
             sk_a, sk_b = sk_a[0], sk_b[0]
-        rnn_in = torch.cat([points_left.reshape(2 * k), points_right.reshape(2 * k), proprio])
+        rnn_in = torch.cat([points_left.reshape(2 * k), self.right_point_input(points_right.reshape(k, 2)), proprio])
         hidden, state = self.lstm(rnn_in.reshape(1, 1, -1), state)
         hidden = hidden.reshape(-1)
         points_predicted = self.point_head(hidden).reshape(k, 2)
