@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -13,3 +15,13 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def two_demonstrations(path: Path, seed: int) -> Path:
+    """Record two scripted demonstrations, at 59 and 71 cm, as `studio demo` records them."""
+    from studio.episodes import EpisodeLibrary
+    from studio.recording.demo import record_scripted_episodes
+
+    with EpisodeLibrary(path) as library:
+        record_scripted_episodes(library, 2, bed_heights_cm=(59.0, 71.0), seed=seed)
+    return path

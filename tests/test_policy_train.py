@@ -19,17 +19,13 @@ from policy.train import Trainer, read_log
 from studio import __version__
 from studio.cli import main as studio_main
 from studio.episodes import EpisodeLibrary
-from studio.recording.demo import record_scripted_episodes
-from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
+from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
 
 
 @pytest.fixture(scope="module")
 def data_dir(tmp_path_factory):
     """Two scripted demonstrations recorded as `studio demo` records them."""
-    path = tmp_path_factory.mktemp("policy-train-data")
-    with EpisodeLibrary(path) as library:
-        record_scripted_episodes(library, 2, bed_heights_cm=(59.0, 71.0), seed=21)
-    return path
+    return two_demonstrations(tmp_path_factory.mktemp("policy-train-data"), seed=21)
 
 
 @pytest.fixture(scope="module")
