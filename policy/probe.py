@@ -11,7 +11,9 @@ runs the teacher-forced pass on a, then again with b's images (a's joints) and w
 joints (a's images), and projects the change in the predicted step, ŷ(t) − J(t) over the
 angles, on the demonstrated difference in step, ΔJ_b(t) − ΔJ_a(t), over windows of steps.
 A share of 1 means that input alone moves the prediction by the whole demonstrated
-difference; 0 that the prediction ignores it (negative: it moves the other way).
+difference. For the images 0 means the prediction ignores them (negative: it moves the other
+way); for the joints the value a model ignoring them would get is reported beside it (see
+:class:`WindowReliance`). Swapping both gives the teacher-forced fit of the difference.
 """
 
 from __future__ import annotations
