@@ -38,8 +38,9 @@ class WindowReliance(BaseModel):
     demonstrations did not differ there). ``demonstrated_rms`` is the size of the difference
     the shares are of (RMS over steps and angles, normalised units): where it is tiny, as at
     the start, a share can be large without the prediction moving much. The step is measured
-    from the J read, so swapping the joints moves it even for a model that ignores them:
-    ``joints_if_ignored`` is the joints' share such a model gets (−⟨J_b − J_a, d⟩ / ⟨d, d⟩);
+    from the J read, so swapping the joints moves it even for a model whose network ignores
+    them: ``joints_if_ignored`` is the joints' share such a model gets (for the absolute head
+    −⟨J_b − J_a, d⟩ / ⟨d, d⟩; for the change head 0; for the velocity head the read velocity's);
     a model that carries the read motion on gets toward 1."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -67,7 +68,8 @@ class ProbeError(ValueError):
 
 
 def _pairs(heights_cm: Sequence[float]) -> list[tuple[int, int]]:
-    """Each sequence with the next one (cyclically) at another bed height, the first ``MAX_PAIRS``."""
+    """Each sequence with the next one (cyclically) at another bed height, the first ``MAX_PAIRS``
+    (ordered pairs: with two sequences, (0, 1) and (1, 0))."""
     count = len(heights_cm)
     pairs = []
     for a in range(count):
@@ -91,9 +93,19 @@ def input_reliance(model: SARNN, dataset: SequenceDataset, heights_cm: Sequence[
         window_edges: Increasing step indices; each neighbouring pair is one window.
     """
     steps = dataset.joints.shape[1] - 1
-    if len(window_edges) < 2 or list(window_edges) != sorted(set(window_edges)) or window_edges[-1] > steps:
-        raise ProbeError(f"window edges must increase within the {steps} predicted steps, got {list(window_edges)}")
+    edges = list(window_edges)
+    if len(edges) < 2 or edges != sorted(set(edges)) or edges[0] < 0 or edges[-1] > steps:
+        raise ProbeError(f"window edges must increase within the {steps} predicted steps (0..{steps}), got {edges}")
+    was_training = model.training
     model.eval()
+    try:
+        return _reliance(model, dataset, heights_cm, edges)
+    finally:
+        model.train(was_training)
+
+
+def _reliance(model: SARNN, dataset: SequenceDataset, heights_cm: Sequence[float],
+              window_edges: list[int]) -> RelianceReport:
     n = model.config.joints
     batches = {}
 
@@ -110,13 +122,21 @@ def input_reliance(model: SARNN, dataset: SequenceDataset, heights_cm: Sequence[
     def demonstrated_step(i: int) -> np.ndarray:
         return (batch(i).next_joints[0, :, :n] - batch(i).joints[0, :, :n]).numpy()
 
+    def prior_step(i: int) -> np.ndarray:
+        # what the head's output is added to, as a step from the J read (zero for the absolute head)
+        joints = batch(i).joints
+        prior = model.joint_prior(joints, torch.cat([joints[:, :1], joints[:, :-1]], dim=1))
+        if prior is None:
+            return -joints[0, :, :n].numpy()
+        return (prior[0, :, :n] - joints[0, :, :n]).numpy()
+
     shares = []  # per pair: [window][images, joints, both, joints if ignored, demonstrated rms]
     pairs = _pairs(heights_cm)
     for a, b in pairs:
         wanted = demonstrated_step(b) - demonstrated_step(a)
         base = predicted_step(a, a)
-        reading = (batch(b).joints[0, :, :n] - batch(a).joints[0, :, :n]).numpy()
-        changes = [predicted_step(b, a) - base, predicted_step(a, b) - base, predicted_step(b, b) - base, -reading]
+        ignored = prior_step(b) - prior_step(a)  # the joints swapped, the network's output unchanged
+        changes = [predicted_step(b, a) - base, predicted_step(a, b) - base, predicted_step(b, b) - base, ignored]
         row = []
         for lo, hi in zip(window_edges[:-1], window_edges[1:]):
             d = wanted[lo:hi]

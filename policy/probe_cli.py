@@ -25,8 +25,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     from policy.probe import DEFAULT_WINDOW_EDGES
 
     parser.add_argument("--checkpoint", type=Path, required=True, help="a policy checkpoint (*.pt)")
-    parser.add_argument("--data", default="recordings", metavar="DIR",
-                        help="the episode data folder it was trained from (default: recordings/)")
+    parser.add_argument("--data", default=None, metavar="DIR",
+                        help="the episode data folder it was trained from (default: the one its run used)")
     parser.add_argument("--windows", type=_edges, default=DEFAULT_WINDOW_EDGES, metavar="E0,E1,...",
                         help="window edges in steps (default " + ",".join(map(str, DEFAULT_WINDOW_EDGES)) + ")")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
@@ -47,10 +47,16 @@ def run(args: argparse.Namespace) -> int:
     try:
         checkpoint = load_checkpoint(args.checkpoint)
         meta = checkpoint.metadata
-        with EpisodeLibrary(args.data) as library:
+        data_dir = Path(args.data or meta.train_config.data_dir)
+        if not data_dir.is_dir():
+            raise CommandError(f"no episode data folder at {data_dir}")
+        with EpisodeLibrary(data_dir) as library:
             summaries = [library.get(i) for i in meta.train_episode_ids]
             dataset = load_dataset(library, summaries, bounds=meta.bounds, sequence_steps=meta.sequence_steps,
                                    compensation=meta.train_config.compensation)
+        if dataset.data_hash != meta.data_hash:
+            raise CommandError(f"the episodes in {data_dir} are not the ones {args.checkpoint} was trained on "
+                               f"(data hash {meta.data_hash[:12]} then, {dataset.data_hash[:12]} now)")
         report = input_reliance(checkpoint.build_model(), dataset, [s.bed_height_cm for s in summaries],
                                 args.windows)
     except (PolicyError, ProbeError, EpisodeLibraryError, RecordingError) as exc:
@@ -62,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     def cell(x: float | None) -> str:
         return "     -" if x is None else f"{x:+6.2f}"
 
-    print(f"{args.checkpoint}: {report.pairs} pairs of demonstrations at different bed heights")
+    print(f"{args.checkpoint}: {report.pairs} ordered pairs of its demonstrations at different bed heights")
     print("share of the demonstrated step difference the prediction follows")
     print("(joints if ignored: the joints' share of a model that ignores them; the step is measured from J)")
     print(f"{'steps':>9}  images  joints  (if ignored)    both  demonstrated difference (RMS)")

@@ -155,6 +155,7 @@ class Trainer:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
+        self._fit_right_point_norm()
         self.epoch = 0
         self.best_validation = math.inf
         self.best_epoch = 0
@@ -190,8 +191,15 @@ class Trainer:
                 torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip_norm)
             self.optimizer.step()
             terms.append((_detached(loss), len(chunk)))
+        self._fit_right_point_norm()
         self.epoch += 1
         return EpochLosses.mean(terms)
+
+    def _fit_right_point_norm(self) -> None:
+        """Refit the right-point standardisation (if the model has it) to the clean I_r(0)."""
+        if self.config.model.right_point_norm:
+            clean = self.train_set.batch(list(range(len(self.train_set))), None, self.input_dtype).image_right0
+            self.model.fit_right_point_norm(clean)
 
     @torch.no_grad()
     def evaluate(self, dataset: SequenceDataset) -> EpochLosses:

@@ -263,26 +263,27 @@ def test_a_step_at_a_time_equals_the_whole_sequence():
     assert torch.allclose(torch.cat(steps, dim=1), whole.joints, atol=1e-5)
 
 
-def test_standardised_right_points_use_the_training_sequences_spread_and_freeze_outside_training():
+def test_standardised_right_points_use_the_fitted_spread_in_training_and_closed_loop_alike():
     """--right-point-norm: the LSTM reads each right-point coordinate minus its mean over the
-    training sequences, divided by its spread; evaluation and closed loop do not move them."""
+    fitted (clean) right images, divided by their spread (floored); passes do not move the
+    statistics, and a step at a time reads the same input as the whole sequence."""
+    from policy.model.sarnn import RIGHT_POINT_MIN_STD
+
     model = _model(right_point_norm=True)
     images, right0, joints = _inputs(b=4)
     with torch.no_grad():
-        model.train()
-        model(images, right0, joints, decode_images=False)  # one training pass over 4 sequences
+        model.fit_right_point_norm(right0)
         points = model.attention_points(right0, right=True).reshape(4, -1)
-        assert int(model.right_point_count) == 4
-        assert torch.allclose(model.right_point_mean, points.mean(dim=0), atol=1e-6)
-        assert torch.allclose(model.right_point_var, points.var(dim=0, unbiased=False), atol=1e-7)
-        model.eval()
-        standardised = model.right_point_input(points.reshape(4, -1, 2))
         spread = points.std(dim=0, unbiased=False)
-        wide = spread > 0.02  # coordinates the floor on the spread leaves alone
+        assert torch.allclose(model.right_point_mean, points.mean(dim=0), atol=1e-6)
+        assert torch.allclose(model.right_point_std, spread.clamp(min=RIGHT_POINT_MIN_STD), atol=1e-7)
+        standardised = model.right_point_input(points.reshape(4, -1, 2))
+        wide = spread > RIGHT_POINT_MIN_STD
         assert wide.any()
         assert torch.allclose(standardised.mean(dim=0), torch.zeros(points.shape[1]), atol=1e-5)
         assert torch.allclose(standardised.std(dim=0, unbiased=False)[wide], torch.ones(int(wide.sum())), atol=1e-4)
         before = model.right_point_mean.clone()
+        model.train()
         whole = model(images[:1], right0[:1], joints[:1], decode_images=False)
         state, steps = None, []
         for t in range(T):
@@ -290,7 +291,7 @@ def test_standardised_right_points_use_the_training_sequences_spread_and_freeze_
                              previous_joints=joints[0, t - 1] if t else None)
             state = out.state
             steps.append(out.joints)
-    assert torch.equal(model.right_point_mean, before) and int(model.right_point_count) == 4
+    assert torch.equal(model.right_point_mean, before)  # only fitting moves them
     assert torch.allclose(torch.stack(steps), whole.joints[0], atol=1e-5)  # closed loop reads the same input
     raw = _model()
     assert not hasattr(raw, "right_point_mean")  # off by default: older checkpoints load unchanged

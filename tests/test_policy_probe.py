@@ -74,12 +74,27 @@ def test_a_model_blind_to_the_joints_follows_the_images_and_its_joint_share_is_t
         assert window.both == pytest.approx(window.images + window.joints, abs=1e-3)
 
 
+@pytest.mark.parametrize("head", ["change", "velocity"])
+def test_for_a_head_that_adds_to_a_prior_ignoring_the_joints_is_measured_from_that_prior(dataset, head):
+    """A change/velocity head starts at zero (its network adds nothing): then the joints' share
+    is all the prior's, which is what "if ignored" must say."""
+    data, heights = dataset
+    torch.manual_seed(0)
+    model = SARNN(ModelConfig(joint_prediction=head))
+    report = input_reliance(model, data, heights, EDGES)
+    for window in report.windows:
+        assert window.images == pytest.approx(0.0, abs=1e-6)
+        assert window.joints == pytest.approx(window.joints_if_ignored, abs=1e-4)
+    assert model.training  # the caller's mode is left as it was
+
+
 def test_one_bed_height_or_bad_windows_are_clear_errors(dataset):
     data, heights = dataset
     with pytest.raises(ProbeError, match="two or more bed heights"):
         input_reliance(_model(), data, [65.0, 65.0], EDGES)
-    with pytest.raises(ProbeError, match="window edges"):
-        input_reliance(_model(), data, heights, (0, 400))
+    for edges in ((0, 400), (-300, -100), (40, 10), (5,)):
+        with pytest.raises(ProbeError, match="window edges"):
+            input_reliance(_model(), data, heights, edges)
 
 
 def test_the_probe_command_reads_the_checkpoints_own_demonstrations(data_dir, tmp_path, capsys):
@@ -93,5 +108,13 @@ def test_the_probe_command_reads_the_checkpoints_own_demonstrations(data_dir, tm
     assert report["pairs"] == 2
     assert [(w["start_step"], w["stop_step"]) for w in report["windows"]] == [(0, 40), (40, 120)]
     assert all(isinstance(w["images"], float) and isinstance(w["joints"], float) for w in report["windows"])
-    assert studio_main(["probe", "--checkpoint", str(tmp_path / "missing.pt"), "--data", str(data_dir)]) == 2
-    assert "no checkpoint" in capsys.readouterr().err
+    assert studio_main(["probe", "--checkpoint", str(run_dir / "best.pt"), "--json"]) == 0  # the run's own data
+    assert json.loads(capsys.readouterr().out)["pairs"] == 2
+    for args, says in (([str(tmp_path / "missing.pt"), "--data", str(data_dir)], "no checkpoint"),
+                       ([str(run_dir / "best.pt"), "--data", str(tmp_path / "nowhere")], "no episode data folder"),
+                       ([str(run_dir / "best.pt"), "--data", str(data_dir), "--windows=-5,10"], "window edges"),
+                       ([str(run_dir / "best.pt"), "--data", str(tmp_path / "empty")], "no episode")):
+        (tmp_path / "empty").mkdir(exist_ok=True)
+        assert studio_main(["probe", "--checkpoint", *args]) == 2
+        assert says in capsys.readouterr().err
+    assert not (tmp_path / "nowhere").exists()  # a read-only command creates no library

@@ -12,7 +12,7 @@ import torch
 
 from policy.checkpoint import load_checkpoint
 from policy.config import TrainConfig
-from policy.data import SequenceDataset
+from policy.data import SequenceDataset, load_dataset
 from policy.exceptions import CheckpointError
 from policy.model.config import ModelConfig
 from policy.train import Trainer, read_log
@@ -126,7 +126,12 @@ def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_mo
     model = load_checkpoint(run_dir / "best.pt").build_model()
     assert model.spatial_softmax.temperature == 0.05 and model.config.joint_horizon == 4
     assert model.config.attention_points == 3 and model.point_head.out_features == 6
-    assert model.config.right_point_norm and int(model.right_point_count) > 0  # the running spread is saved
+    assert model.config.right_point_norm
+    with EpisodeLibrary(data_dir) as library:  # its statistics are those of the clean training right images
+        clean = load_dataset(library, library.list()).batch([0, 1]).image_right0
+    with torch.no_grad():
+        points = model.attention_points(clean, right=True).reshape(2, -1)
+    assert torch.allclose(model.right_point_mean, points.mean(dim=0), atol=2e-3)
     for bad, says in ((["--joint-input-mix", "0"], "joint_input_mix"),
                       (["--joint-input-mix", "0.8", "--joint-head", "change"], "absolute joint head"),
                       (["--attention-temperature", "-1"], "temperature"),

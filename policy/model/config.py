@@ -45,8 +45,8 @@ class ModelConfig(BaseModel):
             carry where the motion is going. 1: the paper's single step. Needs the
             ``absolute`` head.
         right_point_norm: Standardise the right-image points before the LSTM: subtract their
-            mean over the training sequences and divide by their spread (running estimates
-            kept in the model). I_r(0) is fixed per episode, so its points are one value per
+            mean over the training sequences' clean I_r(0) and divide by their spread (kept in
+            the model, refitted after every training epoch). I_r(0) is fixed per episode, so its points are one value per
             episode, and the bed moves them by a pixel or less (the neck itself moves 4.4 px
             in the right eye over 15 cm of bed): raw, that is a small offset on a constant
             input; standardised, an input of unit size. Measured: it makes the policy's step

@@ -37,11 +37,9 @@ LSTMState = tuple[torch.Tensor, torch.Tensor]
 # 2-core CPU than one call over all images, and than EIPL's 9 images per step).
 CONV_CHUNK_IMAGES = 96
 
-# Right-point standardisation (ModelConfig.right_point_norm): the running estimates move by
-# this share per training sequence once past the first ones (which are averaged), and the
-# spread divided by never goes below this (~0.6 px of the attention map), so points that
-# hardly vary between episodes are not blown up into noise.
-RIGHT_POINT_MOMENTUM = 0.05
+# Right-point standardisation (ModelConfig.right_point_norm): the spread divided by never
+# goes below this (~0.6 px of the attention map), so points that hardly vary between
+# episodes are not blown up into noise.
 RIGHT_POINT_MIN_STD = 0.01
 
 
@@ -170,8 +168,7 @@ class SARNN(nn.Module):
         self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
         if config.right_point_norm:
             self.register_buffer("right_point_mean", torch.full((2 * k,), 0.5))
-            self.register_buffer("right_point_var", torch.zeros(2 * k))
-            self.register_buffer("right_point_count", torch.zeros((), dtype=torch.long))
+            self.register_buffer("right_point_std", torch.full((2 * k,), RIGHT_POINT_MIN_STD))
         self.bf16_convolutions = False
         self.conv_chunk_images = CONV_CHUNK_IMAGES
 
@@ -198,26 +195,21 @@ class SARNN(nn.Module):
         return self.spatial_softmax(features)
 
     def right_point_input(self, points_right: torch.Tensor) -> torch.Tensor:
-        """Right points ``[..., K, 2]`` → the LSTM's right-point input ``[..., 2K]``.
-
-        Raw coordinates, or with ``right_point_norm`` standardised by running estimates of
-        their mean and spread over training sequences, which every training pass updates
-        (each sequence counts once: I_r(0) is one image per episode).
-        """
+        """Right points ``[..., K, 2]`` → the LSTM's right-point input ``[..., 2K]``: raw, or with
+        ``right_point_norm`` standardised by the statistics :meth:`fit_right_point_norm` set."""
         flat = points_right.reshape(*points_right.shape[:-2], -1)
         if not self.config.right_point_norm:
             return flat
-        if self.training:
-            with torch.no_grad():
-                for x in flat.detach().reshape(-1, flat.shape[-1]).float():
-                    n = int(self.right_point_count)
-                    m = max(1.0 / (n + 1), RIGHT_POINT_MOMENTUM)
-                    delta = x - self.right_point_mean
-                    self.right_point_mean += m * delta
-                    self.right_point_var.copy_((1.0 - m) * (self.right_point_var + m * delta * delta))
-                    self.right_point_count += 1
-        std = self.right_point_var.sqrt().clamp(min=RIGHT_POINT_MIN_STD)
-        return (flat - self.right_point_mean) / std
+        return (flat - self.right_point_mean) / self.right_point_std
+
+    @torch.no_grad()
+    def fit_right_point_norm(self, images_right0: torch.Tensor) -> None:
+        """Set the standardisation to the mean and spread (floored) of the right points of these
+        clean initial right images ``[N, 3, H, W]`` — the training sequences' own, un-augmented, as
+        closed loop will see them. The trainer refits after every epoch, as the points move."""
+        points = self.attention_points(images_right0, right=True).reshape(images_right0.shape[0], -1).float()
+        self.right_point_mean.copy_(points.mean(dim=0))
+        self.right_point_std.copy_(points.std(dim=0, unbiased=False).clamp(min=RIGHT_POINT_MIN_STD))
 
     def joint_prior(self, joints: torch.Tensor, previous_joints: torch.Tensor) -> torch.Tensor | None:
         """What the joint head's output is added to (see ``ModelConfig.joint_prediction``)."""
