@@ -49,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         meta = checkpoint.metadata
         data_dir = Path(args.data or meta.train_config.data_dir)
         if not data_dir.is_dir():
-            raise CommandError(f"no episode data folder at {data_dir}")
+            given = "" if args.data else " (the run's --data, relative to where it was trained; pass --data DIR)"
+            raise CommandError(f"no episode data folder at {data_dir}{given}")
         with EpisodeLibrary(data_dir) as library:
             summaries = [library.get(i) for i in meta.train_episode_ids]
             dataset = load_dataset(library, summaries, bounds=meta.bounds, sequence_steps=meta.sequence_steps,
