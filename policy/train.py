@@ -38,7 +38,7 @@ from policy.config import (
     TrainConfig,
     snapshot_name,
 )
-from policy.data import Augmenter, SequenceDataset, load_dataset, select_episodes
+from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
 from policy.exceptions import RunDirError
 from policy.model.sarnn import SARNN, LossTerms, bf16_supported, prediction_loss
 
@@ -198,8 +198,7 @@ class Trainer:
     def _fit_right_point_norm(self) -> None:
         """Refit the right-point standardisation (if the model has it) to the clean I_r(0)."""
         if self.config.model.right_point_norm:
-            clean = self.train_set.batch(list(range(len(self.train_set))), None, self.input_dtype).image_right0
-            self.model.fit_right_point_norm(clean)
+            self.model.fit_right_point_norm(images_to_tensor(self.train_set.images_right0))
 
     @torch.no_grad()
     def evaluate(self, dataset: SequenceDataset) -> EpochLosses:
