@@ -90,8 +90,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="the LSTM reads ALPHA × the recorded J + (1 − ALPHA) × its own previous "
                              f"prediction (EIPL's input_param; default {defaults.joint_input_mix:g}: teacher forcing)")
     parser.add_argument("--right-point-norm", action="store_true",
-                        help="standardise the right-image attention points (running mean and spread over the "
-                             "training sequences) before the LSTM")
+                        help="standardise the right-image attention points before the LSTM (mean and spread of "
+                             "the training sequences' clean first right images, refitted every epoch)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 

@@ -46,12 +46,12 @@ class ModelConfig(BaseModel):
             ``absolute`` head.
         right_point_norm: Standardise the right-image points before the LSTM: subtract their
             mean over the training sequences' clean I_r(0) and divide by their spread (kept in
-            the model, refitted after every training epoch). I_r(0) is fixed per episode, so its points are one value per
-            episode, and the bed moves them by a pixel or less (the neck itself moves 4.4 px
-            in the right eye over 15 cm of bed): raw, that is a small offset on a constant
-            input; standardised, an input of unit size. Measured: it makes the policy's step
-            depend on the images far more, but did not raise closed-loop success (README),
-            so it is off by default.
+            the model, refitted after every training epoch). I_r(0) is fixed per episode, so
+            its points are one value per episode, and the bed moves them by a pixel or less
+            (the neck itself moves 4.4 px in the right eye over 15 cm of bed): raw, that is a
+            small offset on a constant input; standardised, an input of unit size. Measured:
+            it makes the policy's step depend on the images far more, but did not raise
+            closed-loop success (README), so it is off by default.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
