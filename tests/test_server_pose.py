@@ -220,6 +220,7 @@ def test_the_newest_pose_connection_owns_the_stream_while_it_is_open(server, api
             newer.send('{"type": "calibrate"}')
             status = _next_notice(newer, code="calibrated")["detail"]
             assert status["frames"] == 2 and status["last_seq"] == 1  # the newer stream went on, unrestarted
+            assert api.get("/api/state").json()["pose_stream"]["connections"] == 2
 
 
 def test_a_recorded_pose_stream_episode_holds_the_frames_and_the_mode_switch(server, api):

@@ -403,7 +403,6 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
         await ws.close(code=1008, reason=str(exc)[:120])
         return
     await ws.accept()
-    service.pose_connections += 1
     service.pose_connected(ws)
     notices = _Notices(ws)
     limiter = TokenBucket(POSE_RATE_PER_S, POSE_BURST)
@@ -452,7 +451,6 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
     except (WebSocketDisconnect, RuntimeError, OSError):
         pass  # the client went away
     finally:
-        service.pose_connections -= 1
         service.pose_disconnected(ws)
 
 

@@ -91,7 +91,6 @@ class StudioService:
         self.viser: viser.ViserServer | None = None
         self.scene: LiveScene | None = None
         self.started_at = time.monotonic()
-        self.pose_connections = 0
         self._pose_owner: object | None = None
         self._pose_serials: dict[int, int] = {}  # id(connection) -> order of connection, while connected
         self._pose_order = itertools.count(1)
@@ -174,6 +173,11 @@ class StudioService:
         return closing.result(RECORD_STOP_TIMEOUT_S)
 
     # ---------------------------------------------------------- pose stream
+    @property
+    def pose_connections(self) -> int:
+        """Open pose-stream connections."""
+        return len(self._pose_serials)
+
     def pose_connected(self, connection: object) -> None:
         """A pose connection opened (its place in the order decides who owns the stream)."""
         with self._pose_mutex:
