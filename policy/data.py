@@ -311,16 +311,23 @@ class SequenceDataset:
         bounds: Normalisation bounds to use (the training set's for validation); fitted
             on these episodes when None.
         sequence_steps: Steps per sequence (260).
+        joint_targets: Per episode, None (its next J is its own next reading, as in a
+            demonstration) or an episode whose J is the target instead: a policy rollout
+            relabelled by the demonstrator that did the same scene (DAgger, Ross et al. 2011)
+            learns "from where I am, go where the demonstrator was" rather than "continue
+            my own motion". Only the joints are relabelled; the next image stays the
+            rollout's own.
 
     Raises:
         EmptySelection: No episodes.
-        MismatchedEpisodes: An episode is shorter than ``sequence_steps``, or its image size
-            or joints differ from the first one's (or from ``bounds``).
+        MismatchedEpisodes: An episode (or target) is shorter than ``sequence_steps``, or its
+            image size or joints differ from the first one's (or from ``bounds``).
     """
 
     def __init__(self, episodes: Sequence[EpisodeLike], episode_ids: Sequence[str] | None = None,
                  bounds: NormalisationBounds | None = None, sequence_steps: int = SEQUENCE_STEPS,
-                 compensation: CompensationScheme = "paper") -> None:
+                 compensation: CompensationScheme = "paper",
+                 joint_targets: Sequence[EpisodeLike | None] | None = None) -> None:
         if not episodes:
             raise EmptySelection("no episodes to build a dataset from")
         if sequence_steps < 2:
@@ -332,29 +339,49 @@ class SequenceDataset:
         self.episode_ids = ids
         self.sequence_steps = sequence_steps
         self._check(episodes, bounds)
+        targets = list(joint_targets) if joint_targets is not None else [None] * len(episodes)
+        if len(targets) != len(episodes):
+            raise ValueError(f"{len(targets)} joint targets for {len(episodes)} episodes")
+        relabelled = [(f"{i} (target)", e) for i, e in zip(ids, targets) if e is not None]
+        if relabelled:
+            self._check([e for _, e in relabelled], bounds, [i for i, _ in relabelled])
         t = sequence_steps
-        angles = np.stack([np.asarray(e.joint_angles_rad[:t], dtype=np.float64) for e in episodes])
-        torques = np.stack([np.asarray(e.joint_torques_nm[:t], dtype=np.float64) for e in episodes])
+
+        def stacked(name: str, source: Sequence[EpisodeLike]) -> np.ndarray:
+            return np.stack([np.asarray(getattr(e, name)[:t], dtype=np.float64) for e in source])
+
+        angles, torques = stacked("joint_angles_rad", episodes), stacked("joint_torques_nm", episodes)
+        labels = [target or own for target, own in zip(targets, episodes)]
+        target_angles, target_torques = stacked("joint_angles_rad", labels), stacked("joint_torques_nm", labels)
         if bounds is None:
             c = compensation_coefficients_rad_per_nm(compensation)
-            bounds = NormalisationBounds.fit(compensate_angles(angles, torques, c), torques, c)
+            both_angles, both_torques = np.concatenate([angles, target_angles]), np.concatenate([torques, target_torques])
+            bounds = NormalisationBounds.fit(compensate_angles(both_angles, both_torques, c), both_torques, c)
         self.bounds = bounds
         self.joints = torch.from_numpy(bounds.normalise(angles, torques))
+        #: ``[N, T, 28]`` what J(t+1) should be: the episode's own J, or its relabelling's
+        self.target_joints = (torch.from_numpy(bounds.normalise(target_angles, target_torques)) if relabelled
+                              else self.joints)
+        self.relabelled = len(relabelled)
         self.images_left = torch.from_numpy(np.stack([np.asarray(e.images_left[:t], dtype=np.uint8) for e in episodes]))
         self.images_right0 = torch.from_numpy(np.stack([np.asarray(e.images_right[0], dtype=np.uint8) for e in episodes]))
-        self.data_hash = _hash(self.images_left.numpy(), self.images_right0.numpy(), angles, torques)
+        hashed = [self.images_left.numpy(), self.images_right0.numpy(), angles, torques]
+        if relabelled:  # a set of demonstrations alone hashes as it always has
+            hashed += [target_angles, target_torques]
+        self.data_hash = _hash(*hashed)
 
     def step_scale(self, floor: float = MIN_STEP_SCALE) -> torch.Tensor:
         """``[28]`` RMS of one step's change of each normalised J channel over these sequences
         (at least ``floor``): the unit a change-predicting joint head works in."""
-        steps = self.joints[:, 1:] - self.joints[:, :-1]
+        steps = self.target_joints[:, 1:] - self.joints[:, :-1]
         rms = steps.pow(2).mean(dim=(0, 1)).sqrt()
         return rms.clamp(min=floor)
 
-    def _check(self, episodes: Sequence[EpisodeLike], bounds: NormalisationBounds | None) -> None:
+    def _check(self, episodes: Sequence[EpisodeLike], bounds: NormalisationBounds | None,
+               episode_ids: Sequence[str] | None = None) -> None:
         first_shape = None
         expected_names = tuple(bounds.joint_names) if bounds is not None else None
-        for episode_id, e in zip(self.episode_ids, episodes):
+        for episode_id, e in zip(episode_ids or self.episode_ids, episodes):
             steps = len(e.joint_angles_rad)
             lengths = {len(e.images_left), len(e.images_right), len(e.joint_torques_nm), steps}
             if len(lengths) != 1:
@@ -402,6 +429,7 @@ class SequenceDataset:
         raw_right = self.images_right0[idx][:, None]  # [B, 1, H, W, 3]
         images = images_to_tensor(raw_left)  # [B, T, 3, H, W] clean, for the targets
         joints = self.joints[idx]
+        next_joints = self.target_joints[idx][:, 1:]
         if augmenter is not None:
             both = augmenter.images_from_uint8(torch.cat([raw_left[:, :-1], raw_right], dim=1))
             inputs, inputs_right = both[:, :-1], both[:, -1]
@@ -410,7 +438,7 @@ class SequenceDataset:
             inputs, inputs_right, input_joints = images[:, :-1], images_to_tensor(raw_right[:, 0]), joints[:, :-1]
             prior_joints = input_joints
         return Batch(images_left=inputs.to(input_dtype), image_right0=inputs_right.to(input_dtype),
-                     joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=joints[:, 1:].contiguous(),
+                     joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=next_joints.contiguous(),
                      prior_joints=prior_joints.contiguous())
 
 

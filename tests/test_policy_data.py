@@ -239,6 +239,39 @@ def test_mismatched_episodes_are_clear_errors():
         SequenceDataset([_fake(260, joints=7)])
 
 
+def test_a_relabelled_episode_learns_the_targets_joints_from_its_own_inputs(library):
+    """DAgger relabelling: the inputs (images, J) stay the rollout's, J(t+1) comes from the
+    episode that relabels it; an episode without a relabelling keeps its own next J."""
+    first, second, third = [library.read(s.id) for s in library.list()]
+    plain = SequenceDataset([first, second])
+    relabelled = SequenceDataset([first, second], joint_targets=[third, None])
+    assert relabelled.relabelled == 1 and plain.relabelled == 0
+    batch = relabelled.batch([0, 1])
+    expected = relabelled.bounds.normalise(third.joint_angles_rad[:SEQUENCE_STEPS], third.joint_torques_nm[:SEQUENCE_STEPS])
+    torch.testing.assert_close(batch.next_joints[0], torch.from_numpy(expected[1:]))
+    own = relabelled.bounds.normalise(first.joint_angles_rad[:SEQUENCE_STEPS], first.joint_torques_nm[:SEQUENCE_STEPS])
+    torch.testing.assert_close(batch.joints[0], torch.from_numpy(own[:-1]))
+    torch.testing.assert_close(batch.next_joints[1], relabelled.joints[1, 1:])
+    torch.testing.assert_close(batch.next_images[0], plain.batch([0]).next_images[0])  # the image target is its own
+    # the bounds cover the targets too, and the change unit is target minus input
+    assert float(relabelled.target_joints.min()) >= -1e-9 and float(relabelled.target_joints.max()) <= 1.0 + 1e-9
+    outside = plain.bounds.normalise(third.joint_angles_rad[:SEQUENCE_STEPS], third.joint_torques_nm[:SEQUENCE_STEPS])
+    assert outside.min() < -1e-6 or outside.max() > 1.0 + 1e-6  # so the check above needs the targets fitted
+    steps = relabelled.target_joints[:, 1:] - relabelled.joints[:, :-1]
+    moving = steps.pow(2).mean(dim=(0, 1)).sqrt() > 1e-3
+    torch.testing.assert_close(relabelled.step_scale()[moving], steps.pow(2).mean(dim=(0, 1)).sqrt()[moving])
+    assert relabelled.data_hash != plain.data_hash
+    assert SequenceDataset([first, second], joint_targets=[None, None]).data_hash == plain.data_hash
+
+
+def test_a_bad_relabelling_is_a_clear_error(library):
+    first = library.read(library.list()[0].id)
+    with pytest.raises(MismatchedEpisodes, match=r"\(target\) has 100 steps"):
+        SequenceDataset([first], joint_targets=[_fake(100)])
+    with pytest.raises(ValueError, match="2 joint targets for 1 episodes"):
+        SequenceDataset([first], joint_targets=[None, None])
+
+
 def test_hard_mode_replay_of_compensated_demonstration_succeeds(library):
     """The premise of compensation (paper §IV-B): a soft-mode demonstration's compensated
     angles, commanded open loop in hard mode — what a perfect policy would output — still
