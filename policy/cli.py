@@ -92,6 +92,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--right-point-norm", action="store_true",
                         help="standardise the right-image attention points before the LSTM (mean and spread of "
                              "the training sequences' clean first right images, refitted every epoch)")
+    parser.add_argument("--init", metavar="CHECKPOINT", default=None,
+                        help="start from this checkpoint's weights and normalisation bounds, e.g. to fine-tune on "
+                             "relabelled rollouts (studio dagger); its architecture replaces the model options")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -120,7 +123,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, lr_schedule=args.lr_schedule,
             joint_input_mix=args.joint_input_mix,
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
-            threads=args.threads,
+            threads=args.threads, init_checkpoint=args.init,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,

@@ -69,6 +69,8 @@ class TrainConfig(BaseModel):
         threads: CPU threads for torch (None: all cores).
         bf16_convolutions: Run the conv stacks and image decoder in bfloat16 (AMX/AVX-512
             CPUs); the recurrent part stays float32.
+        init_checkpoint: Start from this checkpoint's weights and normalisation bounds (its
+            architecture replaces ``model``): fine-tuning, e.g. on relabelled rollouts.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -93,6 +95,7 @@ class TrainConfig(BaseModel):
     seed: int = 0
     threads: int | None = Field(default=None, ge=1, le=256)
     bf16_convolutions: bool = True
+    init_checkpoint: str | None = None
 
     @model_validator(mode="after")
     def _mixing_needs_the_absolute_head(self) -> "TrainConfig":

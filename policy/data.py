@@ -29,6 +29,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from policy.exceptions import EmptySelection, MismatchedEpisodes
+from studio.episodes.exceptions import EpisodeLibraryError
 from studio.sim.types import JOINT_NAMES, N_JOINTS, ImpedanceMode
 from studio.control.impedance import compensation_rad_per_nm
 
@@ -452,6 +453,64 @@ def _hash(*arrays: np.ndarray) -> str:
 
 
 
+#: tag of an episode whose joints relabel another one (``relabel:<its id>`` on that one); it
+#: is not trained on as a demonstration unless named by id
+RELABEL_ONLY_TAG = "relabel-only"
+RELABEL_TAG_PREFIX = "relabel:"
+#: how far (steps) the demonstrator's path is searched for the state nearest a rollout's
+RELABEL_WINDOW_STEPS = 30
+
+
+def relabelled_by(summary) -> str | None:
+    """The id of the episode whose joints relabel this one (its ``relabel:<id>`` tag), if any."""
+    for tag in summary.labels.tags:
+        if tag.startswith(RELABEL_TAG_PREFIX):
+            return tag[len(RELABEL_TAG_PREFIX):]
+    return None
+
+
+def aligned_target_steps(angles_rad: np.ndarray, target_angles_rad: np.ndarray,
+                         window_steps: int = RELABEL_WINDOW_STEPS) -> np.ndarray:
+    """Re-index a relabelling demonstration along a rollout: ``[T]`` indices into the
+    demonstration such that entry t+1 is the step after the demonstrated state nearest the
+    rollout's state t (searched within ±``window_steps`` of t).
+
+    A time-indexed label would ask a rollout that runs late to jump to where the demonstrator
+    was at that time; this one asks for the demonstrator's next step from the nearest point of
+    its path: back toward the path, at the path's pace.
+    """
+    steps = min(len(angles_rad), len(target_angles_rad))
+    index = np.zeros(steps, dtype=np.int64)
+    for t in range(steps - 1):
+        lo, hi = max(0, t - window_steps), min(steps - 1, t + window_steps + 1)
+        nearest = lo + int(np.argmin(np.linalg.norm(target_angles_rad[lo:hi] - angles_rad[t], axis=1)))
+        index[t + 1] = min(nearest + 1, steps - 1)
+    return index
+
+
+@dataclass
+class _Realigned:
+    """A demonstration's joints re-indexed along a rollout (see :func:`aligned_target_steps`)."""
+
+    images_left: np.ndarray
+    images_right: np.ndarray
+    joint_angles_rad: np.ndarray
+    joint_torques_nm: np.ndarray
+    metadata: object
+
+
+def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: int) -> _Realigned:
+    """``demonstration`` as the joint target of ``rollout``, aligned to it over ``sequence_steps``."""
+    if len(demonstration.joint_angles_rad) < sequence_steps:
+        return demonstration  # the dataset's length check names it
+    t = sequence_steps
+    index = aligned_target_steps(np.asarray(rollout.joint_angles_rad[:t]), np.asarray(demonstration.joint_angles_rad[:t]))
+    return _Realigned(images_left=demonstration.images_left[:t], images_right=demonstration.images_right[:t],
+                      joint_angles_rad=np.asarray(demonstration.joint_angles_rad)[index],
+                      joint_torques_nm=np.asarray(demonstration.joint_torques_nm)[index],
+                      metadata=demonstration.metadata)
+
+
 class EpisodeSelection(BaseModel):
     """Which library episodes to train on.
 
@@ -462,6 +521,10 @@ class EpisodeSelection(BaseModel):
             failed are left out unless named in ``ids``.
         tags: Only episodes with all of these tags.
         source: Only episodes recorded from this source (``scripted``, ``gizmo``, ...).
+
+    Episodes tagged ``relabel-only`` (a demonstrator's run kept to relabel a policy rollout)
+    are left out unless named in ``ids``; a relabelled rollout is taken whatever its own
+    success label says (it is the demonstrator's joints it teaches).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -502,7 +565,8 @@ def select_episodes(library, selection: EpisodeSelection) -> tuple[list, list]:
     def keep(s) -> bool:
         if selection.success_only and s.labels.success is not True:
             return False
-        if not explicit and s.labels.success is False:
+        if not explicit and (RELABEL_ONLY_TAG in s.labels.tags
+                             or (s.labels.success is False and relabelled_by(s) is None)):
             return False
         if selection.tags and not set(selection.tags) <= set(s.labels.tags):
             return False
@@ -522,9 +586,30 @@ def select_episodes(library, selection: EpisodeSelection) -> tuple[list, list]:
 
 def load_dataset(library, summaries: Sequence, bounds: NormalisationBounds | None = None,
                  sequence_steps: int = SEQUENCE_STEPS, compensation: CompensationScheme = "paper") -> SequenceDataset:
-    """Read the episodes and build a :class:`SequenceDataset` (see its errors)."""
+    """Read the episodes and build a :class:`SequenceDataset` (see its errors). An episode
+    tagged ``relabel:<id>`` gets that episode's joints, aligned to it, as its targets.
+
+    Raises:
+        MismatchedEpisodes: A relabelling episode is missing (or see the dataset's errors).
+    """
     if not summaries:
         raise EmptySelection("no episodes to build a dataset from")
     episodes = [library.read(s.id) for s in summaries]
+    targets = []
+    for summary, episode in zip(summaries, episodes):
+        target_id = relabelled_by(summary)
+        if target_id is None:
+            targets.append(None)
+            continue
+        try:
+            if library.get(target_id).deleted:
+                raise MismatchedEpisodes(f"episode {summary.id} is relabelled by {target_id}, which is in the trash; "
+                                         f"restore it (studio episodes restore {target_id}) or remove the tag "
+                                         f"relabel:{target_id}")
+            target = library.read(target_id)
+        except EpisodeLibraryError as exc:
+            raise MismatchedEpisodes(f"episode {summary.id} is relabelled by {target_id}, which cannot be read "
+                                     f"({exc}); restore it or remove the tag relabel:{target_id}") from None
+        targets.append(realigned(episode, target, sequence_steps))
     return SequenceDataset(episodes, [s.id for s in summaries], bounds=bounds, sequence_steps=sequence_steps,
-                           compensation=compensation)
+                           compensation=compensation, joint_targets=targets)

@@ -303,7 +303,11 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
             validation_summaries = [library.get(i) for i in meta.validation_episode_ids]
         else:
             train_summaries, validation_summaries = select_episodes(library, config.selection)
-        bounds = previous.metadata.bounds if previous is not None else None
+        init = None
+        if previous is None and config.init_checkpoint is not None:
+            init = load_checkpoint(config.init_checkpoint)
+            config = config.model_copy(update={"model": init.metadata.model})
+        bounds = (previous or init).metadata.bounds if (previous or init) is not None else None
         train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps,
                                  compensation=config.compensation)
         validation_set = (load_dataset(library, validation_summaries, bounds=train_set.bounds,
@@ -316,6 +320,9 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
                           f"{previous.metadata.data_hash[:12]} then, {train_set.data_hash[:12]} now)")
     trainer = Trainer(config, train_set, validation_set)
     elapsed = trainer.restore(previous.state_dict, previous.resume) if previous is not None else 0.0
+    if init is not None:
+        trainer.model.load_state_dict(init.state_dict)
+        trainer._fit_right_point_norm()  # on this data, as every epoch will
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
     run_epochs(trainer, run_dir, elapsed, on_epoch)

@@ -14,7 +14,9 @@ from pathlib import Path
 from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, judge
 from studio.episodes.library import EpisodeLibrary
+from studio.sim.types import Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
+from studio.teleop.base import CommandSource
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 TRAINING_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
@@ -22,13 +24,15 @@ TRAINING_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
 
 @dataclass(frozen=True)
 class RecordedEpisode:
-    """One episode ``studio demo`` recorded."""
+    """One recorded episode and the success checker's verdict on it."""
 
     id: str
     path: Path
     steps: int
     bed_height_cm: float
     seed: int
+    reaching_success: bool = False
+    lifting_success: bool = False
 
 
 def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
@@ -65,28 +69,41 @@ def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
             placement = MannequinPlacement.sample(episode_seed + 10_000)
             observation = world.reset(bed_height_cm=height, placement=placement)
             source = ScriptedDemonstrator(world, seed=episode_seed)
-            source.reset(observation)
-            loop = ControlLoop(world, observation)
-            recorder = library.new_recording(bed_height_cm=height, source=source.name, seed=episode_seed,
-                                             operator=operator, image_size_px=world.config.image_size,
-                                             placement=placement)
-            loop.sink = recorder
-            trajectory = Trajectory()
-            with recorder:
-                while loop.observation.step < steps and not source.done(loop.observation):
-                    loop.step(source)
-                    trajectory.append(loop.observation, world.truth())
-                    if on_step is not None:
-                        on_step(i, loop.observation.step)
-            # the success checker labels what the demonstrator achieved (a reviewer can relabel)
-            verdict = judge(trajectory)
-            library.label(recorder.metadata.episode_id,
-                          success=verdict.reaching_success and verdict.lifting_success,
-                          phase_boundary_step=verdict.lift_onset_step,
-                          notes="; ".join(verdict.reasons))
-            done.append(RecordedEpisode(recorder.metadata.episode_id, recorder.path, recorder.steps, height,
-                                        episode_seed))
+            step_hook = (lambda step, i=i: on_step(i, step)) if on_step is not None else None
+            done.append(record_episode(library, world, source, observation, bed_height_cm=height, seed=episode_seed,
+                                       placement=placement, steps=steps, operator=operator, on_step=step_hook))
     finally:
         if own_world:
             world.close()
     return done
+
+
+def record_episode(library: EpisodeLibrary, world: World, source: CommandSource, observation: Observation, *,
+                   bed_height_cm: float, seed: int, placement: MannequinPlacement, steps: int = EPISODE_STEPS,
+                   operator: str = "", model_hash: str | None = None, tags: tuple[str, ...] = (),
+                   on_step: Callable[[int], None] | None = None) -> RecordedEpisode:
+    """Let ``source`` drive ``world`` from ``observation`` (its reset) through the control loop
+    into a new recording, then label it with the success checker's verdict and ``tags``.
+
+    Raises:
+        RecordingWriteError: The disk filled up (the partial episode is kept).
+    """
+    source.reset(observation)
+    loop = ControlLoop(world, observation)
+    recorder = library.new_recording(bed_height_cm=bed_height_cm, source=source.name, seed=seed, operator=operator,
+                                     image_size_px=world.config.image_size, placement=placement,
+                                     model_hash=model_hash)
+    loop.sink = recorder
+    trajectory = Trajectory()
+    with recorder:
+        while loop.observation.step < steps and not source.done(loop.observation):
+            loop.step(source)
+            trajectory.append(loop.observation, world.truth())
+            if on_step is not None:
+                on_step(loop.observation.step)
+    # the success checker labels what the source achieved (a reviewer can relabel)
+    verdict = judge(trajectory)
+    library.label(recorder.metadata.episode_id, success=verdict.reaching_success and verdict.lifting_success,
+                  phase_boundary_step=verdict.lift_onset_step, notes="; ".join(verdict.reasons), tags=tags)
+    return RecordedEpisode(recorder.metadata.episode_id, recorder.path, recorder.steps, bed_height_cm, seed,
+                           verdict.reaching_success, verdict.lifting_success)

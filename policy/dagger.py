@@ -1,0 +1,155 @@
+"""Closed-loop data: policy rollouts relabelled by the scripted demonstrator (DAgger).
+
+A policy trained on demonstrations alone learns from the demonstrator's own history: teacher
+forced, the past angles already tell the bed height, so the image is hardly needed — until
+the policy drives and its history is its own (README, "the target is not reached"). DAgger
+(Ross et al., 2011) trains on the states the policy visits, with the demonstrator saying what
+it would have done there. Here, per scene (bed height, mannequin placement, seed):
+
+1. the scripted demonstrator does the scene; its episode is kept, tagged ``relabel-only``;
+2. the policy drives the same scene, its command blended with the demonstrator's
+   (``β·demonstrator + (1 − β)·policy``, hard mode, as the policy runs); that episode is
+   tagged ``dagger`` and ``relabel:<the demonstrator's id>``.
+
+Training (:func:`policy.data.load_dataset`) then takes the rollout's images and joints as
+inputs and the demonstrator's joints, aligned to the nearest point of its path, as targets.
+Both episodes go through the normal command path and recorder, so they are ordinary episodes
+in the library: listed, reviewed, exported like any other.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, Field
+
+from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
+from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, trial_seed
+from studio.recording.demo import record_episode
+from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.sim.world import MannequinPlacement, World, WorldConfig
+from studio.teleop.base import CommandSource
+from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
+
+ROLLOUT_SOURCE = "dagger"
+ROLLOUT_TAG = "dagger"
+
+
+class RolloutSettings(BaseModel):
+    """What :func:`collect_rollouts` does.
+
+    Attributes:
+        bed_heights_cm: Scenes' bed heights (the training heights by default).
+        rollouts_per_height: Scenes per height.
+        beta: Share of the demonstrator in the executed command (0: the policy alone).
+        seed: Seeds the scenes (placement and demonstrator, as ``studio eval`` does per trial).
+    """
+
+    bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)
+    rollouts_per_height: int = Field(default=4, ge=1)
+    beta: float = Field(default=0.5, ge=0.0, le=1.0)
+    seed: int = 0
+
+
+class RelabelledRollout(BaseModel):
+    """One scene: the rollout, the demonstrator's episode that relabels it, and how each did."""
+
+    rollout_id: str
+    demonstration_id: str
+    bed_height_cm: float
+    seed: int
+    beta: float
+    rollout_reaching: bool
+    rollout_lifting: bool
+    demonstration_success: bool
+
+
+class BlendedSource(CommandSource):
+    """``β·demonstrator + (1 − β)·policy`` joint targets, in hard mode (the policy's)."""
+
+    name = ROLLOUT_SOURCE
+
+    def __init__(self, demonstrator: CommandSource, policy: CommandSource, beta: float) -> None:
+        self.demonstrator, self.policy, self.beta = demonstrator, policy, beta
+
+    def reset(self, observation: Observation) -> None:
+        self.demonstrator.reset(observation)
+        self.policy.reset(observation)
+
+    def command(self, observation: Observation) -> Command:
+        # both are asked every step: the policy's recurrent state must follow the episode
+        demonstrated = np.asarray(self.demonstrator.command(observation).joint_targets_rad)
+        driven = np.asarray(self.policy.command(observation).joint_targets_rad)
+        return Command.from_array(self.beta * demonstrated + (1.0 - self.beta) * driven, ImpedanceMode.HARD,
+                                  self.name)
+
+
+def checkpoint_hash(path: str | os.PathLike) -> str:
+    """First 16 hex digits of the checkpoint file's SHA-256 (written into the rollouts' metadata)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]
+
+
+def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSettings = RolloutSettings(),
+                     steps: int = EPISODE_STEPS, world: World | None = None,
+                     on_rollout: Callable[[RelabelledRollout], None] | None = None) -> list[RelabelledRollout]:
+    """Record a demonstration and a relabelled policy rollout per scene into ``library``.
+
+    Raises:
+        CheckpointError: The checkpoint cannot be loaded (nothing is recorded).
+        RecordingWriteError: The disk filled up (the partial episode is kept).
+    """
+    from policy.infer import PolicySource
+
+    checkpoint = Path(checkpoint)
+    PolicySource.from_checkpoint(checkpoint)  # a bad checkpoint fails before anything is recorded
+    model_hash = checkpoint_hash(checkpoint)
+    own_world = world is None
+    world = world or World(WorldConfig(bed_height_cm=settings.bed_heights_cm[0]))
+    done: list[RelabelledRollout] = []
+    try:
+        for height in settings.bed_heights_cm:
+            for k in range(settings.rollouts_per_height):
+                done.append(_scene(world, library, checkpoint, model_hash, float(height), k, settings, steps))
+                if on_rollout is not None:
+                    on_rollout(done[-1])
+    finally:
+        if own_world:
+            world.close()
+    return done
+
+
+def _scene(world: World, library, checkpoint: Path, model_hash: str, height: float, k: int,
+           settings: RolloutSettings, steps: int) -> RelabelledRollout:
+    from policy.infer import PolicySource
+
+    seed = trial_seed(settings.seed, height, k)
+    placement = MannequinPlacement.sample(seed)
+    observation = world.reset(bed_height_cm=height, placement=placement)
+    demonstration = record_episode(library, world, ScriptedDemonstrator(world, seed=seed), observation,
+                                   bed_height_cm=height, seed=seed, placement=placement, steps=steps,
+                                   tags=(RELABEL_ONLY_TAG,))
+    observation = world.reset(bed_height_cm=height, placement=placement)
+    source = BlendedSource(ScriptedDemonstrator(world, seed=seed), PolicySource.from_checkpoint(checkpoint),
+                           settings.beta)
+    rollout = record_episode(library, world, source, observation, bed_height_cm=height, seed=seed,
+                             placement=placement, steps=steps, model_hash=model_hash,
+                             tags=(ROLLOUT_TAG, RELABEL_TAG_PREFIX + demonstration.id))
+    return RelabelledRollout(rollout_id=rollout.id, demonstration_id=demonstration.id, bed_height_cm=height, seed=seed,
+                             beta=settings.beta, rollout_reaching=rollout.reaching_success,
+                             rollout_lifting=rollout.lifting_success,
+                             demonstration_success=demonstration.reaching_success and demonstration.lifting_success)
+
+
+def summarise(rollouts: Sequence[RelabelledRollout]) -> dict:
+    """Counts for the CLI: rollouts, how many reached and lifted, demonstrations that succeeded."""
+    return {"rollouts": len(rollouts), "rollout_reaching": sum(r.rollout_reaching for r in rollouts),
+            "rollout_lifting": sum(r.rollout_lifting for r in rollouts),
+            "demonstrations_successful": sum(r.demonstration_success for r in rollouts)}

@@ -1,0 +1,78 @@
+"""``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]``.
+
+Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
+scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
+Then fine-tune: ``studio train --init PATH --data DIR --out RUN_DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from studio.cli import CommandError
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    from policy.dagger import RolloutSettings
+    from studio.episodes.library import DEFAULT_DATA_DIR
+
+    defaults = RolloutSettings()
+    parser.add_argument("--checkpoint", type=Path, required=True, help="the policy that drives (*.pt)")
+    parser.add_argument("--data", default=DEFAULT_DATA_DIR, metavar="DIR",
+                        help=f"episode data folder the episodes go into (default {DEFAULT_DATA_DIR})")
+    parser.add_argument("--bed-heights", default=",".join(f"{h:g}" for h in defaults.bed_heights_cm),
+                        metavar="CM,CM,..", help="bed heights of the scenes (default: the training heights)")
+    parser.add_argument("--rollouts", type=int, default=defaults.rollouts_per_height, metavar="N",
+                        help=f"scenes per bed height (default {defaults.rollouts_per_height})")
+    parser.add_argument("--beta", type=float, default=defaults.beta, metavar="B",
+                        help="share of the demonstrator in the executed command, 0..1 "
+                             f"(default {defaults.beta:g}; 0: the policy alone)")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="seeds the scenes")
+    parser.add_argument("--json", action="store_true", help="print one JSON object when done")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    from pydantic import ValidationError
+
+    from policy.dagger import RolloutSettings, collect_rollouts, summarise
+    from policy.exceptions import PolicyError
+    from studio.episodes.cli import one_line, open_library
+    from studio.progress import bar
+    from studio.recording.cli import parse_bed_heights
+    from studio.recording.exceptions import RecordingError
+
+    heights = parse_bed_heights(args.bed_heights)
+    try:
+        settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
+                                   seed=args.seed)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        option = {"rollouts_per_height": "--rollouts", "beta": "--beta"}.get(str(first["loc"][0]), "a setting")
+        raise CommandError(f"{option}: {first['msg']}") from exc
+    if not args.checkpoint.is_file():
+        raise CommandError(f"no checkpoint at {args.checkpoint}")
+    torch.set_num_threads(1)
+    library = open_library(args.data, "dagger", create=True)
+    progress = bar(len(heights) * settings.rollouts_per_height, desc="rollouts", json_output=args.json, unit="scene")
+    try:
+        rollouts = collect_rollouts(args.checkpoint, library, settings, on_rollout=lambda r: progress.update(1))
+    except (PolicyError, RecordingError) as exc:
+        raise CommandError(one_line(exc)) from exc
+    finally:
+        progress.close()
+        library.close()
+    if args.json:
+        print(json.dumps({**summarise(rollouts), "scenes": [r.model_dump() for r in rollouts]}))
+        return 0
+    for r in rollouts:
+        verdict = "reached and lifted" if r.rollout_lifting else "reached" if r.rollout_reaching else "failed"
+        print(f"bed {r.bed_height_cm:g} cm  rollout {r.rollout_id} ({verdict})  relabelled by {r.demonstration_id}")
+    counts = summarise(rollouts)
+    print(f"{counts['rollouts']} rollouts (beta {settings.beta:g}): {counts['rollout_reaching']} reached, "
+          f"{counts['rollout_lifting']} lifted; fine-tune with: studio train --init {args.checkpoint} "
+          f"--data {args.data} --out RUN_DIR")
+    return 0

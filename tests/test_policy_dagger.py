@@ -1,0 +1,167 @@
+"""`studio dagger`: policy rollouts recorded beside the demonstrator's run of the same scene,
+trained on with the demonstrator's joints (aligned) as targets; `studio train --init`."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policy.checkpoint import load_checkpoint, save_checkpoint
+from policy.config import TrainConfig
+from policy.dagger import BlendedSource, RolloutSettings, checkpoint_hash, collect_rollouts
+from policy.data import (
+    RELABEL_ONLY_TAG,
+    EpisodeSelection,
+    aligned_target_steps,
+    load_dataset,
+    select_episodes,
+)
+from policy.exceptions import MismatchedEpisodes
+from policy.model import ModelConfig
+from policy.train import Trainer, train
+from studio.cli import main as studio_main
+from studio.episodes import EpisodeLibrary
+from studio.sim.types import Command, ImpedanceMode
+from studio.teleop.base import CommandSource
+from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
+
+
+@pytest.fixture(scope="module")
+def demonstrations(tmp_path_factory):
+    return two_demonstrations(tmp_path_factory.mktemp("dagger-demos"), seed=21)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(demonstrations, tmp_path_factory):
+    """An untrained sknet with the demonstrations' bounds (what drives does not matter here)."""
+    with EpisodeLibrary(demonstrations) as library:
+        dataset = load_dataset(library, library.list())
+    torch.manual_seed(0)
+    trainer = Trainer(TrainConfig(model=ModelConfig(joint_horizon=2), threads=1), dataset)
+    return save_checkpoint(tmp_path_factory.mktemp("dagger-ckpt") / "policy.pt", trainer.model,
+                           trainer.metadata(1.0, 1.0))
+
+
+@pytest.fixture(scope="module")
+def collected(demonstrations, checkpoint, tmp_path_factory):
+    """The two demonstrations plus one scene collected at 65 cm."""
+    data = tmp_path_factory.mktemp("dagger-data")
+    with EpisodeLibrary(demonstrations) as source, EpisodeLibrary(data) as library:
+        for s in source.list():
+            (data / s.file).write_bytes((demonstrations / s.file).read_bytes())
+        library.reindex()
+        rollouts = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=1,
+                                                                          beta=0.5, seed=3))
+    return data, rollouts
+
+
+def test_alignment_asks_a_late_rollout_for_the_step_after_its_nearest_demonstrated_state():
+    path = np.linspace(0.0, 1.0, 100)[:, None] * np.ones((1, 14))
+    on_time = aligned_target_steps(path, path)
+    assert on_time.tolist() == list(range(100))  # on the path it is the time-indexed target
+    late = np.concatenate([np.repeat(path[:1], 5, axis=0), path[:-5]])  # five steps behind
+    index = aligned_target_steps(late, path)
+    assert index[50] == 45  # state 49 is demonstrated state 44: the target is 45, not 50
+    stalled = np.repeat(path[:1], 100, axis=0)  # never moves: the target lags by the search window at most
+    assert aligned_target_steps(stalled, path, window_steps=10)[60] == 59 - 10 + 1
+
+
+class _Constant(CommandSource):
+    def __init__(self, value: float, mode: ImpedanceMode) -> None:
+        self.value, self.mode, self.calls = value, mode, 0
+
+    def command(self, observation) -> Command:
+        self.calls += 1
+        return Command.from_array(np.full(14, self.value), self.mode, "x")
+
+
+def test_the_blended_command_is_beta_of_the_demonstrator_in_hard_mode():
+    demonstrator, policy = _Constant(1.0, ImpedanceMode.SOFT), _Constant(-1.0, ImpedanceMode.HARD)
+    command = BlendedSource(demonstrator, policy, beta=0.25).command(None)
+    assert np.allclose(command.joint_targets_rad, 0.25 * 1.0 + 0.75 * -1.0)
+    assert command.impedance_mode == ImpedanceMode.HARD and command.source == "dagger"
+    assert demonstrator.calls == policy.calls == 1  # the policy steps even when beta is 1 or 0
+
+
+def test_a_scene_records_the_demonstration_and_the_rollout_that_it_relabels(collected, checkpoint):
+    data, [scene] = collected
+    with EpisodeLibrary(data) as library:
+        rollout, demonstration = library.get(scene.rollout_id), library.get(scene.demonstration_id)
+        assert rollout.source == "dagger" and rollout.model_hash == checkpoint_hash(checkpoint)
+        assert set(rollout.labels.tags) == {"dagger", f"relabel:{demonstration.id}"}
+        assert demonstration.source == "scripted" and demonstration.labels.tags == (RELABEL_ONLY_TAG,)
+        assert rollout.steps == demonstration.steps == 260
+        assert rollout.bed_height_cm == demonstration.bed_height_cm == 65.0 and rollout.seed == demonstration.seed
+        assert scene.demonstration_success and demonstration.labels.success
+        # the same scene: both start from the same state, then the untrained policy pulls the rollout away
+        a, b = library.read(rollout.id), library.read(demonstration.id)
+        first_gap = np.abs(a.joint_angles_rad[0] - b.joint_angles_rad[0]).max()
+        assert first_gap < 0.1 and np.abs(a.joint_angles_rad[-1] - b.joint_angles_rad[-1]).max() > 3 * first_gap
+
+
+def test_training_takes_the_rollout_with_the_demonstrators_aligned_joints_but_not_the_demonstration(collected):
+    data, [scene] = collected
+    with EpisodeLibrary(data) as library:
+        library.label(scene.rollout_id, success=False)  # a failed rollout still teaches the demonstrator's joints
+        train_set, _ = select_episodes(library, EpisodeSelection())
+        ids = [s.id for s in train_set]
+        assert scene.rollout_id in ids and scene.demonstration_id not in ids and len(ids) == 3
+        named, _ = select_episodes(library, EpisodeSelection(ids=(scene.demonstration_id,)))
+        assert [s.id for s in named] == [scene.demonstration_id]  # named by id it is taken
+        dataset = load_dataset(library, train_set)
+        rollout, demonstration = library.read(scene.rollout_id), library.read(scene.demonstration_id)
+    assert dataset.relabelled == 1
+    row = ids.index(scene.rollout_id)
+    index = aligned_target_steps(rollout.joint_angles_rad[:260], demonstration.joint_angles_rad[:260])
+    expected = dataset.bounds.normalise(demonstration.joint_angles_rad[index], demonstration.joint_torques_nm[index])
+    torch.testing.assert_close(dataset.target_joints[row], torch.from_numpy(expected))
+    own = dataset.bounds.normalise(rollout.joint_angles_rad[:260], rollout.joint_torques_nm[:260])
+    torch.testing.assert_close(dataset.joints[row], torch.from_numpy(own))
+    demo_rows = [i for i in range(len(ids)) if i != row]
+    torch.testing.assert_close(dataset.target_joints[demo_rows], dataset.joints[demo_rows])
+
+
+def test_a_rollout_whose_demonstration_is_gone_is_a_clear_error(collected):
+    data, [scene] = collected
+    with EpisodeLibrary(data) as library:
+        library.delete(scene.demonstration_id)
+        try:
+            with pytest.raises(MismatchedEpisodes, match=f"relabelled by {scene.demonstration_id}.*restore it"):
+                load_dataset(library, [library.get(scene.rollout_id)])
+        finally:
+            library.restore(scene.demonstration_id)
+
+
+def test_init_starts_from_the_checkpoints_weights_bounds_and_architecture(demonstrations, checkpoint, tmp_path):
+    start = load_checkpoint(checkpoint)
+    config = TrainConfig(data_dir=str(demonstrations), epochs=1, learning_rate=1e-9, threads=1, snapshot_every=0,
+                         init_checkpoint=str(checkpoint))
+    result = train(config, tmp_path / "run")
+    after = load_checkpoint(result.last_checkpoint)
+    assert after.metadata.model.joint_horizon == 2  # the init's, not the config's default of 1
+    assert after.metadata.bounds == start.metadata.bounds
+    for name, weight in start.state_dict.items():
+        torch.testing.assert_close(after.state_dict[name], weight, atol=1e-6, rtol=0)
+
+
+def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoint, tmp_path, capsys):
+    data, _ = collected
+    with EpisodeLibrary(data) as library:
+        before = len(library.list())
+    assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(data), "--bed-heights", "59",
+                        "--rollouts", "1", "--beta", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["rollouts"] == 1 and report["scenes"][0]["beta"] == 1.0
+    assert report["rollout_reaching"] == 1  # beta 1 executes the demonstrator's joints (in hard mode)
+    with EpisodeLibrary(data) as library:
+        assert len(library.list()) == before + 2
+    for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
+                          (["--bed-heights", "20"], "--bed-heights")):
+        assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "new"), *args]) == 2
+        assert message in capsys.readouterr().err
+    assert studio_main(["dagger", "--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path / "new")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()  # nothing was created for a refused command
