@@ -15,6 +15,9 @@ Processing, the same at training and at run time:
 * **Sequences** of 260 steps (longer episodes are cut, shorter ones are an error).
 * **Augmentation** on the inputs only (targets stay clean): colour jitter and pixel noise on
   the images, Gaussian noise on J.
+* **Relabelled rollouts** (``studio dagger``): an episode tagged ``relabel:<id>`` keeps its
+  own images and J as inputs; its J targets are episode ``<id>``'s, aligned to it
+  (:func:`aligned_target_steps`).
 """
 
 from __future__ import annotations
