@@ -140,8 +140,9 @@ def _scene(world: World, library, checkpoint: Path, model_hash: str, height: flo
     source = BlendedSource(ScriptedDemonstrator(world, seed=seed), PolicySource.from_checkpoint(checkpoint),
                            settings.beta)
     rollout = record_episode(library, world, source, observation, bed_height_cm=height, seed=seed,
-                             placement=placement, steps=steps, model_hash=model_hash,
-                             tags=(ROLLOUT_TAG, RELABEL_TAG_PREFIX + demonstration.id))
+                             placement=placement, steps=steps, model_hash=model_hash, tags=(ROLLOUT_TAG,))
+    # linked only once complete: an interrupted rollout stays a failed, unlinked episode
+    library.label(rollout.id, tags=(ROLLOUT_TAG, RELABEL_TAG_PREFIX + demonstration.id))
     return RelabelledRollout(rollout_id=rollout.id, demonstration_id=demonstration.id, bed_height_cm=height, seed=seed,
                              beta=settings.beta, rollout_reaching=rollout.reaching_success,
                              rollout_lifting=rollout.lifting_success,

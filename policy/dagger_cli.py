@@ -38,8 +38,10 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from pydantic import ValidationError
 
+    from policy.checkpoint import load_checkpoint
     from policy.dagger import RolloutSettings, collect_rollouts, summarise
     from policy.exceptions import PolicyError
+    from studio.episodes import EpisodeLibraryError
     from studio.episodes.cli import one_line, open_library
     from studio.progress import bar
     from studio.recording.cli import parse_bed_heights
@@ -55,12 +57,16 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"{option}: {first['msg']}") from exc
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")
+    try:
+        load_checkpoint(args.checkpoint)  # refused before a data folder is made
+    except PolicyError as exc:
+        raise CommandError(one_line(exc)) from exc
     torch.set_num_threads(1)
     library = open_library(args.data, "dagger", create=True)
     progress = bar(len(heights) * settings.rollouts_per_height, desc="rollouts", json_output=args.json, unit="scene")
     try:
         rollouts = collect_rollouts(args.checkpoint, library, settings, on_rollout=lambda r: progress.update(1))
-    except (PolicyError, RecordingError) as exc:
+    except (PolicyError, RecordingError, EpisodeLibraryError) as exc:
         raise CommandError(one_line(exc)) from exc
     finally:
         progress.close()

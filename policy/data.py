@@ -320,7 +320,10 @@ class SequenceDataset:
             relabelled by the demonstrator that did the same scene (DAgger, Ross et al. 2011)
             learns "from where I am, go where the demonstrator was" rather than "continue
             my own motion". Only the joints are relabelled; the next image stays the
-            rollout's own.
+            rollout's own. With a multi-step head the target for J(t+h) is the relabel of
+            the rollout's own state t+h−1 (the target sequence read h steps on), not the
+            demonstrator's continuation from state t: the corrections the rollout went on
+            to need.
 
     Raises:
         EmptySelection: No episodes.
@@ -355,7 +358,7 @@ class SequenceDataset:
             return np.stack([np.asarray(getattr(e, name)[:t], dtype=np.float64) for e in source])
 
         angles, torques = stacked("joint_angles_rad", episodes), stacked("joint_torques_nm", episodes)
-        labels = [target or own for target, own in zip(targets, episodes)]
+        labels = [own if target is None else target for target, own in zip(targets, episodes)]
         target_angles, target_torques = stacked("joint_angles_rad", labels), stacked("joint_torques_nm", labels)
         if bounds is None:
             c = compensation_coefficients_rad_per_nm(compensation)
@@ -502,7 +505,7 @@ class _Realigned:
     metadata: object
 
 
-def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: int) -> _Realigned:
+def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: int) -> EpisodeLike:
     """``demonstration`` as the joint target of ``rollout``, aligned to it over ``sequence_steps``."""
     if len(demonstration.joint_angles_rad) < sequence_steps:
         return demonstration  # the dataset's length check names it

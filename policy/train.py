@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from pydantic import ValidationError
 
 from policy.checkpoint import load_checkpoint, save_checkpoint
 from policy.config import (
@@ -39,7 +40,7 @@ from policy.config import (
     snapshot_name,
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
-from policy.exceptions import RunDirError
+from policy.exceptions import CheckpointError, RunDirError
 from policy.model.sarnn import SARNN, LossTerms, bf16_supported, prediction_loss
 
 
@@ -263,6 +264,21 @@ def _resumed_config(saved: TrainConfig, epochs: int) -> TrainConfig:
     return saved.model_copy(update=update)
 
 
+def _initialised_config(config: TrainConfig, init) -> TrainConfig:
+    """``config`` with the init checkpoint's architecture and compensation (its bounds carry
+    them), validated again as a whole.
+
+    Raises:
+        CheckpointError: The checkpoint's architecture does not go with the other settings.
+    """
+    try:
+        return TrainConfig.model_validate({**config.model_dump(), "model": init.model.model_dump(),
+                                           "compensation": init.train_config.compensation})
+    except ValidationError as exc:
+        message = exc.errors()[0]["msg"].removeprefix("Value error, ")
+        raise CheckpointError(f"cannot start from {config.init_checkpoint}: {message}") from None
+
+
 def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
           on_epoch: Callable[[EpochLogRow], None] | None = None, library=None) -> TrainResult:
     """Train (or resume training) into ``run_dir``.
@@ -291,6 +307,10 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     elif last_path.exists() or best_path.exists():
         raise RunDirError(f"{run_dir} holds a training run already; pass --resume to continue it "
                           "or choose another --out")
+    init = None
+    if previous is None and config.init_checkpoint is not None:
+        init = load_checkpoint(config.init_checkpoint)
+        config = _initialised_config(config, init.metadata)
     own_library = library is None
     if own_library:
         from studio.episodes import EpisodeLibrary
@@ -303,10 +323,6 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
             validation_summaries = [library.get(i) for i in meta.validation_episode_ids]
         else:
             train_summaries, validation_summaries = select_episodes(library, config.selection)
-        init = None
-        if previous is None and config.init_checkpoint is not None:
-            init = load_checkpoint(config.init_checkpoint)
-            config = config.model_copy(update={"model": init.metadata.model})
         bounds = (previous or init).metadata.bounds if (previous or init) is not None else None
         train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps,
                                  compensation=config.compensation)

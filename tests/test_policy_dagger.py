@@ -19,7 +19,7 @@ from policy.data import (
     load_dataset,
     select_episodes,
 )
-from policy.exceptions import MismatchedEpisodes
+from policy.exceptions import CheckpointError, MismatchedEpisodes
 from policy.model import ModelConfig
 from policy.train import Trainer, train
 from studio.cli import main as studio_main
@@ -135,16 +135,66 @@ def test_a_rollout_whose_demonstration_is_gone_is_a_clear_error(collected):
             library.restore(scene.demonstration_id)
 
 
-def test_init_starts_from_the_checkpoints_weights_bounds_and_architecture(demonstrations, checkpoint, tmp_path):
+def test_init_starts_from_the_checkpoints_weights_bounds_and_architecture(collected, checkpoint, tmp_path):
+    """Weights moved off the seed-0 initialisation and a data set whose own bounds differ, so
+    only loading the init reproduces them."""
+    data, _ = collected
     start = load_checkpoint(checkpoint)
-    config = TrainConfig(data_dir=str(demonstrations), epochs=1, learning_rate=1e-9, threads=1, snapshot_every=0,
-                         init_checkpoint=str(checkpoint))
+    generator = torch.Generator().manual_seed(5)
+    moved = {k: v + 0.01 * torch.randn(v.shape, generator=generator) if v.is_floating_point() else v
+             for k, v in start.state_dict.items()}
+    model = start.build_model()
+    model.load_state_dict(moved)
+    init = save_checkpoint(tmp_path / "moved.pt", model, start.metadata)
+    config = TrainConfig(data_dir=str(data), epochs=1, learning_rate=1e-9, threads=1, snapshot_every=0,
+                         init_checkpoint=str(init))
     result = train(config, tmp_path / "run")
     after = load_checkpoint(result.last_checkpoint)
     assert after.metadata.model.joint_horizon == 2  # the init's, not the config's default of 1
     assert after.metadata.bounds == start.metadata.bounds
-    for name, weight in start.state_dict.items():
+    with EpisodeLibrary(data) as library:  # (the rollout widens them: fitted afresh they would differ)
+        assert load_dataset(library, select_episodes(library, EpisodeSelection())[0]).bounds != start.metadata.bounds
+    for name, weight in moved.items():
         torch.testing.assert_close(after.state_dict[name], weight, atol=1e-6, rtol=0)
+
+
+def test_init_refuses_an_architecture_the_other_settings_do_not_allow(demonstrations, tmp_path):
+    with EpisodeLibrary(demonstrations) as library:
+        dataset = load_dataset(library, library.list())
+    trainer = Trainer(TrainConfig(model=ModelConfig(joint_prediction="change"), threads=1), dataset)
+    init = save_checkpoint(tmp_path / "change.pt", trainer.model, trainer.metadata(1.0, 1.0))
+    config = TrainConfig(data_dir=str(demonstrations), epochs=1, joint_input_mix=0.8, init_checkpoint=str(init))
+    with pytest.raises(CheckpointError, match="cannot start from .*change.pt: .*absolute joint head"):
+        train(config, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_interrupted_rollout_is_kept_marked_failed_and_not_linked(collected, checkpoint, monkeypatch):
+    data, _ = collected
+    calls = {"n": 0}
+    original = BlendedSource.command
+
+    def failing(self, observation):
+        calls["n"] += 1
+        if calls["n"] > 10:
+            raise RuntimeError("policy crashed")
+        return original(self, observation)
+
+    monkeypatch.setattr(BlendedSource, "command", failing)
+    with EpisodeLibrary(data) as library:
+        before = {s.id for s in library.list()}
+        with pytest.raises(RuntimeError, match="policy crashed"):
+            collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(62.0,), rollouts_per_height=1))
+        new = [s for s in library.list() if s.id not in before]
+        demonstration = next(s for s in new if s.source == "scripted")
+        rollout = next(s for s in new if s.source == "dagger")
+        assert demonstration.steps == 260 and demonstration.labels.tags == (RELABEL_ONLY_TAG,)
+        assert rollout.steps == 10 and rollout.labels.success is False and rollout.labels.tags == ("dagger",)
+        assert "interrupted at step 10" in rollout.labels.notes
+        train_ids = {s.id for s in select_episodes(library, EpisodeSelection())[0]}
+        assert rollout.id not in train_ids and demonstration.id not in train_ids
+        for s in new:
+            library.delete(s.id)
 
 
 def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoint, tmp_path, capsys):
@@ -164,4 +214,7 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
         assert message in capsys.readouterr().err
     assert studio_main(["dagger", "--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path / "new")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    assert studio_main(["dagger", "--checkpoint", str(tmp_path / "junk.pt"), "--data", str(tmp_path / "new")]) == 2
+    assert "junk.pt" in capsys.readouterr().err
     assert not (tmp_path / "new").exists()  # nothing was created for a refused command

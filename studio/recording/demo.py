@@ -13,6 +13,7 @@ from pathlib import Path
 
 from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, judge
+from studio.episodes.exceptions import EpisodeLibraryError
 from studio.episodes.library import EpisodeLibrary
 from studio.sim.types import Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
@@ -95,12 +96,21 @@ def record_episode(library: EpisodeLibrary, world: World, source: CommandSource,
                                      model_hash=model_hash)
     loop.sink = recorder
     trajectory = Trajectory()
-    with recorder:
-        while loop.observation.step < steps and not source.done(loop.observation):
-            loop.step(source)
-            trajectory.append(loop.observation, world.truth())
-            if on_step is not None:
-                on_step(loop.observation.step)
+    try:
+        with recorder:
+            while loop.observation.step < steps and not source.done(loop.observation):
+                loop.step(source)
+                trajectory.append(loop.observation, world.truth())
+                if on_step is not None:
+                    on_step(loop.observation.step)
+    except BaseException:
+        # the partial episode stays (as after a crash) but is marked, so training leaves it out
+        try:
+            library.label(recorder.metadata.episode_id, success=False, tags=tags,
+                          notes=f"interrupted at step {loop.observation.step} of {steps}")
+        except (EpisodeLibraryError, OSError, ValueError):
+            pass  # not indexed yet (a full disk): the next opening recovers it, unlabelled
+        raise
     # the success checker labels what the source achieved (a reviewer can relabel)
     verdict = judge(trajectory)
     library.label(recorder.metadata.episode_id, success=verdict.reaching_success and verdict.lifting_success,
