@@ -109,15 +109,17 @@ def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSe
     from policy.infer import PolicySource
 
     checkpoint = Path(checkpoint)
-    PolicySource.from_checkpoint(checkpoint)  # a bad checkpoint fails before anything is recorded
     model_hash = checkpoint_hash(checkpoint)
+    # loaded once, so every rollout is driven by the weights the hash names; a bad checkpoint
+    # fails here, before anything is recorded (reset() starts each scene afresh)
+    policy = PolicySource.from_checkpoint(checkpoint)
     own_world = world is None
     world = world or World(WorldConfig(bed_height_cm=settings.bed_heights_cm[0]))
     done: list[RelabelledRollout] = []
     try:
         for height in settings.bed_heights_cm:
             for k in range(settings.rollouts_per_height):
-                done.append(_scene(world, library, checkpoint, model_hash, float(height), k, settings, steps))
+                done.append(_scene(world, library, policy, model_hash, float(height), k, settings, steps))
                 if on_rollout is not None:
                     on_rollout(done[-1])
     finally:
@@ -126,10 +128,8 @@ def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSe
     return done
 
 
-def _scene(world: World, library, checkpoint: Path, model_hash: str, height: float, k: int,
+def _scene(world: World, library, policy: CommandSource, model_hash: str, height: float, k: int,
            settings: RolloutSettings, steps: int) -> RelabelledRollout:
-    from policy.infer import PolicySource
-
     seed = trial_seed(settings.seed, height, k)
     placement = MannequinPlacement.sample(seed)
     observation = world.reset(bed_height_cm=height, placement=placement)
@@ -137,8 +137,7 @@ def _scene(world: World, library, checkpoint: Path, model_hash: str, height: flo
                                    bed_height_cm=height, seed=seed, placement=placement, steps=steps,
                                    tags=(RELABEL_ONLY_TAG,))
     observation = world.reset(bed_height_cm=height, placement=placement)
-    source = BlendedSource(ScriptedDemonstrator(world, seed=seed), PolicySource.from_checkpoint(checkpoint),
-                           settings.beta)
+    source = BlendedSource(ScriptedDemonstrator(world, seed=seed), policy, settings.beta)
     rollout = record_episode(library, world, source, observation, bed_height_cm=height, seed=seed,
                              placement=placement, steps=steps, model_hash=model_hash, tags=(ROLLOUT_TAG,))
     # linked only once complete: an interrupted rollout stays a failed, unlinked episode

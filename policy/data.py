@@ -458,7 +458,6 @@ def _hash(*arrays: np.ndarray) -> str:
     return digest.hexdigest()
 
 
-
 #: tag of an episode whose joints relabel another one (``relabel:<its id>`` on that one); it
 #: is not trained on as a demonstration unless named by id
 RELABEL_ONLY_TAG = "relabel-only"
