@@ -323,7 +323,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
             validation_summaries = [library.get(i) for i in meta.validation_episode_ids]
         else:
             train_summaries, validation_summaries = select_episodes(library, config.selection)
-        bounds = (previous or init).metadata.bounds if (previous or init) is not None else None
+        start = previous or init  # a resumed run, or the checkpoint it starts from: its bounds
+        bounds = start.metadata.bounds if start is not None else None
         train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps,
                                  compensation=config.compensation)
         validation_set = (load_dataset(library, validation_summaries, bounds=train_set.bounds,
