@@ -5,6 +5,7 @@ random states. Written atomically; read with ``torch.load(weights_only=True)`` (
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -85,3 +86,12 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
     except (KeyError, ValidationError) as exc:
         raise CheckpointError(f"{path}: its metadata is invalid ({str(exc).splitlines()[0]})") from exc
     return Checkpoint(metadata=metadata, state_dict=payload["state_dict"], resume=payload.get("resume") or {})
+
+
+def checkpoint_hash(path: str | os.PathLike) -> str:
+    """First 16 hex digits of the checkpoint file's SHA-256 (rollouts and averaged checkpoints name their sources by it)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:16]

@@ -105,6 +105,16 @@ class TrainConfig(BaseModel):
         return self
 
 
+class AveragedSource(BaseModel):
+    """One checkpoint of a weight average: where it was, its file hash, its weight."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    path: str
+    sha256_16: str = Field(pattern=r"^[0-9a-f]{16}$")
+    weight: float = Field(gt=0.0, le=1.0)
+
+
 class CheckpointMetadata(BaseModel):
     """What a ``*.pt`` checkpoint says about itself, beside the weights.
 
@@ -124,6 +134,8 @@ class CheckpointMetadata(BaseModel):
             episodes: the un-augmented training loss).
         train_config: The run's configuration.
         created: When it was saved (UTC).
+        averaged_from: For a weight average (``studio average``), the checkpoints it
+            averages and their weights; empty for a trained one.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -143,6 +155,7 @@ class CheckpointMetadata(BaseModel):
     validation_source: Literal["validation", "train"] = "validation"
     train_config: TrainConfig
     created: datetime = Field(default_factory=utc_now)
+    averaged_from: tuple[AveragedSource, ...] = ()
 
 
 class EpochLogRow(BaseModel):

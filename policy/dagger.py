@@ -19,7 +19,6 @@ in the library: listed, reviewed, exported like any other.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, Field
 
+from policy.checkpoint import checkpoint_hash
 from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
 from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, trial_seed
 from studio.recording.demo import record_episode
@@ -86,15 +86,6 @@ class BlendedSource(CommandSource):
         driven = np.asarray(self.policy.command(observation).joint_targets_rad)
         return Command.from_array(self.beta * demonstrated + (1.0 - self.beta) * driven, ImpedanceMode.HARD,
                                   self.name)
-
-
-def checkpoint_hash(path: str | os.PathLike) -> str:
-    """First 16 hex digits of the checkpoint file's SHA-256 (written into the rollouts' metadata)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()[:16]
 
 
 def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSettings = RolloutSettings(),

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("policy.cli", "train the deep predictive learning policy (sknet or baseline)"),
     "eval": ("studio.evaluation.cli", "closed-loop success table over bed heights (paper Table I)"),
     "dagger": ("policy.dagger_cli", "record policy rollouts relabelled by the scripted demonstrator (DAgger)"),
+    "average": ("policy.average_cli", "average the weights of policies fine-tuned from one start (model soup)"),
     "probe": ("policy.probe_cli", "which inputs a trained policy's next step follows (images or joints)"),
     "bench": ("studio.bench.cli", "benchmarks printing one JSON object (sim, teleop, policy)"),
     "stream-bvh": ("studio.teleop.cli", "replay a BVH motion file as an IMU-style pose stream"),

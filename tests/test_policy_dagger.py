@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from policy.checkpoint import load_checkpoint, save_checkpoint
+from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
-from policy.dagger import BlendedSource, RolloutSettings, checkpoint_hash, collect_rollouts
+from policy.dagger import BlendedSource, RolloutSettings, collect_rollouts
 from policy.data import (
     RELABEL_ONLY_TAG,
     EpisodeSelection,
