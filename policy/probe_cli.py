@@ -47,6 +47,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         checkpoint = load_checkpoint(args.checkpoint)
         meta = checkpoint.metadata
+        if meta.averaged_from:
+            raise CommandError(f"{args.checkpoint} is a weight average (studio average) with no one training set to "
+                               f"probe on; probe one of its sources: "
+                               + ", ".join(s.path for s in meta.averaged_from))
         data_dir = Path(args.data or meta.train_config.data_dir)
         if not data_dir.is_dir():
             given = "" if args.data else " (the run's --data, relative to where it was trained; pass --data DIR)"

@@ -104,6 +104,9 @@ def test_cli_writes_the_average_and_refuses_without_touching_files(tmp_path, epi
     junk.write_bytes(b"not a checkpoint")
     assert studio_main(["average", str(a), str(junk), "--out", str(tmp_path / "x.pt")]) == 2
     assert "not a readable checkpoint" in capsys.readouterr().err and not (tmp_path / "x.pt").exists()
+    # the probe needs the one training set a checkpoint was trained on, which an average does not have
+    assert studio_main(["probe", "--checkpoint", str(out)]) == 2
+    assert "is a weight average" in capsys.readouterr().err
     with pytest.raises(SystemExit) as usage:  # argparse's own refusal: exit status 2
         studio_main(["average", str(a), str(b), "--weights", "1,x", "--out", str(tmp_path / "y.pt")])
     assert usage.value.code == 2 and "comma-separated numbers" in capsys.readouterr().err
