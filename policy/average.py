@@ -12,6 +12,7 @@ that differs.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,8 +31,8 @@ def _weights(count: int, weights: Sequence[float] | None) -> list[float]:
         return [1.0 / count] * count
     if len(weights) != count:
         raise CheckpointError(f"{len(weights)} weights for {count} checkpoints")
-    if any(not w > 0.0 for w in weights):  # also refuses NaN
-        raise CheckpointError(f"weights must be positive, got {list(weights)}")
+    if any(not 0.0 < w < math.inf for w in weights):  # also refuses NaN
+        raise CheckpointError(f"weights must be positive and finite, got {list(weights)}")
     total = float(sum(weights))
     return [float(w) / total for w in weights]
 

@@ -85,6 +85,8 @@ def test_checkpoints_that_read_their_inputs_differently_are_refused(tmp_path, ep
         average_checkpoints([a, a], weights=[1.0])
     with pytest.raises(CheckpointError, match="weights must be positive"):
         average_checkpoints([a, a], weights=[1.0, -1.0])
+    with pytest.raises(CheckpointError, match="weights must be positive and finite"):
+        average_checkpoints([a, a], weights=[float("inf"), 1.0])
     with pytest.raises(CheckpointError, match="no checkpoint at"):
         average_checkpoints([a, tmp_path / "missing.pt"])
 
