@@ -9,14 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.cli import CommandError
-
-
-def _weights(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+from studio.cli import CommandError, comma_separated
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +17,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="two or more checkpoints (*.pt) with the same architecture and normalisation bounds, "
                              "e.g. DAgger iterations fine-tuned from one start")
     parser.add_argument("--out", type=Path, required=True, help="where to write the average (must not exist)")
-    parser.add_argument("--weights", type=_weights, default=None, metavar="W,W,..",
+    parser.add_argument("--weights", type=comma_separated(float, "numbers"), default=None, metavar="W,W,..",
                         help="one positive weight per checkpoint, normalised to sum 1 (default: equal)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)

@@ -11,14 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.cli import CommandError
-
-
-def _edges(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated step numbers, got {text!r}") from None
+from studio.cli import CommandError, comma_separated
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -27,7 +20,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", type=Path, required=True, help="a policy checkpoint (*.pt)")
     parser.add_argument("--data", default=None, metavar="DIR",
                         help="the episode data folder it was trained from (default: the one its run used)")
-    parser.add_argument("--windows", type=_edges, default=DEFAULT_WINDOW_EDGES, metavar="E0,E1,...",
+    parser.add_argument("--windows", type=comma_separated(int, "step numbers"), default=DEFAULT_WINDOW_EDGES, metavar="E0,E1,...",
                         help="window edges in steps (default " + ",".join(map(str, DEFAULT_WINDOW_EDGES)) + ")")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run)

@@ -29,6 +29,19 @@ class CommandError(Exception):
     """A user-facing error: printed as one line, exit code 2."""
 
 
+def comma_separated(convert, what: str):
+    """An argparse ``type`` for ``A,B,C``: a tuple of ``convert(item)`` (blank items skipped);
+    anything ``convert`` rejects is a usage error naming ``what`` was expected."""
+
+    def parse(text: str) -> tuple:
+        try:
+            return tuple(convert(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {what}, got {text!r}") from None
+
+    return parse
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     from studio import __version__
 
