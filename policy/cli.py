@@ -16,7 +16,7 @@ from policy.data import Augmentation, EpisodeSelection
 from policy.exceptions import PolicyError
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
-from studio.cli import CommandError
+from studio.cli import CommandError, comma_separated
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -65,6 +65,11 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"weight of the torque half of the joint term (default {weights.torque:g})")
     parser.add_argument("--attention-loss", type=float, default=weights.attention, metavar="W",
                         help=f"weight of the attention term E_a (default {weights.attention:g})")
+    parser.add_argument("--angle-channel-weights", type=comma_separated(float, "numbers"), default=None,
+                        metavar="W,W,..",
+                        help="relative weight of each angle channel in the angle term (left joints 1–7, then "
+                             "right; rescaled to mean 1), e.g. more on the joints that move the palm most "
+                             "(default: all alike)")
     parser.add_argument("--joint-head", choices=("absolute", "change", "velocity"),
                         default=defaults.model.joint_prediction,
                         help="what the joint head predicts: J(t+1) itself, its change from J(t), or the change "
@@ -127,7 +132,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
-                                     attention=args.attention_loss))
+                                     attention=args.attention_loss,
+                                     angle_channels=args.angle_channel_weights))
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])

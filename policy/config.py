@@ -102,6 +102,10 @@ class TrainConfig(BaseModel):
         if self.joint_input_mix < 1.0 and self.model.joint_prediction != "absolute":
             raise ValueError("joint_input_mix < 1 (--joint-input-mix) needs the absolute joint head "
                              f"(--joint-head absolute), not {self.model.joint_prediction!r}")
+        channels = self.loss_weights.angle_channels
+        if channels is not None and len(channels) != self.model.joints:
+            raise ValueError(f"--angle-channel-weights needs {self.model.joints} weights (one per angle channel: "
+                             f"left joints 1–7, then right), got {len(channels)}")
         return self
 
 

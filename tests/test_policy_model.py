@@ -363,6 +363,36 @@ def test_the_change_head_steps_in_units_of_the_step_scale_and_is_judged_in_them(
     assert "joint_step_scale" in model.state_dict()  # travels with the checkpoint
 
 
+def test_angle_channel_weights_weigh_each_angle_error_and_keep_their_mean_at_one():
+    """LossWeights.angle_channels: the angle term is the channel-weighted MSE (weights rescaled
+    to mean 1), for J(t+1) and the later horizons alike; torques and ``joint`` are untouched."""
+    model = _model(joint_horizon=2)
+    images, right0, joints = _inputs()
+    with torch.no_grad():
+        out = model(images, right0, joints, decode_images=False)
+    target = out.joints.clone()
+    target[..., 0] += 0.1  # an error in the first angle channel only
+    exact_ahead = out.joints_ahead.clone()
+    exact_ahead[:, :-1, 0] = target[:, 1:]
+    exact_ahead[:, :-1, 0, 0] += 0.1  # the same error one horizon later
+    out = SarnnOutput(**{**out.__dict__, "joints_ahead": exact_ahead})
+    plain = prediction_loss(out, images, target, LossWeights(image=0.0, attention=0.0, angle=1.0, torque=1.0))
+    heavy = LossWeights(image=0.0, attention=0.0, angle=1.0, torque=1.0, angle_channels=(6.0,) + (1.0,) * 13)
+    weighted = prediction_loss(out, images, target, heavy)
+    # channel 0 weighs 6 of a total of 19 spread over 14 channels: 6·14/19 its plain share
+    assert weighted.angle.item() == pytest.approx(plain.angle.item() * 6 * 14 / 19, rel=1e-5)
+    assert weighted.joint.item() == pytest.approx(plain.joint.item()) and weighted.torque == plain.torque
+    assert (weighted.total - weighted.angle).item() == pytest.approx(
+        (plain.total - plain.angle).item() * 6 * 14 / 19, rel=1e-4)  # the later horizon is weighted alike
+    even = LossWeights(image=0.0, attention=0.0, angle=1.0, torque=1.0, angle_channels=(2.0,) * 14)
+    assert prediction_loss(out, images, target, even).angle.item() == pytest.approx(plain.angle.item())
+    for bad in ((-1.0,) + (1.0,) * 13, (0.0,) * 14, (float("inf"),) * 14):
+        with pytest.raises(ValueError, match="angle_channels"):
+            LossWeights(angle_channels=bad)
+    with pytest.raises(ValueError, match="3 weights for 14"):
+        prediction_loss(out, images, target, LossWeights(angle_channels=(1.0, 1.0, 1.0)))
+
+
 def test_configs_written_before_the_joint_prior_and_loss_split_still_read():
     assert ModelConfig.model_validate({"joint_residual": True}).joint_prediction == "change"
     assert ModelConfig.model_validate({"joint_residual": False}).joint_prediction == "absolute"

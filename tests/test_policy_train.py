@@ -85,12 +85,14 @@ def test_an_existing_run_is_not_overwritten_without_resume(trained, capsys):
 
 
 def test_training_options_reach_the_run_config(data_dir, tmp_path):
-    """--joint-head, --compensation, --angle-drift, --joint-noise and --snapshot-every land in config.json
+    """--joint-head, --compensation, --angle-drift, --joint-noise, --snapshot-every and --angle-channel-weights
+    land in config.json
     and the checkpoint; the snapshot is a loadable checkpoint of its epoch."""
     run_dir = tmp_path / "change"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-head", "change", "--compensation", "all", "--angle-drift", "0.01",
-                        "--joint-noise", "0.002", "--snapshot-every", "1", "--lr-schedule", "constant"])
+                        "--joint-noise", "0.002", "--snapshot-every", "1", "--lr-schedule", "constant",
+                        "--angle-channel-weights", ",".join(["3"] + ["1"] * 13)])
     assert code == 0
     snapshot = load_checkpoint(run_dir / "epoch_0001.pt")
     assert snapshot.metadata.epoch == 1 and snapshot.resume == {}  # weights only, not for --resume
@@ -98,6 +100,7 @@ def test_training_options_reach_the_run_config(data_dir, tmp_path):
     assert config.model.joint_prediction == "change" and config.compensation == "all"
     assert config.augmentation.angle_drift_std == 0.01 and config.augmentation.joint_noise_std == 0.002
     assert config.snapshot_every == 1 and config.lr_schedule == "constant"
+    assert config.loss_weights.angle_channels == (3.0,) + (1.0,) * 13
     checkpoint = load_checkpoint(run_dir / "best.pt")
     assert all(c > 0 for c in checkpoint.metadata.bounds.compensation_rad_per_nm)  # every joint compensated
     model = checkpoint.build_model()
@@ -136,9 +139,14 @@ def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_mo
                       (["--joint-input-mix", "0.8", "--joint-head", "change"], "absolute joint head"),
                       (["--attention-temperature", "-1"], "temperature"),
                       (["--attention-points", "0"], "attention_points"),
-                      (["--joint-horizon", "3", "--joint-head", "velocity"], "absolute joint head")):
+                      (["--joint-horizon", "3", "--joint-head", "velocity"], "absolute joint head"),
+                      (["--angle-channel-weights", "1,2,3"], "needs 14 weights"),
+                      (["--angle-channel-weights=" + ",".join(["-1"] + ["1"] * 13)], "angle_channels")):
         assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), *bad]) == 2
         assert says in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # a usage error, from argparse
+        studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), "--angle-channel-weights", "1,x"])
+    assert "comma-separated numbers" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 

@@ -19,6 +19,7 @@ is the closed-loop step.
 
 from __future__ import annotations
 
+import math
 from contextlib import nullcontext
 from dataclasses import dataclass
 
@@ -100,6 +101,26 @@ class LossWeights(BaseModel):
     angle: float = Field(default=30.0, ge=0.0)
     torque: float = Field(default=3.0, ge=0.0)
     attention: float = Field(default=1.0, ge=0.0)
+    #: Relative weight of each angle channel (left arm's joints 1–7, then the right arm's)
+    #: inside the angle MSE, rescaled to mean 1 so ``angle`` keeps its meaning; None: all
+    #: alike. E.g. more weight on the joints that move the palm most (README, "task-space").
+    angle_channels: tuple[float, ...] | None = None
+
+    @model_validator(mode="after")
+    def _channel_weights_usable(self) -> "LossWeights":
+        w = self.angle_channels
+        if w is not None and (not all(math.isfinite(x) and x >= 0.0 for x in w) or sum(w) <= 0.0):
+            raise ValueError("angle_channels must be finite, ≥ 0 and not all 0")
+        return self
+
+    def angle_channel_weights(self, channels: int) -> torch.Tensor | None:
+        """The per-channel weights, mean 1, for ``channels`` angle channels (None: all alike)."""
+        if self.angle_channels is None:
+            return None
+        if len(self.angle_channels) != channels:
+            raise ValueError(f"angle_channels has {len(self.angle_channels)} weights for {channels} angle channels")
+        w = torch.tensor(self.angle_channels, dtype=torch.float32)
+        return w * (channels / w.sum())
 
     @model_validator(mode="before")
     @classmethod
@@ -389,6 +410,9 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
                     weights: LossWeights | None = None) -> LossTerms:
     """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a.
 
+    With ``weights.angle_channels`` the angle MSE weighs each channel's squared error (the
+    weights rescaled to mean 1); ``joint`` stays the plain MSE over all channels.
+
     With a multi-step joint head (``joint_horizon`` H > 1) the total also holds the angle and
     torque errors of J(t+2) … J(t+H), averaged over those horizons, with the same weights;
     the ``angle``, ``torque`` and ``joint`` terms stay the one-step errors.
@@ -409,8 +433,14 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         error = error / output.joint_scale
     squared = error ** 2
     n = squared.shape[-1] // 2
-    angle, torque = squared[..., :n].mean(), squared[..., n:].mean()
     joint = squared.mean()
+    channel = weights.angle_channel_weights(n)
+
+    def angle_mse(sq: torch.Tensor) -> torch.Tensor:
+        sq = sq[..., :n]
+        return (sq * channel.to(sq.dtype)).mean() if channel is not None else sq.mean()
+
+    angle, torque = angle_mse(squared), squared[..., n:].mean()
     if output.images is not None:
         image = torch.mean((output.images - next_images) ** 2)
     else:
@@ -425,7 +455,7 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         horizons = output.joints_ahead.shape[2]
         for h in range(1, min(horizons, next_joints.shape[1] - 1) + 1):
             sq = (output.joints_ahead[:, :-h, h - 1] - next_joints[:, h:]) ** 2
-            ahead_angle = ahead_angle + sq[..., :n].mean() / horizons
+            ahead_angle = ahead_angle + angle_mse(sq) / horizons
             ahead_torque = ahead_torque + sq[..., n:].mean() / horizons
         total = total + weights.angle * ahead_angle + weights.torque * ahead_torque
     return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention)
