@@ -103,7 +103,7 @@ class LossWeights(BaseModel):
     attention: float = Field(default=1.0, ge=0.0)
     #: Relative weight of each angle channel (left arm's joints 1–7, then the right arm's)
     #: inside the angle MSE, rescaled to mean 1 so ``angle`` keeps its meaning; None: all
-    #: alike. E.g. more weight on the joints that move the palm most (README, "task-space").
+    #: alike. E.g. more weight on the joints that move the palm most (README, Training).
     angle_channels: tuple[float, ...] | None = None
 
     @model_validator(mode="after")
