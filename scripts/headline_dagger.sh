@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# The headline policy from scratch, in one command: nine scripted demonstrations, the start
+# policy, then closed-loop relabelling (studio dagger) with weight averaging (studio average),
+# ending in the average of the palm-weighted iterations 9 and 10 — the README's best policy.
+#
+#   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger)
+#
+# THREADS (default 2) sets each training's torch threads. Every finished step leaves a marker
+# in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
+# cut off (an interrupted training starts that training over; a cut-off rollout collection
+# keeps what it recorded and records its scenes again). About 2 hours on 2 cores.
+# Runs only the steps that led to the best policy: the README's iteration 5 (even split),
+# 8 (training), 9 unweighted and 10 with the milder weights are side branches and left out;
+# iteration 8's rollouts are recorded, since the later iterations train on them.
+set -euo pipefail
+OUT=${1:-runs/headline_dagger}
+THREADS=${THREADS:-2}
+DATA=$OUT/data
+mkdir -p "$OUT/.steps"
+
+log() { printf '[headline %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
+# step NAME CMD...: run CMD once; skipped when NAME finished before
+step() {
+    local name=$1; shift
+    if [ -e "$OUT/.steps/$name" ]; then log "$name: done before, skipped"; return; fi
+    log "$name: $*"
+    "$@"
+    touch "$OUT/.steps/$name"
+}
+# train NAME INIT EPOCHS [extra options]: fine-tune INIT on everything recorded so far
+train() {
+    local name=$1 init=$2 epochs=$3; shift 3
+    rm -rf "${OUT:?}/$name"
+    studio train --init "$init" --data "$DATA" --out "$OUT/$name" --epochs "$epochs" --lr 0.0005 \
+        --threads "$THREADS" "$@"
+}
+# collect SEED CHECKPOINT "HEIGHTS ROLLOUTS" ...: rollouts with beta 0 at each group of heights
+collect() {
+    local seed=$1 ckpt=$2; shift 2
+    for group in "$@"; do
+        set -- $group
+        studio dagger --checkpoint "$ckpt" --data "$DATA" --bed-heights "$1" --rollouts "$2" \
+            --beta 0 --seed "$seed"
+    done
+}
+# soup OUT CKPT CKPT: the two checkpoints' weights averaged
+soup() { rm -f "$1"; studio average "$2" "$3" --out "$1"; }
+label_validation() {
+    local ids
+    ids=$(studio episodes list --data "$DATA" --json | python -c \
+        "import json,sys; print(' '.join(e['id'] for e in json.load(sys.stdin)['episodes'][9:]))")
+    for id in $ids; do studio episodes label "$id" --split validation --data "$DATA"; done
+}
+
+step demos studio demo --episodes 9 --data "$DATA"                 # 3 per height 59/65/71
+step validation_demos studio demo --episodes 3 --seed 100 --data "$DATA"
+step validation_labels label_validation
+step it0 studio train --model sknet --data "$DATA" --out "$OUT/it0" --epochs 100 \
+    --attention-temperature 0.05 --joint-horizon 10 --threads "$THREADS"
+
+prev=$OUT/it0/best.pt
+# iterations 1-4 at the three training heights: number, betas, scenes per height, epochs
+for it in "1 0.5,0 4 30" "2 0.5,0 4 20" "3 0 8 15" "4 0 8 12"; do
+    set -- $it
+    for beta in ${2//,/ }; do
+        step "collect$1_beta$beta" studio dagger --checkpoint "$prev" --data "$DATA" --rollouts "$3" \
+            --beta "$beta" --seed $((6 + $1))
+    done
+    step "it$1" train "it$1" "$prev" "$4"
+    prev=$OUT/it$1/last.pt
+done
+
+TOP="71 16"; REST="59,65 4"                           # iterations 5b-7: the top bed weighted
+step collect5b collect 12 "$OUT/it4/last.pt" "$TOP" "$REST"
+step it5b train it5b "$OUT/it4/last.pt" 10
+step soup4_5b soup "$OUT/soup4_5b.pt" "$OUT/it4/last.pt" "$OUT/it5b/last.pt"
+step collect6 collect 13 "$OUT/soup4_5b.pt" "$TOP" "$REST"
+step it6 train it6 "$OUT/soup4_5b.pt" 15
+step collect7 collect 14 "$OUT/it6/last.pt" "$TOP" "$REST"
+step it7 train it7 "$OUT/it6/last.pt" 15
+step soup6_7 soup "$OUT/soup6_7.pt" "$OUT/it6/last.pt" "$OUT/it7/last.pt"
+
+SPLIT=("71 12" "59 8" "65 4")                          # iterations 8-10: 12, 8, 4 scenes
+PALM=3,1.5,2,3,1,1.5,1,1,1,1,1,1,1,1                   # the left joints that move the palm most
+PALM2=6,1.5,3,5,1,1.5,1,1,1,1,1,1,1,1
+step collect8 collect 15 "$OUT/it7/last.pt" "${SPLIT[@]}"
+step collect9 collect 16 "$OUT/soup6_7.pt" "${SPLIT[@]}"
+step it9w train it9w "$OUT/soup6_7.pt" 12 --angle-channel-weights "$PALM"
+step collect10 collect 17 "$OUT/it9w/last.pt" "${SPLIT[@]}"
+step it10s train it10s "$OUT/it9w/last.pt" 12 --angle-channel-weights "$PALM2"
+step best soup "$OUT/best.pt" "$OUT/it9w/last.pt" "$OUT/it10s/last.pt"
+log "done: studio eval --checkpoint $OUT/best.pt --trials 30 --json"
