@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # The headline policy from scratch, in one command: nine scripted demonstrations, the start
 # policy, then closed-loop relabelling (studio dagger) with weight averaging (studio average),
-# ending in the average of the palm-weighted iterations 9 and 10 — the README's best policy.
+# through the average of the palm-weighted iterations 9 and 10 (the README's best policy in its
+# first draw) to iteration 11 from that average (the best of the second draw, which ships as
+# policy/pretrained/sknet_dagger.pt).
 #
 #   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger)
 #
 # THREADS (default 2) sets each training's torch threads. Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
 # cut off (an interrupted training starts that training over; a cut-off rollout collection
-# keeps what it recorded and records its scenes again). About 2 hours on 2 cores.
+# keeps what it recorded and records its scenes again). About 110 minutes on 2 cores.
 # Runs only the steps that led to the best policy: the README's iteration 5 (even split),
 # 8 (training), 9 unweighted and 10 with the milder weights are side branches and left out;
 # iteration 8's rollouts are recorded, since the later iterations train on them.
@@ -88,5 +90,7 @@ step collect9 collect 16 "$OUT/soup6_7.pt" "${SPLIT[@]}"
 step it9w train it9w "$OUT/soup6_7.pt" 12 --angle-channel-weights "$PALM"
 step collect10 collect 17 "$OUT/it9w/last.pt" "${SPLIT[@]}"
 step it10s train it10s "$OUT/it9w/last.pt" 12 --angle-channel-weights "$PALM2"
-step best soup "$OUT/best.pt" "$OUT/it9w/last.pt" "$OUT/it10s/last.pt"
-log "done: studio eval --checkpoint $OUT/best.pt --trials 30 --json"
+step soup9_10 soup "$OUT/soup9_10.pt" "$OUT/it9w/last.pt" "$OUT/it10s/last.pt"
+step collect11 collect 18 "$OUT/soup9_10.pt" "${SPLIT[@]}"
+step it11s train it11s "$OUT/soup9_10.pt" 12 --angle-channel-weights "$PALM2"
+log "done: studio eval --checkpoint $OUT/soup9_10.pt --trials 30 --json   (and $OUT/it11s/last.pt)"
