@@ -5,7 +5,8 @@
 # first draw) to iteration 11 from that average (the best of the second draw, which ships as
 # policy/pretrained/sknet_dagger.pt).
 #
-#   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger)
+#   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger; needs
+#                                                     `studio` on PATH: . .venv/bin/activate)
 #
 # THREADS (default 2) sets each training's torch threads. Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
@@ -82,7 +83,7 @@ step collect7 collect 14 "$OUT/it6/last.pt" "$TOP" "$REST"
 step it7 train it7 "$OUT/it6/last.pt" 15
 step soup6_7 soup "$OUT/soup6_7.pt" "$OUT/it6/last.pt" "$OUT/it7/last.pt"
 
-SPLIT=("71 12" "59 8" "65 4")                          # iterations 8-10: 12, 8, 4 scenes
+SPLIT=("71 12" "59 8" "65 4")                          # iterations 8-11: 12, 8, 4 scenes
 PALM=3,1.5,2,3,1,1.5,1,1,1,1,1,1,1,1                   # the left joints that move the palm most
 PALM2=6,1.5,3,5,1,1.5,1,1,1,1,1,1,1,1
 step collect8 collect 15 "$OUT/it7/last.pt" "${SPLIT[@]}"
