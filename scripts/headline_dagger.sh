@@ -37,13 +37,13 @@ train() {
     studio train --init "$init" --data "$DATA" --out "$OUT/$name" --epochs "$epochs" --lr 0.0005 \
         --threads "$THREADS" "$@"
 }
-# collect SEED CHECKPOINT "HEIGHTS ROLLOUTS" ...: rollouts with beta 0 at each group of heights
+# collect SEED CHECKPOINT BETA "HEIGHTS ROLLOUTS" ...: relabelled rollouts at each group of heights
 collect() {
-    local seed=$1 ckpt=$2; shift 2
+    local seed=$1 ckpt=$2 beta=$3; shift 3
     for group in "$@"; do
         set -- $group
         studio dagger --checkpoint "$ckpt" --data "$DATA" --bed-heights "$1" --rollouts "$2" \
-            --beta 0 --seed "$seed"
+            --beta "$beta" --seed "$seed"
     done
 }
 # soup OUT CKPT CKPT: the two checkpoints' weights averaged
@@ -66,32 +66,31 @@ prev=$OUT/it0/best.pt
 for it in "1 0.5,0 4 30" "2 0.5,0 4 20" "3 0 8 15" "4 0 8 12"; do
     set -- $it
     for beta in ${2//,/ }; do
-        step "collect$1_beta$beta" studio dagger --checkpoint "$prev" --data "$DATA" --rollouts "$3" \
-            --beta "$beta" --seed $((6 + $1))
+        step "collect$1_beta$beta" collect $((6 + $1)) "$prev" "$beta" "59,65,71 $3"
     done
     step "it$1" train "it$1" "$prev" "$4"
     prev=$OUT/it$1/last.pt
 done
 
 TOP="71 16"; REST="59,65 4"                           # iterations 5b-7: the top bed weighted
-step collect5b collect 12 "$OUT/it4/last.pt" "$TOP" "$REST"
+step collect5b collect 12 "$OUT/it4/last.pt" 0 "$TOP" "$REST"
 step it5b train it5b "$OUT/it4/last.pt" 10
 step soup4_5b soup "$OUT/soup4_5b.pt" "$OUT/it4/last.pt" "$OUT/it5b/last.pt"
-step collect6 collect 13 "$OUT/soup4_5b.pt" "$TOP" "$REST"
+step collect6 collect 13 "$OUT/soup4_5b.pt" 0 "$TOP" "$REST"
 step it6 train it6 "$OUT/soup4_5b.pt" 15
-step collect7 collect 14 "$OUT/it6/last.pt" "$TOP" "$REST"
+step collect7 collect 14 "$OUT/it6/last.pt" 0 "$TOP" "$REST"
 step it7 train it7 "$OUT/it6/last.pt" 15
 step soup6_7 soup "$OUT/soup6_7.pt" "$OUT/it6/last.pt" "$OUT/it7/last.pt"
 
 SPLIT=("71 12" "59 8" "65 4")                          # iterations 8-11: 12, 8, 4 scenes
 PALM=3,1.5,2,3,1,1.5,1,1,1,1,1,1,1,1                   # the left joints that move the palm most
 PALM2=6,1.5,3,5,1,1.5,1,1,1,1,1,1,1,1
-step collect8 collect 15 "$OUT/it7/last.pt" "${SPLIT[@]}"
-step collect9 collect 16 "$OUT/soup6_7.pt" "${SPLIT[@]}"
+step collect8 collect 15 "$OUT/it7/last.pt" 0 "${SPLIT[@]}"
+step collect9 collect 16 "$OUT/soup6_7.pt" 0 "${SPLIT[@]}"
 step it9w train it9w "$OUT/soup6_7.pt" 12 --angle-channel-weights "$PALM"
-step collect10 collect 17 "$OUT/it9w/last.pt" "${SPLIT[@]}"
+step collect10 collect 17 "$OUT/it9w/last.pt" 0 "${SPLIT[@]}"
 step it10s train it10s "$OUT/it9w/last.pt" 12 --angle-channel-weights "$PALM2"
 step soup9_10 soup "$OUT/soup9_10.pt" "$OUT/it9w/last.pt" "$OUT/it10s/last.pt"
-step collect11 collect 18 "$OUT/soup9_10.pt" "${SPLIT[@]}"
+step collect11 collect 18 "$OUT/soup9_10.pt" 0 "${SPLIT[@]}"
 step it11s train it11s "$OUT/soup9_10.pt" 12 --angle-channel-weights "$PALM2"
 log "done: studio eval --checkpoint $OUT/soup9_10.pt --trials 30 --json   (and $OUT/it11s/last.pt)"
