@@ -1,11 +1,10 @@
 """Policies that ship with the studio, so `studio eval` has one to drive without training.
 
-``sknet_dagger.pt`` is what ``bash scripts/headline_dagger.sh`` ends in: nine scripted
-demonstrations, closed-loop relabelling and weight averaging (README, "Closed-loop
-relabelling (DAgger)", gives its table and how it was made).
+``sknet_dagger.pt`` is the last training of ``bash scripts/headline_dagger.sh`` (iteration 11:
+nine scripted demonstrations, closed-loop relabelling, weight averaging), re-saved without its
+optimiser state. README, "Closed-loop relabelling (DAgger)", gives its table.
 """
 
 from pathlib import Path
 
-PRETRAINED_DIR = Path(__file__).resolve().parent
-PRETRAINED_SKNET = PRETRAINED_DIR / "sknet_dagger.pt"
+PRETRAINED_SKNET = Path(__file__).resolve().parent / "sknet_dagger.pt"
