@@ -70,6 +70,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="relative weight of each angle channel in the angle term (left joints 1–7, then "
                              "right; rescaled to mean 1), e.g. more on the joints that move the palm most "
                              "(default: all alike)")
+    parser.add_argument("--palm-loss", type=float, default=weights.palm, metavar="W",
+                        help="weight of the palms' position error in cm² (the angle error mapped through each "
+                             "target pose's palm Jacobian; ~0.01 weighs like the angle term; default 0: off)")
     parser.add_argument("--joint-head", choices=("absolute", "change", "velocity"),
                         default=defaults.model.joint_prediction,
                         help="what the joint head predicts: J(t+1) itself, its change from J(t), or the change "
@@ -133,7 +136,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
                                      attention=args.attention_loss,
-                                     angle_channels=args.angle_channel_weights))
+                                     angle_channels=args.angle_channel_weights, palm=args.palm_loss))
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])

@@ -174,6 +174,8 @@ class EpochLogRow(BaseModel):
         train_angle_loss, train_torque_loss: The joint MSE over angles and over torques.
         validation_loss: E on the validation sequences (None on epochs without validation).
         validation_joint_loss, validation_angle_loss: Its joint and angle terms.
+        train_palm_loss_cm2, validation_palm_loss_cm2: The palm term (mean squared palm
+            displacement, cm²) when the run weighs it (``--palm-loss``), else None.
         best: This epoch's checkpoint became ``best.pt``.
         epoch_s: Wall time of the epoch (training + validation).
         elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.
@@ -195,6 +197,8 @@ class EpochLogRow(BaseModel):
     validation_loss: float | None = None
     validation_joint_loss: float | None = None
     validation_angle_loss: float | None = None
+    train_palm_loss_cm2: float | None = None
+    validation_palm_loss_cm2: float | None = None
     best: bool = False
     epoch_s: float
     elapsed_s: float

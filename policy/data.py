@@ -296,6 +296,8 @@ class Batch:
         next_joints: ``[B, T-1, 28]`` clean targets.
         prior_joints: ``[B, T-1, 28]`` what a change head adds its step to: J without the
             per-step input noise (see :meth:`Augmenter.joints_and_prior`).
+        next_palm_sensitivity: ``[B, T-1, 6, 14]`` the targets' palm sensitivity, once the
+            dataset computed it (:meth:`SequenceDataset.compute_palm_sensitivity`), else None.
     """
 
     images_left: torch.Tensor
@@ -304,6 +306,7 @@ class Batch:
     next_images: torch.Tensor
     next_joints: torch.Tensor
     prior_joints: torch.Tensor | None = None
+    next_palm_sensitivity: torch.Tensor | None = None
 
 
 class SequenceDataset:
@@ -376,6 +379,21 @@ class SequenceDataset:
         if relabelled:  # a set of demonstrations alone hashes as it always has
             hashed += [target_angles, target_torques]
         self.data_hash = _hash(*hashed)
+        #: ``[N, T, 6, 14]`` per target state, the palms' displacement (cm) per normalised unit
+        #: of each angle channel; None until :meth:`compute_palm_sensitivity`.
+        self.palm_sensitivity: torch.Tensor | None = None
+
+    def compute_palm_sensitivity(self) -> torch.Tensor:
+        """Compute (once) and keep :attr:`palm_sensitivity` of the target joints (the palm
+        loss term's map; ~20 µs a state). Linearised about the compensated target angles:
+        compensation shifts them by c × torque, a few hundredths of a degree."""
+        if self.palm_sensitivity is None:
+            from policy.kinematics import palm_sensitivity_cm
+
+            angles, _ = self.bounds.denormalise(self.target_joints)
+            span = np.array(self.bounds.angle_max_rad) - np.array(self.bounds.angle_min_rad)
+            self.palm_sensitivity = torch.from_numpy(palm_sensitivity_cm(angles, span))
+        return self.palm_sensitivity
 
     def step_scale(self, floor: float = MIN_STEP_SCALE) -> torch.Tensor:
         """``[28]`` RMS of one step's change of each normalised J channel over these sequences
@@ -444,9 +462,10 @@ class SequenceDataset:
         else:
             inputs, inputs_right, input_joints = images[:, :-1], images_to_tensor(raw_right[:, 0]), joints[:, :-1]
             prior_joints = input_joints
+        palm = self.palm_sensitivity[idx][:, 1:] if self.palm_sensitivity is not None else None
         return Batch(images_left=inputs.to(input_dtype), image_right0=inputs_right.to(input_dtype),
                      joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=next_joints.contiguous(),
-                     prior_joints=prior_joints.contiguous())
+                     prior_joints=prior_joints.contiguous(), next_palm_sensitivity=palm)
 
 
 def _hash(*arrays: np.ndarray) -> str:

@@ -54,12 +54,13 @@ class EpochLosses:
     angle: float
     torque: float
     attention: float
+    palm: float
 
     @classmethod
     def mean(cls, terms: list[tuple[LossTerms, int]]) -> "EpochLosses":
         n = sum(count for _, count in terms)
         return cls(*(sum(float(getattr(t, name)) * count for t, count in terms) / n
-                     for name in ("total", "image", "joint", "angle", "torque", "attention")))
+                     for name in ("total", "image", "joint", "angle", "torque", "attention", "palm")))
 
 
 @dataclass
@@ -157,6 +158,10 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
         self._fit_right_point_norm()
+        if config.loss_weights.palm > 0.0:
+            for dataset in (train_set, validation_set):
+                if dataset is not None:
+                    dataset.compute_palm_sensitivity()
         self.epoch = 0
         self.best_validation = math.inf
         self.best_epoch = 0
@@ -185,7 +190,8 @@ class Trainer:
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
             output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints,
                                 joint_input_mix=cfg.joint_input_mix)
-            loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights)
+            loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights,
+                                   batch.next_palm_sensitivity)
             self.optimizer.zero_grad(set_to_none=True)
             loss.total.backward()
             if cfg.grad_clip_norm is not None:
@@ -210,8 +216,8 @@ class Trainer:
             chunk = list(range(start, min(start + self.config.batch_size, len(dataset))))
             batch = dataset.batch(chunk, None, self.input_dtype)
             output = self.model(batch.images_left, batch.image_right0, batch.joints)
-            terms.append((prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights),
-                          len(chunk)))
+            terms.append((prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights,
+                                          batch.next_palm_sensitivity), len(chunk)))
         return EpochLosses.mean(terms)
 
     def validation_loss(self) -> EpochLosses:
@@ -250,7 +256,8 @@ class Trainer:
 
 def _detached(loss: LossTerms) -> LossTerms:
     return LossTerms(total=loss.total.detach(), image=loss.image.detach(), joint=loss.joint.detach(),
-                     angle=loss.angle.detach(), torque=loss.torque.detach(), attention=loss.attention.detach())
+                     angle=loss.angle.detach(), torque=loss.torque.detach(), attention=loss.attention.detach(),
+                     palm=loss.palm.detach())
 
 
 def _resumed_config(saved: TrainConfig, epochs: int) -> TrainConfig:
@@ -380,9 +387,12 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
                 epoch=trainer.epoch, epochs=cfg.epochs, train_loss=losses.total, train_image_loss=losses.image,
                 train_joint_loss=losses.joint, train_attention_loss=losses.attention,
                 train_angle_loss=losses.angle, train_torque_loss=losses.torque,
+                train_palm_loss_cm2=losses.palm if cfg.loss_weights.palm > 0.0 else None,
                 validation_loss=validation.total if validation else None,
                 validation_joint_loss=validation.joint if validation else None,
-                validation_angle_loss=validation.angle if validation else None, best=best,
+                validation_angle_loss=validation.angle if validation else None,
+                validation_palm_loss_cm2=validation.palm if validation and cfg.loss_weights.palm > 0.0 else None,
+                best=best,
                 epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent),
                 threads=threads.current)
             log.write(row.model_dump_json() + "\n")

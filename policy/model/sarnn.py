@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -105,6 +105,10 @@ class LossWeights(BaseModel):
     #: inside the angle MSE, rescaled to mean 1 so ``angle`` keeps its meaning; None: all
     #: alike. E.g. more weight on the joints that move the palm most (README, Training).
     angle_channels: tuple[float, ...] | None = None
+    #: Weight of the palms' position error in cm² (0: off): the angle error mapped through
+    #: each target state's palm Jacobian (:mod:`policy.kinematics`), so a joint's error counts
+    #: as much as it moves a palm in that pose. ~0.01 weighs like the angle term at 30.
+    palm: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _channel_weights_usable(self) -> "LossWeights":
@@ -136,7 +140,8 @@ class LossWeights(BaseModel):
 
 @dataclass
 class LossTerms:
-    """The loss and its parts (each a scalar tensor; ``joint`` is the unweighted MSE over all 28 channels)."""
+    """The loss and its parts (each a scalar tensor; ``joint`` is the unweighted MSE over all
+    28 channels; ``palm`` the mean squared palm displacement in cm², 0 when not computed)."""
 
     total: torch.Tensor
     image: torch.Tensor
@@ -144,6 +149,7 @@ class LossTerms:
     angle: torch.Tensor
     torque: torch.Tensor
     attention: torch.Tensor
+    palm: torch.Tensor = field(default_factory=lambda: torch.zeros(()))
 
 
 class SARNN(nn.Module):
@@ -407,8 +413,9 @@ class StepOutput:
 
 
 def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
-                    weights: LossWeights | None = None) -> LossTerms:
-    """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a.
+                    weights: LossWeights | None = None, palm_sensitivity: torch.Tensor | None = None) -> LossTerms:
+    """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a
+    (+ w_palm·palm error).
 
     With ``weights.angle_channels`` the angle MSE weighs each channel's squared error (the
     weights rescaled to mean 1); ``joint`` stays the plain MSE over all channels.
@@ -416,6 +423,11 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
     With a multi-step joint head (``joint_horizon`` H > 1) the total also holds the angle and
     torque errors of J(t+2) … J(t+H), averaged over those horizons, with the same weights;
     the ``angle``, ``torque`` and ``joint`` terms stay the one-step errors.
+
+    With ``weights.palm`` > 0 the total also holds the palms' squared displacement (cm²,
+    summed over x, y, z, averaged over the two palms and the steps) that the angle error
+    makes: ``palm_sensitivity[t] @ (ŷ_angles − angles)`` at the target state of each step
+    (and of each later horizon's target state).
 
     E_a = (1/K)‖f̂(t+1) − f̂(t+1)_enc‖² with K = 2 × points: the point predicted at step t
     against the point the encoder finds at step t+1, averaged over steps. MSEs are means
@@ -426,9 +438,15 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         next_images: ``[B, T, 3, H, W]`` images at steps 1..T.
         next_joints: ``[B, T, 2·joints]`` J at steps 1..T.
         weights: Term weights (all 1 by default, as in the paper's E).
+        palm_sensitivity: ``[B, T, 6, joints]`` per target state, the palms' displacement in
+            cm per normalised unit of each angle channel (:func:`policy.kinematics.palm_sensitivity_cm`);
+            needed when ``weights.palm`` > 0.
     """
     weights = weights or LossWeights()
-    error = output.joints - next_joints
+    if weights.palm > 0.0 and palm_sensitivity is None:
+        raise ValueError("the palm term (LossWeights.palm > 0) needs the targets' palm sensitivity")
+    raw_error = output.joints - next_joints
+    error = raw_error
     if output.joint_scale is not None:  # in units of a typical step: every joint counts alike
         error = error / output.joint_scale
     squared = error ** 2
@@ -449,13 +467,24 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         attention = torch.mean((output.points_predicted[:, :-1] - output.points_left[:, 1:]) ** 2)
     else:
         attention = torch.zeros((), dtype=joint.dtype)
-    total = weights.image * image + weights.angle * angle + weights.torque * torque + weights.attention * attention
+    def palm_mse(angle_error: torch.Tensor, sensitivity: torch.Tensor) -> torch.Tensor:
+        shift = torch.einsum("btpn,btn->btp", sensitivity.to(angle_error.dtype), angle_error)
+        return shift.pow(2).sum(-1).mean() / (shift.shape[-1] / 3)
+
+    palm = (palm_mse(raw_error[..., :n], palm_sensitivity) if palm_sensitivity is not None
+            else torch.zeros((), dtype=joint.dtype))
+    total = (weights.image * image + weights.angle * angle + weights.torque * torque + weights.attention * attention
+             + weights.palm * palm)
     if output.joints_ahead is not None:  # J(t+h), h = 2..H, where the sequence has it
-        ahead_angle = ahead_torque = 0.0
+        ahead_angle = ahead_torque = ahead_palm = 0.0
         horizons = output.joints_ahead.shape[2]
         for h in range(1, min(horizons, next_joints.shape[1] - 1) + 1):
-            sq = (output.joints_ahead[:, :-h, h - 1] - next_joints[:, h:]) ** 2
+            ahead_error = output.joints_ahead[:, :-h, h - 1] - next_joints[:, h:]
+            sq = ahead_error ** 2
             ahead_angle = ahead_angle + angle_mse(sq) / horizons
             ahead_torque = ahead_torque + sq[..., n:].mean() / horizons
-        total = total + weights.angle * ahead_angle + weights.torque * ahead_torque
-    return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention)
+            if palm_sensitivity is not None:
+                ahead_palm = ahead_palm + palm_mse(ahead_error[..., :n], palm_sensitivity[:, h:]) / horizons
+        total = total + weights.angle * ahead_angle + weights.torque * ahead_torque + weights.palm * ahead_palm
+    return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention,
+                     palm=palm)
