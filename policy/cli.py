@@ -70,6 +70,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="relative weight of each angle channel in the angle term (left joints 1–7, then "
                              "right; rescaled to mean 1), e.g. more on the joints that move the palm most "
                              "(default: all alike)")
+    parser.add_argument("--relabel-gain", type=float, default=defaults.relabel_correction_gain, metavar="G",
+                        help="relabelled rollouts (studio dagger) are pulled back to the demonstrated path G "
+                             "times as strongly as the demonstrator's own next step would (default 1)")
     parser.add_argument("--palm-loss", type=float, default=weights.palm, metavar="W",
                         help="weight of the palms' position error in cm² (the angle error mapped through each "
                              "target pose's palm Jacobian; ~0.01 weighs like the angle term; default 0: off)")
@@ -129,7 +132,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
                                        validation_ids=_ids(args.validation_episodes, "--validation-episodes"),
                                        success_only=args.success_only, tags=tuple(args.tag), source=args.source),
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, lr_schedule=args.lr_schedule,
-            joint_input_mix=args.joint_input_mix,
+            joint_input_mix=args.joint_input_mix, relabel_correction_gain=args.relabel_gain,
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
             threads=args.threads, init_checkpoint=args.init,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,

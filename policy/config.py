@@ -57,6 +57,10 @@ class TrainConfig(BaseModel):
             part its own previous prediction, so it learns from the kind of state its
             own commands lead to (1: pure teacher forcing; see ``SARNN.forward``).
         loss_weights: Weights of image, joint and attention terms of E.
+        relabel_correction_gain: g of the relabelled rollouts' targets (DAgger): the
+            demonstrator's next step plus (g − 1) × (its nearest state − the rollout's state),
+            the pull back to the path g times as strong; a fitted policy learns only part of
+            a correction (~40 % measured), g > 1 asks for more (1: as demonstrated).
         augmentation: Input-only augmentation.
         sequence_steps: Steps per sequence (260).
         compensation: Which joints get angle += c × torque (``paper``: left j1, j4, j6;
@@ -87,6 +91,7 @@ class TrainConfig(BaseModel):
     grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
     joint_input_mix: float = Field(default=1.0, gt=0.0, le=1.0)
     loss_weights: LossWeights = LossWeights()
+    relabel_correction_gain: float = Field(default=1.0, ge=0.0, le=10.0, allow_inf_nan=False)
     augmentation: Augmentation = Augmentation()
     sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
     compensation: CompensationScheme = "paper"

@@ -523,14 +523,26 @@ class _Realigned:
     metadata: object
 
 
-def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: int) -> EpisodeLike:
-    """``demonstration`` as the joint target of ``rollout``, aligned to it over ``sequence_steps``."""
+def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: int,
+              correction_gain: float = 1.0) -> EpisodeLike:
+    """``demonstration`` as the joint target of ``rollout``, aligned to it over ``sequence_steps``.
+
+    With ``correction_gain`` g ≠ 1 the target angles after state t are the demonstrator's
+    next step plus (g − 1) × (its nearest state − the rollout's state t): the pull back to
+    the path, g times as strong (g = 1: the demonstrator's step as it is).
+    """
     if len(demonstration.joint_angles_rad) < sequence_steps:
         return demonstration  # the dataset's length check names it
     t = sequence_steps
-    index = aligned_target_steps(np.asarray(rollout.joint_angles_rad[:t]), np.asarray(demonstration.joint_angles_rad[:t]))
+    own, path = np.asarray(rollout.joint_angles_rad[:t]), np.asarray(demonstration.joint_angles_rad[:t])
+    index = aligned_target_steps(own, path)
+    angles = np.asarray(demonstration.joint_angles_rad)[index]
+    if correction_gain != 1.0:  # index[t+1] − 1 is the demonstrated state nearest the rollout's state t
+        nearest = np.maximum(index[1:] - 1, 0)
+        angles = angles.copy()
+        angles[1:] += (correction_gain - 1.0) * (path[nearest] - own[:-1])
     return _Realigned(images_left=demonstration.images_left[:t], images_right=demonstration.images_right[:t],
-                      joint_angles_rad=np.asarray(demonstration.joint_angles_rad)[index],
+                      joint_angles_rad=angles,
                       joint_torques_nm=np.asarray(demonstration.joint_torques_nm)[index],
                       metadata=demonstration.metadata)
 
@@ -609,9 +621,11 @@ def select_episodes(library, selection: EpisodeSelection) -> tuple[list, list]:
 
 
 def load_dataset(library, summaries: Sequence, bounds: NormalisationBounds | None = None,
-                 sequence_steps: int = SEQUENCE_STEPS, compensation: CompensationScheme = "paper") -> SequenceDataset:
+                 sequence_steps: int = SEQUENCE_STEPS, compensation: CompensationScheme = "paper",
+                 correction_gain: float = 1.0) -> SequenceDataset:
     """Read the episodes and build a :class:`SequenceDataset` (see its errors). An episode
-    tagged ``relabel:<id>`` gets that episode's joints, aligned to it, as its targets.
+    tagged ``relabel:<id>`` gets that episode's joints, aligned to it, as its targets (with
+    ``correction_gain``, see :func:`realigned`).
 
     Raises:
         MismatchedEpisodes: A relabelling episode is missing (or see the dataset's errors).
@@ -634,6 +648,6 @@ def load_dataset(library, summaries: Sequence, bounds: NormalisationBounds | Non
         except EpisodeLibraryError as exc:
             raise MismatchedEpisodes(f"episode {summary.id} is relabelled by {target_id}, which cannot be read "
                                      f"({exc}); restore it or remove the tag relabel:{target_id}") from None
-        targets.append(realigned(episode, target, sequence_steps))
+        targets.append(realigned(episode, target, sequence_steps, correction_gain))
     return SequenceDataset(episodes, [s.id for s in summaries], bounds=bounds, sequence_steps=sequence_steps,
                            compensation=compensation, joint_targets=targets)

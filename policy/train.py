@@ -333,9 +333,11 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         start = previous or init  # a resumed run, or the checkpoint it starts from: its bounds
         bounds = start.metadata.bounds if start is not None else None
         train_set = load_dataset(library, train_summaries, bounds=bounds, sequence_steps=config.sequence_steps,
-                                 compensation=config.compensation)
+                                 compensation=config.compensation, correction_gain=config.relabel_correction_gain)
         validation_set = (load_dataset(library, validation_summaries, bounds=train_set.bounds,
-                                       sequence_steps=config.sequence_steps) if validation_summaries else None)
+                                       sequence_steps=config.sequence_steps,
+                                       correction_gain=config.relabel_correction_gain)
+                          if validation_summaries else None)
     finally:
         if own_library:
             library.close()

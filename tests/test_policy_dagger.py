@@ -69,6 +69,31 @@ def test_alignment_asks_a_late_rollout_for_the_step_after_its_nearest_demonstrat
     assert aligned_target_steps(stalled, path, window_steps=10)[60] == 59 - 10 + 1
 
 
+def test_a_correction_gain_pulls_an_offset_rollout_back_to_the_path_that_many_times_harder():
+    """realigned(..., correction_gain=g): the demonstrator's next step plus (g − 1) × (its
+    nearest state − the rollout's state); g = 1 is the demonstrator's step as it is."""
+    from types import SimpleNamespace
+
+    from policy.data import realigned
+
+    steps = 40
+    path = np.linspace(0.0, 0.4, steps)[:, None] * np.ones((1, 14))
+    offset = np.zeros(14)
+    offset[3] = 0.03  # the rollout runs 0.03 rad off the path in one joint
+    images = np.zeros((steps, 4, 4, 3), dtype=np.uint8)
+
+    def episode(angles):
+        return SimpleNamespace(joint_angles_rad=angles, joint_torques_nm=np.zeros_like(angles),
+                               images_left=images, images_right=images, metadata=None)
+
+    rollout, demonstration = episode(path + offset), episode(path)
+    plain = realigned(rollout, demonstration, steps).joint_angles_rad
+    np.testing.assert_allclose(plain[1:30], path[1:30], atol=1e-12)  # nearest to state t: path t; target t + 1
+    stronger = realigned(rollout, demonstration, steps, correction_gain=3.0).joint_angles_rad
+    np.testing.assert_allclose(stronger[1:30] - plain[1:30], np.tile(-2 * offset, (29, 1)), atol=1e-12)
+    assert realigned(rollout, demonstration, steps, correction_gain=1.0).joint_angles_rad[5, 3] == plain[5, 3]
+
+
 class _Constant(CommandSource):
     def __init__(self, value: float, mode: ImpedanceMode) -> None:
         self.value, self.mode, self.calls = value, mode, 0

@@ -86,13 +86,13 @@ def test_an_existing_run_is_not_overwritten_without_resume(trained, capsys):
 
 def test_training_options_reach_the_run_config(data_dir, tmp_path):
     """--joint-head, --compensation, --angle-drift, --joint-noise, --snapshot-every, --angle-channel-weights
-    and --palm-loss land in config.json and the checkpoint (the palm term in the log, in cm²);
+    --palm-loss and --relabel-gain land in config.json and the checkpoint (the palm term in the log, in cm²);
     the snapshot is a loadable checkpoint of its epoch."""
     run_dir = tmp_path / "change"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
                         "--joint-head", "change", "--compensation", "all", "--angle-drift", "0.01",
                         "--joint-noise", "0.002", "--snapshot-every", "1", "--lr-schedule", "constant",
-                        "--angle-channel-weights", ",".join(["3"] + ["1"] * 13), "--palm-loss", "0.02"])
+                        "--angle-channel-weights", ",".join(["3"] + ["1"] * 13), "--palm-loss", "0.02", "--relabel-gain", "1.5"])
     assert code == 0
     snapshot = load_checkpoint(run_dir / "epoch_0001.pt")
     assert snapshot.metadata.epoch == 1 and snapshot.resume == {}  # weights only, not for --resume
@@ -101,6 +101,7 @@ def test_training_options_reach_the_run_config(data_dir, tmp_path):
     assert config.augmentation.angle_drift_std == 0.01 and config.augmentation.joint_noise_std == 0.002
     assert config.snapshot_every == 1 and config.lr_schedule == "constant"
     assert config.loss_weights.angle_channels == (3.0,) + (1.0,) * 13 and config.loss_weights.palm == 0.02
+    assert config.relabel_correction_gain == 1.5
     row = read_log(run_dir)[-1]
     assert row.train_palm_loss_cm2 > 0 and row.validation_palm_loss_cm2 > 0
     checkpoint = load_checkpoint(run_dir / "best.pt")
@@ -144,7 +145,8 @@ def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_mo
                       (["--joint-horizon", "3", "--joint-head", "velocity"], "absolute joint head"),
                       (["--angle-channel-weights", "1,2,3"], "needs 14 weights"),
                       (["--angle-channel-weights=" + ",".join(["-1"] + ["1"] * 13)], "angle_channels"),
-                      (["--palm-loss", "-0.1"], "setting palm"), (["--palm-loss", "nan"], "setting palm")):
+                      (["--palm-loss", "-0.1"], "setting palm"), (["--palm-loss", "nan"], "setting palm"),
+                      (["--relabel-gain", "-1"], "relabel_correction_gain")):
         assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), *bad]) == 2
         assert says in capsys.readouterr().err
     with pytest.raises(SystemExit):  # a usage error, from argparse
