@@ -31,10 +31,19 @@ CONTROL_PERIOD_S = 0.05
 PALM_UP = rot_z(-0.20) @ rot_x(np.pi / 2)
 PALM_DOWN = rot_y(np.pi) @ rot_x(np.pi / 2)  # fingers +y, palm normal -z
 _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
-# the palm (its upper surface, palm up) slides this high above the mattress: the 2.2 cm thick
-# hand then sits in the middle of the ~5 cm gap under the neck, ~1.4 cm clear of the mattress
-# below and of the neck above
-SLIDE_HEIGHT_M = 0.036
+# The slide under the neck is centred in the gap the hand passes through, measured as the
+# smallest distance from the left palm/fingers to each body over scripted trials (20 at 56–71 cm):
+# height: the palm (its upper surface, palm up) slides this high above the mattress, so the 2.2 cm
+# thick hand keeps ~1.2 cm from the mattress below and from the neck above;
+SLIDE_HEIGHT_M = 0.0375
+# along the body: this far from the neck's centre toward the head, with the waypoints' random
+# offset along the body halved, keeps ≥ 1.7 cm from the upper back (torso) and ≥ 2.1 cm from
+# the head (centred on the neck with the full offset: 0.5 cm from the back at worst, where a
+# policy a centimetre off brushed it and its wrist torque spiked over the 1 N·m limit)
+SLIDE_X_OFFSET_M = -0.014
+SLIDE_X_JITTER = 0.5
+# across the bed: the left hand comes down this far to the side of the neck, then slides in
+SIDE_OFFSET_M = 0.27
 # the descent beside the neck rounds a corner this far above the slide height
 HOVER_M = 0.045
 # nominal time of the hover → slide-height leg (it shapes the corner; the speed is set below)
@@ -206,11 +215,13 @@ class ScriptedDemonstrator(CommandSource):
         self._q_start = observation.joint_angles_rad.copy()
         bed_z = truth.bed_height_m
         neck, knee, j = truth.neck_pos_m, truth.knee_near_pos_m, self.plan.jitter_m
-        side_y = neck[1] - 0.27
+        side_y = neck[1] - SIDE_OFFSET_M
+        slide_x = neck[0] + SLIDE_X_OFFSET_M
         self._waypoints = {
             "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
-            "left_pre": np.array([neck[0] + j[1, 0], side_y + j[1, 1], bed_z + SLIDE_HEIGHT_M]),
-            "left_under": np.array([neck[0] + j[2, 0], neck[1] + self.plan.slide_depth_m, bed_z + SLIDE_HEIGHT_M]),
+            "left_pre": np.array([slide_x + SLIDE_X_JITTER * j[1, 0], side_y + j[1, 1], bed_z + SLIDE_HEIGHT_M]),
+            "left_under": np.array([slide_x + SLIDE_X_JITTER * j[2, 0], neck[1] + self.plan.slide_depth_m,
+                                    bed_z + SLIDE_HEIGHT_M]),
             "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.20]) + j[3],
             "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - 0.025]) + j[3] * [1, 1, 0],
         }
