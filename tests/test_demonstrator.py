@@ -103,3 +103,29 @@ def test_path_timing_starts_and_ends_at_rest_and_slows_where_asked():
     assert 0.1 / (t_at(0.5) - t_at(0.4)) == pytest.approx(cruise, rel=0.03)  # not yet slowed before 0.5 m
     with pytest.raises(ValueError, match="length"):
         _PathTiming(lambda u: np.zeros(3), 1.0, 1.0, 0.1, 0.1)
+
+
+def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_neck(headless_world):
+    """The demonstrations are what a policy imitates to about a centimetre: the left palm and
+    fingers pass the upper back (torso) and the head with ≥ 1.5 cm to spare from the start of the
+    descent to the lift, at the lowest, a known and the highest bed, mannequin displaced."""
+    import mujoco
+
+    from studio.sim.world import MannequinPlacement
+
+    w = headless_world
+    m, d = w.model, w.data
+    hand = [m.geom(n).id for n in ("left_palm", "left_fingers")]
+    for height_cm, seed in ((56.0, 11), (65.0, 12), (71.0, 13)):
+        obs = w.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(seed))
+        demo = ScriptedDemonstrator(w, seed=seed)
+        demo.reset(obs)
+        closest = {"torso": 1.0, "head": 1.0}
+        for step in range(int(demo.plan.t_lift_start / 0.05)):
+            obs = w.step(demo.command(obs))
+            if step >= 40:  # the descent beside the neck and the slide under it
+                for body in closest:
+                    other = m.geom(body).id
+                    gap = min(mujoco.mj_geomDistance(m, d, g, other, 0.2, None) for g in hand)
+                    closest[body] = min(closest[body], gap)
+        assert min(closest.values()) >= 0.015, (height_cm, closest)
