@@ -60,7 +60,9 @@ class TrainConfig(BaseModel):
         relabel_correction_gain: g of the relabelled rollouts' targets (DAgger): the
             demonstrator's next step plus (g − 1) × (its nearest state − the rollout's state),
             the pull back to the path g times as strong; a fitted policy learns only part of
-            a correction (~40 % measured), g > 1 asks for more (1: as demonstrated).
+            a correction (~40 % measured), g > 1 asks for more (1: as demonstrated). It
+            applies to every relabelled rollout, validation ones too, so validation losses
+            of runs with different g are not comparable when rollouts validate.
         augmentation: Input-only augmentation.
         sequence_steps: Steps per sequence (260).
         compensation: Which joints get angle += c × torque (``paper``: left j1, j4, j6;

@@ -385,14 +385,16 @@ class SequenceDataset:
 
     def compute_palm_sensitivity(self) -> torch.Tensor:
         """Compute (once) and keep :attr:`palm_sensitivity` of the target joints (the palm
-        loss term's map; ~20 µs a state). Linearised about the compensated target angles:
-        compensation shifts them by c × torque, a few hundredths of a degree."""
+        loss term's map; ~20 µs a state). Linearised about the target's measured pose (the
+        compensated angle less c × torque: under the lift's load the two differ by degrees),
+        where the palm is."""
         if self.palm_sensitivity is None:
             from policy.kinematics import palm_sensitivity_cm
 
-            angles, _ = self.bounds.denormalise(self.target_joints)
+            compensated, torques = self.bounds.denormalise(self.target_joints)
+            measured = compensated - np.array(self.bounds.compensation_rad_per_nm) * torques
             span = np.array(self.bounds.angle_max_rad) - np.array(self.bounds.angle_min_rad)
-            self.palm_sensitivity = torch.from_numpy(palm_sensitivity_cm(angles, span))
+            self.palm_sensitivity = torch.from_numpy(palm_sensitivity_cm(measured, span))
         return self.palm_sensitivity
 
     def step_scale(self, floor: float = MIN_STEP_SCALE) -> torch.Tensor:
@@ -503,13 +505,23 @@ def aligned_target_steps(angles_rad: np.ndarray, target_angles_rad: np.ndarray,
     was at that time; this one asks for the demonstrator's next step from the nearest point of
     its path: back toward the path, at the path's pace.
     """
+    nearest = nearest_demonstrated_states(angles_rad, target_angles_rad, window_steps)
+    index = np.zeros(len(nearest) + 1, dtype=np.int64)
+    index[1:] = nearest + 1
+    return index
+
+
+def nearest_demonstrated_states(angles_rad: np.ndarray, target_angles_rad: np.ndarray,
+                                window_steps: int = RELABEL_WINDOW_STEPS) -> np.ndarray:
+    """``[T − 1]``: for each rollout state t < T − 1, the index of the demonstrated state
+    nearest it in measured angles, searched within ±``window_steps`` of t among the states
+    that have a next one (so ``nearest + 1`` is always a demonstrated step)."""
     steps = min(len(angles_rad), len(target_angles_rad))
-    index = np.zeros(steps, dtype=np.int64)
+    nearest = np.zeros(max(steps - 1, 0), dtype=np.int64)
     for t in range(steps - 1):
         lo, hi = max(0, t - window_steps), min(steps - 1, t + window_steps + 1)
-        nearest = lo + int(np.argmin(np.linalg.norm(target_angles_rad[lo:hi] - angles_rad[t], axis=1)))
-        index[t + 1] = min(nearest + 1, steps - 1)
-    return index
+        nearest[t] = lo + int(np.argmin(np.linalg.norm(target_angles_rad[lo:hi] - angles_rad[t], axis=1)))
+    return nearest
 
 
 @dataclass
@@ -535,11 +547,10 @@ def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: 
         return demonstration  # the dataset's length check names it
     t = sequence_steps
     own, path = np.asarray(rollout.joint_angles_rad[:t]), np.asarray(demonstration.joint_angles_rad[:t])
-    index = aligned_target_steps(own, path)
-    angles = np.asarray(demonstration.joint_angles_rad)[index]
-    if correction_gain != 1.0:  # index[t+1] − 1 is the demonstrated state nearest the rollout's state t
-        nearest = np.maximum(index[1:] - 1, 0)
-        angles = angles.copy()
+    nearest = nearest_demonstrated_states(own, path)
+    index = np.concatenate([[0], nearest + 1])  # aligned_target_steps(own, path)
+    angles = path[index]
+    if correction_gain != 1.0:
         angles[1:] += (correction_gain - 1.0) * (path[nearest] - own[:-1])
     return _Realigned(images_left=demonstration.images_left[:t], images_right=demonstration.images_right[:t],
                       joint_angles_rad=angles,

@@ -42,7 +42,8 @@ class PalmKinematics:
         self._dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in joint_names])
         self._sites = [m.site(s).id for s in PALM_SITES]
         self._jac = np.zeros((3, m.nv))
-        # each palm's rows take only its own arm's columns (the other arm cannot move it)
+        # each palm's rows take only its own arm's columns: the arms are separate chains, so
+        # mj_jacSite gives zeros there already; the mask keeps it so if a model ever couples them
         self._own_arm = np.zeros((PALM_ROWS, len(joint_names)), dtype=bool)
         for channel, name in enumerate(joint_names):
             palm = 0 if name.startswith("left") else 1

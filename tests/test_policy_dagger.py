@@ -90,8 +90,21 @@ def test_a_correction_gain_pulls_an_offset_rollout_back_to_the_path_that_many_ti
     plain = realigned(rollout, demonstration, steps).joint_angles_rad
     np.testing.assert_allclose(plain[1:30], path[1:30], atol=1e-12)  # nearest to state t: path t; target t + 1
     stronger = realigned(rollout, demonstration, steps, correction_gain=3.0).joint_angles_rad
-    np.testing.assert_allclose(stronger[1:30] - plain[1:30], np.tile(-2 * offset, (29, 1)), atol=1e-12)
-    assert realigned(rollout, demonstration, steps, correction_gain=1.0).joint_angles_rad[5, 3] == plain[5, 3]
+    np.testing.assert_allclose(stronger[1:] - plain[1:], np.tile(-2 * offset, (steps - 1, 1)), atol=1e-12)
+    np.testing.assert_array_equal(stronger[0], plain[0])  # the first state has no state before it
+
+
+def test_training_reads_relabelled_targets_with_the_correction_gain_and_demonstrations_as_they_are(collected):
+    data, rollouts = collected
+    with EpisodeLibrary(data) as library:
+        train, _ = select_episodes(library, EpisodeSelection())
+        plain = load_dataset(library, train)
+        stronger = load_dataset(library, train, bounds=plain.bounds, correction_gain=2.0)
+    rollout = [s.id for s in train].index(rollouts[0].rollout_id)
+    moved = (stronger.target_joints - plain.target_joints).abs().amax(dim=(1, 2))
+    assert moved[rollout] > 1e-3  # the rollout's targets pulled harder toward the path
+    assert all(moved[i] == 0 for i in range(len(train)) if i != rollout)  # demonstrations untouched
+    torch.testing.assert_close(stronger.joints, plain.joints)  # inputs untouched
 
 
 class _Constant(CommandSource):
