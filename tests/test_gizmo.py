@@ -5,7 +5,7 @@ import pytest
 
 from studio.control.loop import ControlLoop
 from studio.sim.types import ImpedanceMode
-from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
+from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.gizmo import GizmoSource, GizmoTargetError, matrix_to_wxyz, wxyz_to_matrix
 
 
@@ -89,7 +89,7 @@ def test_commands_carry_the_operators_mode_and_each_target_is_recorded_once(gizm
 
 def test_the_simulated_palm_follows_a_dragged_gizmo(headless_world):
     world = headless_world
-    obs = world.reset()
+    obs = world.reset(bed_height_cm=DEFAULT_BED_HEIGHT_CM)  # the shared world keeps the last test's bed
     gizmo = GizmoSource(world.model, INITIAL_JOINT_ANGLES_RAD)
     loop = ControlLoop(world, obs)
     pos0, wxyz0 = gizmo.palm_pose("left")
