@@ -36,11 +36,15 @@ _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
 # height: the palm (its upper surface, palm up) slides this high above the mattress, so the 2.2 cm
 # thick hand keeps ~1.2 cm from the mattress below and from the neck above;
 SLIDE_HEIGHT_M = 0.0375
-# along the body: this far from the neck's centre toward the head, with the waypoints' random
-# offset along the body halved, keeps ≥ 1.7 cm from the upper back (torso) and ≥ 2.1 cm from
-# the head (centred on the neck with the full offset: 0.5 cm from the back at worst, where a
-# policy a centimetre off brushed it and its wrist torque spiked over the 1 N·m limit)
+# along the body: the descent beside the neck comes down this far from the neck's centre toward
+# the head, with the waypoints' random offset along the body halved, and keeps ≥ 1.7 cm from the
+# upper back (torso) (centred on the neck with the full offset: 0.5 cm from the back at worst,
+# where a policy a centimetre off brushed it and its wrist torque spiked over the 1 N·m limit);
 SLIDE_X_OFFSET_M = -0.014
+# the slide in ends only this far toward the head, so the lift that follows keeps ~2 cm from the
+# head (ending at the descent's -1.4 cm brought the head to 1.2 cm of the lifting hand, and
+# policies touched it at the lift's start)
+UNDER_X_OFFSET_M = -0.005
 SLIDE_X_JITTER = 0.5
 # across the bed: the left hand comes down this far to the side of the neck, then slides in
 SIDE_OFFSET_M = 0.27
@@ -216,11 +220,11 @@ class ScriptedDemonstrator(CommandSource):
         bed_z = truth.bed_height_m
         neck, knee, j = truth.neck_pos_m, truth.knee_near_pos_m, self.plan.jitter_m
         side_y = neck[1] - SIDE_OFFSET_M
-        slide_x = neck[0] + SLIDE_X_OFFSET_M
+        slide_x, under_x = neck[0] + SLIDE_X_OFFSET_M, neck[0] + UNDER_X_OFFSET_M
         self._waypoints = {
             "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
             "left_pre": np.array([slide_x + SLIDE_X_JITTER * j[1, 0], side_y + j[1, 1], bed_z + SLIDE_HEIGHT_M]),
-            "left_under": np.array([slide_x + SLIDE_X_JITTER * j[2, 0], neck[1] + self.plan.slide_depth_m,
+            "left_under": np.array([under_x + SLIDE_X_JITTER * j[2, 0], neck[1] + self.plan.slide_depth_m,
                                     bed_z + SLIDE_HEIGHT_M]),
             "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.20]) + j[3],
             "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - 0.025]) + j[3] * [1, 1, 0],
