@@ -108,7 +108,9 @@ def test_path_timing_starts_and_ends_at_rest_and_slows_where_asked():
 def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_neck(headless_world):
     """The demonstrations are what a policy imitates to about a centimetre: the left palm and
     fingers pass the upper back (torso) and the head with ≥ 1.5 cm to spare from the start of the
-    descent to the lift, at the lowest, a known and the highest bed, mannequin displaced."""
+    descent to the lift, and keep ≥ 2 cm from the head through the lift (1.7 cm with the slide
+    ending at the descent's offset, where policies touched the head as the lift began), at the
+    lowest, a known and the highest bed, mannequin displaced."""
     import mujoco
 
     from studio.sim.world import MannequinPlacement
@@ -120,12 +122,15 @@ def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_nec
         obs = w.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(seed))
         demo = ScriptedDemonstrator(w, seed=seed)
         demo.reset(obs)
-        closest = {"torso": 1.0, "head": 1.0}
-        for step in range(int(demo.plan.t_lift_start / 0.05)):
+        closest = {"torso": 1.0, "head": 1.0, "head in the lift": 1.0}
+        for step in range(int(demo.plan.t_lift_end / 0.05)):
             obs = w.step(demo.command(obs))
-            if step >= 40:  # the descent beside the neck and the slide under it
-                for body in closest:
-                    other = m.geom(body).id
-                    gap = min(mujoco.mj_geomDistance(m, d, g, other, 0.2, None) for g in hand)
-                    closest[body] = min(closest[body], gap)
-        assert min(closest.values()) >= 0.015, (height_cm, closest)
+            lifting = step * 0.05 >= demo.plan.t_lift_start
+            # the descent beside the neck and the slide under it; then the lift (the hand lifts
+            # the upper back, so only the head counts there)
+            for key in (("head in the lift",) if lifting else ("torso", "head") if step >= 40 else ()):
+                other = m.geom(key.split()[0]).id
+                gap = min(mujoco.mj_geomDistance(m, d, g, other, 0.2, None) for g in hand)
+                closest[key] = min(closest[key], gap)
+        assert min(closest["torso"], closest["head"]) >= 0.015, (height_cm, closest)
+        assert closest["head in the lift"] >= 0.02, (height_cm, closest)
