@@ -244,3 +244,26 @@ def test_a_recorded_pose_stream_episode_holds_the_frames_and_the_mode_switch(ser
     assert set(frames[-1]["segments"]) == set(joint_angles_to_segments(TARGET_RAD))
     assert list(episode.impedance_mode[:3]) == ["soft"] * 3 and episode.impedance_mode[-1] == "hard"
     assert any(e == {"type": "mode", "mode": "hard"} for step in episode.events for e in step)
+
+
+def test_input_that_arrived_before_a_recording_started_is_not_part_of_it(server, api):
+    """A frame is noted for the next step when it arrives; the step that began a recording once
+    carried a frame from before it (the previous connection's last, seen in CI as a stale seq
+    heading a pose-stream episode). Deterministic: the note and the start in one control-thread
+    operation."""
+    from studio.episodes.library import EpisodeLibrary
+
+    control = server.service.control
+    stale = {"t": 0.0, "seq": 99_999, "segments": {}}
+
+    def note_then_start():
+        control.loop.note_input(stale)  # what the control thread does with a frame just before the start
+        return control.record_start(None)
+
+    episode_id = control.call(note_then_start).episode_id
+    time.sleep(0.3)
+    api.post("/api/record/stop")
+    with EpisodeLibrary(server.config.data_dir) as library:
+        episode = library.read(episode_id)
+    assert episode.steps >= 3
+    assert all(i is None or i.get("seq") != stale["seq"] for i in episode.teleop_input)

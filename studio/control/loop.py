@@ -73,9 +73,8 @@ class ControlLoop:
         self._last_contacts = set()
 
     def note_input(self, teleop_input: dict[str, Any] | None) -> None:
-        """Remember what the operator sent; written with the next recorded step."""
-        if teleop_input is not None:
-            self._pending_input = teleop_input
+        """Remember what the operator sent, written with the next step (``None``: forget it)."""
+        self._pending_input = teleop_input
 
     def step(self, source: CommandSource) -> StepRecord:
         """One 50 ms control step with the source's command."""
