@@ -505,10 +505,12 @@ def aligned_target_steps(angles_rad: np.ndarray, target_angles_rad: np.ndarray,
     was at that time; this one asks for the demonstrator's next step from the nearest point of
     its path: back toward the path, at the path's pace.
     """
-    nearest = nearest_demonstrated_states(angles_rad, target_angles_rad, window_steps)
-    index = np.zeros(len(nearest) + 1, dtype=np.int64)
-    index[1:] = nearest + 1
-    return index
+    return _steps_after(nearest_demonstrated_states(angles_rad, target_angles_rad, window_steps))
+
+
+def _steps_after(nearest: np.ndarray) -> np.ndarray:
+    """``[T]`` target indices from the nearest demonstrated states: entry t+1 is nearest[t] + 1."""
+    return np.concatenate([[0], nearest + 1]).astype(np.int64)
 
 
 def nearest_demonstrated_states(angles_rad: np.ndarray, target_angles_rad: np.ndarray,
@@ -548,7 +550,7 @@ def realigned(rollout: EpisodeLike, demonstration: EpisodeLike, sequence_steps: 
     t = sequence_steps
     own, path = np.asarray(rollout.joint_angles_rad[:t]), np.asarray(demonstration.joint_angles_rad[:t])
     nearest = nearest_demonstrated_states(own, path)
-    index = np.concatenate([[0], nearest + 1])  # aligned_target_steps(own, path)
+    index = _steps_after(nearest)  # aligned_target_steps(own, path)
     angles = path[index]
     if correction_gain != 1.0:
         angles[1:] += (correction_gain - 1.0) * (path[nearest] - own[:-1])

@@ -20,7 +20,7 @@ import studio  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 import mujoco
 
 from studio.sim.types import JOINT_NAMES, N_ARM_JOINTS
-from studio.sim.world import model_path
+from studio.sim.world import arm_joint_addresses, model_path
 
 #: Rows of the map: left palm x, y, z, then right palm x, y, z (world frame).
 PALM_SITES = ("left_palm_site", "right_palm_site")
@@ -38,16 +38,9 @@ class PalmKinematics:
     def __init__(self, joint_names: tuple[str, ...] = JOINT_NAMES) -> None:
         m = mujoco.MjModel.from_xml_path(model_path())
         self.model, self.data = m, mujoco.MjData(m)
-        self._qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in joint_names])
-        self._dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in joint_names])
+        self._qpos, self._dof = arm_joint_addresses(m, joint_names)
         self._sites = [m.site(s).id for s in PALM_SITES]
         self._jac = np.zeros((3, m.nv))
-        # each palm's rows take only its own arm's columns: the arms are separate chains, so
-        # mj_jacSite gives zeros there already; the mask keeps it so if a model ever couples them
-        self._own_arm = np.zeros((PALM_ROWS, len(joint_names)), dtype=bool)
-        for channel, name in enumerate(joint_names):
-            palm = 0 if name.startswith("left") else 1
-            self._own_arm[3 * palm:3 * palm + 3, channel] = True
 
     def _pose(self, angles_rad: np.ndarray) -> None:
         self.data.qpos[self._qpos] = angles_rad
@@ -60,13 +53,14 @@ class PalmKinematics:
         return np.concatenate([self.data.site_xpos[s] for s in self._sites]) * CM_PER_M
 
     def palm_jacobian_cm_per_rad(self, angles_rad: np.ndarray) -> np.ndarray:
-        """``[14]`` arm angles → ``[6, 14]`` d(palm positions, cm) / d(angles, rad)."""
+        """``[14]`` arm angles → ``[6, 14]`` d(palm positions, cm) / d(angles, rad); the arms are
+        separate chains, so a palm's rows are exactly 0 in the other arm's columns."""
         self._pose(np.asarray(angles_rad, dtype=np.float64))
         rows = []
         for s in self._sites:
             mujoco.mj_jacSite(self.model, self.data, self._jac, None, s)
             rows.append(self._jac[:, self._dof])
-        return np.where(self._own_arm, np.concatenate(rows) * CM_PER_M, 0.0)
+        return np.concatenate(rows) * CM_PER_M
 
 
 def palm_sensitivity_cm(angles_rad: np.ndarray, angle_span_rad: np.ndarray,

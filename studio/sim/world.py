@@ -38,6 +38,12 @@ INITIAL_JOINT_ANGLES_RAD = np.array(
 )
 
 
+def arm_joint_addresses(model: mujoco.MjModel, joint_names: tuple[str, ...] = JOINT_NAMES) -> tuple[np.ndarray, np.ndarray]:
+    """The arm joints' qpos and dof addresses in ``model``, in ``joint_names`` order."""
+    ids = [model.joint(n).id for n in joint_names]
+    return np.array([model.jnt_qposadr[i] for i in ids]), np.array([model.jnt_dofadr[i] for i in ids])
+
+
 def model_path() -> str:
     return str(resources.files("studio.sim").joinpath("assets/repositioning.xml"))
 
@@ -95,8 +101,7 @@ class World:
         self.lock = threading.RLock()
         self.controller = ImpedanceController(self.model)
         m = self.model
-        self._arm_qpos = np.array([m.jnt_qposadr[m.joint(n).id] for n in JOINT_NAMES])
-        self._arm_dof = np.array([m.jnt_dofadr[m.joint(n).id] for n in JOINT_NAMES])
+        self._arm_qpos, self._arm_dof = arm_joint_addresses(m)
         self.joint_limits_rad = np.array([m.jnt_range[m.joint(n).id] for n in JOINT_NAMES])
         self._bed_body = m.body("bed").id
         self._pelvis_qpos = m.jnt_qposadr[m.joint("mannequin_root").id]
