@@ -48,6 +48,11 @@ UNDER_X_OFFSET_M = -0.005
 SLIDE_X_JITTER = 0.5
 # across the bed: the left hand comes down this far to the side of the neck, then slides in
 SIDE_OFFSET_M = 0.27
+# the right palm's target this far below the top of the knee: the hand stops on it, and the
+# depth is the margin a policy's error in height has before it misses the knee (2.5 cm: policies
+# at 56 cm, below the trained beds, stopped 0.2-1.7 cm above it; 4 cm: the knee bears 25 N
+# median, 30 N at most in hard mode, against 16 and 19)
+KNEE_PRESS_M = 0.04
 # the descent beside the neck rounds a corner this far above the slide height
 HOVER_M = 0.045
 # nominal time of the hover → slide-height leg (it shapes the corner; the speed is set below)
@@ -227,7 +232,7 @@ class ScriptedDemonstrator(CommandSource):
             "left_under": np.array([under_x + SLIDE_X_JITTER * j[2, 0], neck[1] + self.plan.slide_depth_m,
                                     bed_z + SLIDE_HEIGHT_M]),
             "right_above": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.20]) + j[3],
-            "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - 0.025]) + j[3] * [1, 1, 0],
+            "right_press": np.array([knee[0], knee[1] - 0.02, knee[2] + 0.065 - KNEE_PRESS_M]) + j[3] * [1, 1, 0],
         }
         ql, qr = self._q_start[:7], self._q_start[7:]
         self._left_start_pos, left_start_rot = self._ik["left"].forward(ql)
