@@ -134,3 +134,25 @@ def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_nec
                 closest[key] = min(closest[key], gap)
         assert min(closest["torso"], closest["head"]) >= 0.015, (height_cm, closest)
         assert closest["head in the lift"] >= 0.02, (height_cm, closest)
+
+
+@pytest.mark.parametrize("height_cm", [59.0, 71.0])
+def test_a_right_hand_aimed_3_cm_too_high_still_steadies_the_knee(headless_world, monkeypatch, height_cm):
+    """Below the trained beds, policies stopped their right hand 0.2-1.7 cm above the knee
+    (aiming ~3 cm high): the demonstrations press deep enough that such an error still touches
+    it. The demonstrator is told the knee is 3.2 cm higher than it is; the touch must come
+    before the lift (with the old 2.5 cm press it stops 0.7 cm above the knee)."""
+    from dataclasses import replace
+
+    w = headless_world
+    obs = w.reset(bed_height_cm=height_cm)
+    real = w.truth
+    monkeypatch.setattr(w, "truth", lambda: replace(real(), knee_near_pos_m=real().knee_near_pos_m + [0, 0, 0.032]))
+    demo = ScriptedDemonstrator(w, seed=5)
+    demo.reset(obs)
+    monkeypatch.setattr(w, "truth", real)
+    touched = False
+    for _ in range(int(demo.plan.t_lift_start / 0.05)):
+        obs = w.step(demo.command(obs))
+        touched |= obs.touches("right_hand", "knee")
+    assert touched
