@@ -1,0 +1,74 @@
+"""How far a policy's left hand follows the mannequin's displacement on its way down.
+
+    python scripts/placement_tracking.py CHECKPOINT|scripted [--trials 6] [--seed 2000]
+
+The mannequin lies up to 3 cm and 3° off its nominal place in every trial, and the gap under the
+neck leaves the hand about 2 cm on either side, so the hand has to come down where the neck
+is. For trials at the training heights (59, 65, 71 cm), this drives the policy and records,
+when the left palm first comes within 12 cm of the mattress, where it is against where the
+neck is: the least-squares slope of palm on neck position (1: follows the mannequin; 0:
+the same place every time) and the spread of palm minus neck, along the body (x) and across
+it (y). The scripted demonstrator, which knows the neck, gives ~1 and a few millimetres.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from studio.control.loop import ControlLoop  # noqa: E402
+from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, PolicySpec, make_source, trial_seed  # noqa: E402
+from studio.sim import World, WorldConfig  # noqa: E402
+from studio.sim.world import MannequinPlacement  # noqa: E402
+
+DESCENT_HEIGHT_M = 0.12
+MAX_STEPS = 160
+
+
+def measure(policy: str, trials: int, seed: int) -> dict:
+    import torch
+
+    torch.set_num_threads(1)
+    spec = PolicySpec(kind="scripted") if policy == "scripted" else PolicySpec(kind="checkpoint", checkpoint=policy)
+    world = World(WorldConfig())
+    neck, palm = [], []
+    for height_cm in KNOWN_BED_HEIGHTS_CM:
+        for trial in range(trials):
+            s = trial_seed(seed, height_cm, trial)
+            obs = world.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(s))
+            source = make_source(spec, world, s)
+            source.reset(obs)
+            loop = ControlLoop(world, obs)
+            for step in range(MAX_STEPS):
+                loop.step(source)
+                truth = world.truth()
+                if step > 30 and truth.left_palm_pos_m[2] - truth.bed_height_m < DESCENT_HEIGHT_M:
+                    neck.append(truth.neck_pos_m[:2].copy())
+                    palm.append(truth.left_palm_pos_m[:2].copy())
+                    break
+    world.close()
+    neck_m, palm_m = np.array(neck), np.array(palm)
+    out = {"policy": policy, "trials": len(neck_m)}
+    for axis, name in ((0, "along_body_x"), (1, "across_y")):
+        slope = float(np.polyfit(neck_m[:, axis], palm_m[:, axis], 1)[0])
+        out[name] = {"slope": round(slope, 2),
+                     "neck_spread_cm": round(100 * float(np.std(neck_m[:, axis])), 2),
+                     "palm_minus_neck_spread_cm": round(100 * float(np.std(palm_m[:, axis] - neck_m[:, axis])), 2)}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("policy", help="a checkpoint (.pt) or 'scripted'")
+    ap.add_argument("--trials", type=int, default=6, help="per training height")
+    ap.add_argument("--seed", type=int, default=2000)
+    args = ap.parse_args()
+    print(json.dumps(measure(args.policy, args.trials, args.seed)))
+
+
+if __name__ == "__main__":
+    main()
