@@ -5,8 +5,9 @@
 The mannequin lies up to 3 cm and 3° off its nominal place in every trial, and the gap under the
 neck leaves the hand about 2 cm on either side, so the hand has to come down where the neck
 is. For trials at the training heights (59, 65, 71 cm), this drives the policy and records,
-when the left palm first comes within 12 cm of the mattress, where it is against where the
-neck is: the least-squares slope of palm on neck position (1: follows the mannequin; 0:
+when the left palm first comes within 12 cm of the mattress (after the first 1.5 s, when it
+starts above the bed), where it is against where the neck is (a trial whose palm never comes
+that low in 8 s is left out and counted in "missed"): the least-squares slope of palm on neck position (1: follows the mannequin; 0:
 the same place every time) and the spread of palm minus neck, along the body (x) and across
 it (y). The scripted demonstrator, which knows the neck, gives ~1 and a few millimetres.
 """
@@ -52,7 +53,9 @@ def measure(policy: str, trials: int, seed: int) -> dict:
                     break
     world.close()
     neck_m, palm_m = np.array(neck), np.array(palm)
-    out = {"policy": policy, "trials": len(neck_m)}
+    if len(neck_m) < 2:
+        raise SystemExit(f"only {len(neck_m)} trial(s) came within {DESCENT_HEIGHT_M * 100:.0f} cm of the mattress")
+    out = {"policy": policy, "trials": len(neck_m), "missed": trials * len(KNOWN_BED_HEIGHTS_CM) - len(neck_m)}
     for axis, name in ((0, "along_body_x"), (1, "across_y")):
         slope = float(np.polyfit(neck_m[:, axis], palm_m[:, axis], 1)[0])
         out[name] = {"slope": round(slope, 2),

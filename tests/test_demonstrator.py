@@ -110,7 +110,8 @@ def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_nec
     fingers pass the upper back (torso) and the head with ≥ 1.5 cm to spare from the start of the
     descent to the lift, and keep ≥ 2 cm from the head through the lift (1.7 cm with the slide
     ending at the descent's offset, where policies touched the head as the lift began), at the
-    lowest, a known and the highest bed, mannequin displaced."""
+    lowest, a known and the highest bed, mannequin displaced (three seeds;
+    `scripts/demonstrator_clearance.py` gives the margins over 20 trials)."""
     import mujoco
 
     from studio.sim.world import MannequinPlacement
@@ -136,7 +137,7 @@ def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_nec
         assert closest["head in the lift"] >= 0.02, (height_cm, closest)
 
 
-@pytest.mark.parametrize("height_cm", [59.0, 71.0])
+@pytest.mark.parametrize("height_cm", [56.0, 59.0, 71.0])
 def test_a_right_hand_aimed_3_cm_too_high_still_steadies_the_knee(headless_world, monkeypatch, height_cm):
     """Below the trained beds, policies stopped their right hand 0.2-1.7 cm above the knee
     (aiming ~3 cm high): the demonstrations press deep enough that such an error still touches
@@ -147,10 +148,10 @@ def test_a_right_hand_aimed_3_cm_too_high_still_steadies_the_knee(headless_world
     w = headless_world
     obs = w.reset(bed_height_cm=height_cm)
     real = w.truth
-    monkeypatch.setattr(w, "truth", lambda: replace(real(), knee_near_pos_m=real().knee_near_pos_m + [0, 0, 0.032]))
-    demo = ScriptedDemonstrator(w, seed=5)
-    demo.reset(obs)
-    monkeypatch.setattr(w, "truth", real)
+    with monkeypatch.context() as patched:  # the demonstrator reads the truth once, in reset()
+        patched.setattr(w, "truth", lambda: replace(real(), knee_near_pos_m=real().knee_near_pos_m + [0, 0, 0.032]))
+        demo = ScriptedDemonstrator(w, seed=5)
+        demo.reset(obs)
     touched = False
     for _ in range(int(demo.plan.t_lift_start / 0.05)):
         obs = w.step(demo.command(obs))

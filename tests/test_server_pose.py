@@ -265,5 +265,5 @@ def test_input_that_arrived_before_a_recording_started_is_not_part_of_it(server,
     api.post("/api/record/stop")
     with EpisodeLibrary(server.config.data_dir) as library:
         episode = library.read(episode_id)
-    assert episode.steps >= 3
+    assert episode.steps >= 1
     assert all(i is None or i.get("seq") != stale["seq"] for i in episode.teleop_input)

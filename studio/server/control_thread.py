@@ -243,7 +243,7 @@ class ControlThread:
                                         seed=seed, operator=operator, notes=notes)
         self._recording = handle
         self._rec_max_steps = max_steps
-        self.loop.note_input(None)  # input that arrived before the recording began is not part of it
+        self.loop.note_input(None)  # input noted before the recording began (the last step's) is not part of it
         self.loop.sink = handle
         self._rec_status = RecordingStatus(True, handle.episode_id, 0, max_steps,
                                            self._rec_status.last_episode_id, None)

@@ -37,13 +37,14 @@ _POSTURE = np.array([0.6, 0.5, 0.3, 1.2, 0.3, 0.2, 0.0])
 # thick hand keeps ~1.2 cm from the mattress below and from the neck above;
 SLIDE_HEIGHT_M = 0.0375
 # along the body: the descent beside the neck comes down this far from the neck's centre toward
-# the head, with the waypoints' random offset along the body halved, and keeps ≥ 1.7 cm from the
-# upper back (torso) (centred on the neck with the full offset: 0.5 cm from the back at worst,
-# where a policy a centimetre off brushed it and its wrist torque spiked over the 1 N·m limit);
+# the head, with the waypoints' random offset along the body halved, and below the corner keeps
+# ≥ 1.5 cm from the upper back (torso) (centred on the neck with the full offset: 0.5 cm at
+# worst, where a policy a centimetre off brushed it and its wrist torque spiked over 1 N·m);
 SLIDE_X_OFFSET_M = -0.014
 # the slide in ends only this far toward the head, so the lift that follows keeps ~2 cm from the
 # head (ending at the descent's -1.4 cm brought the head to 1.2 cm of the lifting hand, and
-# policies touched it at the lift's start)
+# policies touched it at the lift's start); it costs the slide's end ~0.9 cm of room from the
+# back (≥ 1.3 cm over 20 trials, `scripts/demonstrator_clearance.py`)
 UNDER_X_OFFSET_M = -0.005
 SLIDE_X_JITTER = 0.5
 # across the bed: the left hand comes down this far to the side of the neck, then slides in
