@@ -2,8 +2,9 @@
 
     python scripts/demonstrator_clearance.py [--trials 20] [--json]
 
-Drives the scripted demonstrator through the world (mannequin displaced as in `studio demo`) at bed heights spread over 56-71 cm and prints, per body (upper back, head, neck,
-mattress), the smallest distance from the left palm/fingers in the descent beside the neck and
+Drives the scripted demonstrator through the world (mannequin displaced as in `studio demo`)
+at bed heights spread over 56-71 cm and prints, per body (upper back, head, neck, mattress),
+the smallest distance from the left palm/fingers in the descent beside the neck and
 slide under it (step 40 to the lift's start) and in the lift — the margins a policy that
 imitates to about a centimetre has. Figures in the README's "Scripted demonstrator" section.
 """

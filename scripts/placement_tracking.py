@@ -4,12 +4,12 @@
 
 The mannequin lies up to 3 cm and 3° off its nominal place in every trial, and the gap under the
 neck leaves the hand about 2 cm on either side, so the hand has to come down where the neck
-is. For trials at the training heights (59, 65, 71 cm), this drives the policy and records,
-when the left palm first comes within 12 cm of the mattress (after the first 1.5 s, when it
-starts above the bed), where it is against where the neck is (a trial whose palm never comes
-that low in 8 s is left out and counted in "missed"): the least-squares slope of palm on neck position (1: follows the mannequin; 0:
-the same place every time) and the spread of palm minus neck, along the body (x) and across
-it (y). The scripted demonstrator, which knows the neck, gives ~1 and a few millimetres.
+is. For trials at the training heights (59, 65, 71 cm), this drives the policy (the
+evaluation's own `drive`) and records, when the left palm first comes within 12 cm of the
+mattress (after the first 1.5 s, when it starts above the bed), where it is against where the
+neck is (a trial whose palm never comes that low in 8 s is left out and counted in "missed"):
+the least-squares slope of palm on neck position (1: follows the mannequin; 0: the same place
+every time) and the spread of palm minus neck, along the body (x) and across it (y). The scripted demonstrator, which knows the neck, gives ~1 and a few millimetres.
 """
 from __future__ import annotations
 
@@ -21,8 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from studio.control.loop import ControlLoop  # noqa: E402
-from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, PolicySpec, make_source, trial_seed  # noqa: E402
+from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, PolicySpec, drive, make_source, trial_seed  # noqa: E402
 from studio.sim import World, WorldConfig  # noqa: E402
 from studio.sim.world import MannequinPlacement  # noqa: E402
 
@@ -41,16 +40,12 @@ def measure(policy: str, trials: int, seed: int) -> dict:
         for trial in range(trials):
             s = trial_seed(seed, height_cm, trial)
             obs = world.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(s))
-            source = make_source(spec, world, s)
-            source.reset(obs)
-            loop = ControlLoop(world, obs)
-            for step in range(MAX_STEPS):
-                loop.step(source)
-                truth = world.truth()
-                if step > 30 and truth.left_palm_pos_m[2] - truth.bed_height_m < DESCENT_HEIGHT_M:
-                    neck.append(truth.neck_pos_m[:2].copy())
-                    palm.append(truth.left_palm_pos_m[:2].copy())
-                    break
+            traj = drive(world, make_source(spec, world, s), obs, MAX_STEPS)
+            bed_m = world.truth().bed_height_m
+            low = [t for t in range(31, MAX_STEPS) if traj.left_palm_m[t][2] - bed_m < DESCENT_HEIGHT_M]
+            if low:
+                neck.append(traj.neck_m[low[0]][:2])
+                palm.append(traj.left_palm_m[low[0]][:2])
     world.close()
     neck_m, palm_m = np.array(neck), np.array(palm)
     if len(neck_m) < 2:
