@@ -31,7 +31,7 @@ from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
 from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, trial_seed
 from studio.recording.demo import record_episode
 from studio.sim.types import Command, ImpedanceMode, Observation
-from studio.sim.world import MannequinPlacement, World, WorldConfig
+from studio.sim.world import MAX_PLACEMENT_XY_M, PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
@@ -47,12 +47,16 @@ class RolloutSettings(BaseModel):
         rollouts_per_height: Scenes per height.
         beta: Share of the demonstrator in the executed command (0: the policy alone).
         seed: Seeds the scenes (placement and demonstrator, as ``studio eval`` does per trial).
+        placement_xy_m: Largest displacement of the mannequin along and across the bed (uniform in
+            ±this; ``studio eval`` draws ±3 cm). Wider scenes give the policy more of what the
+            mannequin's placement changes to learn from.
     """
 
     bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)
     rollouts_per_height: int = Field(default=4, ge=1)
     beta: float = Field(default=0.5, ge=0.0, le=1.0)
     seed: int = 0
+    placement_xy_m: float = Field(default=PLACEMENT_XY_M, ge=0.0, le=MAX_PLACEMENT_XY_M)
 
 
 class RelabelledRollout(BaseModel):
@@ -122,7 +126,7 @@ def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSe
 def _scene(world: World, library, policy: CommandSource, model_hash: str, height: float, k: int,
            settings: RolloutSettings, steps: int) -> RelabelledRollout:
     seed = trial_seed(settings.seed, height, k)
-    placement = MannequinPlacement.sample(seed)
+    placement = MannequinPlacement.sample(seed, xy_m=settings.placement_xy_m)
     observation = world.reset(bed_height_cm=height, placement=placement)
     demonstration = record_episode(library, world, ScriptedDemonstrator(world, seed=seed), observation,
                                    bed_height_cm=height, seed=seed, placement=placement, steps=steps,

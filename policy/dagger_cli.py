@@ -1,4 +1,5 @@
-"""``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]``.
+"""``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]
+[--placement-cm CM]``.
 
 Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
 scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
@@ -17,6 +18,7 @@ from studio.cli import CommandError
 def register(parser: argparse.ArgumentParser) -> None:
     from policy.dagger import RolloutSettings
     from studio.episodes.library import DEFAULT_DATA_DIR
+    from studio.sim.world import MAX_PLACEMENT_XY_M
 
     defaults = RolloutSettings()
     parser.add_argument("--checkpoint", type=Path, required=True, help="the policy that drives (*.pt)")
@@ -30,6 +32,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="share of the demonstrator in the executed command, 0..1 "
                              f"(default {defaults.beta:g}; 0: the policy alone)")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="seeds the scenes")
+    parser.add_argument("--placement-cm", type=float, default=defaults.placement_xy_m * 100, metavar="CM",
+                        help="the mannequin lies displaced up to ±CM along and across the bed "
+                             f"(default {defaults.placement_xy_m * 100:g}, as studio eval; at most "
+                             f"{MAX_PLACEMENT_XY_M * 100:g})")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 
@@ -50,10 +56,11 @@ def run(args: argparse.Namespace) -> int:
     heights = parse_bed_heights(args.bed_heights)
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
-                                   seed=args.seed)
+                                   seed=args.seed, placement_xy_m=args.placement_cm / 100)
     except ValidationError as exc:
         first = exc.errors()[0]
-        option = {"rollouts_per_height": "--rollouts", "beta": "--beta"}.get(str(first["loc"][0]), "a setting")
+        option = {"rollouts_per_height": "--rollouts", "beta": "--beta",
+                  "placement_xy_m": "--placement-cm"}.get(str(first["loc"][0]), "a setting")
         raise CommandError(f"{option}: {first['msg']}") from exc
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")

@@ -48,6 +48,13 @@ def model_path() -> str:
     return str(resources.files("studio.sim").joinpath("assets/repositioning.xml"))
 
 
+#: "lay the mannequin down again": its displacement along and across the bed is drawn in ±this
+PLACEMENT_XY_M = 0.03
+#: the widest displacement the scripted demonstrator is checked to do the task at
+#: (tests/test_policy_dagger.py)
+MAX_PLACEMENT_XY_M = 0.05
+
+
 @dataclass(frozen=True)
 class MannequinPlacement:
     """Displacement of the mannequin from its nominal pose on the bed."""
@@ -57,7 +64,7 @@ class MannequinPlacement:
     dyaw_rad: float = 0.0
 
     @classmethod
-    def sample(cls, seed: int, xy_m: float = 0.03, yaw_rad: float = float(np.deg2rad(3.0))) -> "MannequinPlacement":
+    def sample(cls, seed: int, xy_m: float = PLACEMENT_XY_M, yaw_rad: float = float(np.deg2rad(3.0))) -> "MannequinPlacement":
         """A seeded "lay the mannequin down again" displacement: ±3 cm, ±3° by default."""
         rng = np.random.default_rng(seed)
         dx, dy = rng.uniform(-xy_m, xy_m, size=2)
