@@ -62,6 +62,29 @@ def test_demonstrator_follows_a_displaced_mannequin(headless_world):
     assert verdict.reaching_success and verdict.lifting_success, verdict.reasons
 
 
+@pytest.mark.parametrize("height_cm", [56.0, 71.0])
+def test_demonstrator_does_the_task_with_the_mannequin_at_the_widest_placement_dagger_allows(headless_world,
+                                                                                              height_cm):
+    """`studio dagger --placement-cm` may lay the mannequin up to MAX_PLACEMENT_XY_M off along and
+    across the bed; the demonstrator relabels those scenes, so it must do the task at each corner."""
+    from studio.evaluation.success import Trajectory, judge
+    from studio.sim.world import MAX_PLACEMENT_XY_M, MannequinPlacement
+
+    w = headless_world
+    for k, (sx, sy) in enumerate([(1, 1), (1, -1), (-1, 1), (-1, -1)]):
+        placement = MannequinPlacement(dx_m=sx * MAX_PLACEMENT_XY_M, dy_m=sy * MAX_PLACEMENT_XY_M,
+                                       dyaw_rad=float(np.deg2rad(3.0)) * sx * sy)
+        obs = w.reset(bed_height_cm=height_cm, placement=placement)
+        demo = ScriptedDemonstrator(w, seed=40 + k)
+        demo.reset(obs)
+        traj = Trajectory()
+        for _ in range(EPISODE_STEPS):
+            obs = w.step(demo.command(obs))
+            traj.append(obs, w.truth())
+        verdict = judge(traj)
+        assert verdict.reaching_success and verdict.lifting_success, (placement, verdict.reasons)
+
+
 def test_left_hand_never_rests_between_the_start_and_the_gap(headless_world):
     """A learned policy stalls wherever the demonstrations pause: the planned palm keeps moving
     (≥ 3 cm/s) from the first half second until it is within the last few centimetres of the gap,

@@ -235,6 +235,23 @@ def test_an_interrupted_rollout_is_kept_marked_failed_and_not_linked(collected, 
             library.delete(s.id)
 
 
+def test_wider_scenes_lay_the_mannequin_as_far_off_as_asked_and_record_where(checkpoint, tmp_path):
+    """--placement-cm scales each scene's seeded displacement; the episodes' metadata says where it lay."""
+    from studio.evaluation.runner import trial_seed
+    from studio.sim.world import MannequinPlacement
+
+    with EpisodeLibrary(tmp_path / "wide") as library:
+        scenes = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=2,
+                                                                        beta=0.0, seed=5, placement_xy_m=0.05), steps=5)
+        for k, scene in enumerate(scenes):
+            seed = trial_seed(5, 65.0, k)
+            wide, usual = MannequinPlacement.sample(seed, xy_m=0.05), MannequinPlacement.sample(seed)
+            assert abs(wide.dx_m) == pytest.approx(abs(usual.dx_m) * 5 / 3)  # the same draw, 5/3 as far
+            for episode in (library.get(scene.rollout_id), library.get(scene.demonstration_id)):
+                metadata = library.read(episode.id).metadata
+                assert (metadata.placement_dx_m, metadata.placement_dy_m) == pytest.approx((wide.dx_m, wide.dy_m))
+
+
 def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoint, tmp_path, capsys):
     data, _ = collected
     with EpisodeLibrary(data) as library:
@@ -247,7 +264,8 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
     with EpisodeLibrary(data) as library:
         assert len(library.list()) == before + 2
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
-                          (["--bed-heights", "20"], "--bed-heights")):
+                          (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
+                          (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm")):
         assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "new"), *args]) == 2
         assert message in capsys.readouterr().err
     assert studio_main(["dagger", "--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path / "new")]) == 2

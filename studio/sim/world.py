@@ -51,7 +51,7 @@ def model_path() -> str:
 #: "lay the mannequin down again": its displacement along and across the bed is drawn in ±this
 PLACEMENT_XY_M = 0.03
 #: the widest displacement the scripted demonstrator is checked to do the task at
-#: (tests/test_policy_dagger.py)
+#: (tests/test_demonstrator.py, every corner)
 MAX_PLACEMENT_XY_M = 0.05
 
 
