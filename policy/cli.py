@@ -76,6 +76,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--palm-loss", type=float, default=weights.palm, metavar="W",
                         help="weight of the palms' position error in cm² (the angle error mapped through each "
                              "target pose's palm Jacobian; ~0.01 weighs like the angle term; default 0: off)")
+    parser.add_argument("--placement-loss", type=float, default=weights.placement, metavar="W",
+                        help="weight of a readout of the LSTM state asked where the mannequin lies (cm², from "
+                             "each episode's metadata; trained beside the model, not part of the policy; "
+                             "~0.01 weighs a 1 cm error like the angle term; default 0: off)")
     parser.add_argument("--joint-head", choices=("absolute", "change", "velocity"),
                         default=defaults.model.joint_prediction,
                         help="what the joint head predicts: J(t+1) itself, its change from J(t), or the change "
@@ -139,7 +143,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
                                      attention=args.attention_loss,
-                                     angle_channels=args.angle_channel_weights, palm=args.palm_loss))
+                                     angle_channels=args.angle_channel_weights, palm=args.palm_loss,
+                                     placement=args.placement_loss))
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])

@@ -183,6 +183,8 @@ class EpochLogRow(BaseModel):
         validation_joint_loss, validation_angle_loss: Its joint and angle terms.
         train_palm_loss_cm2, validation_palm_loss_cm2: The palm term (mean squared palm
             displacement, cm²) when the run weighs it (``--palm-loss``), else None.
+        train_placement_loss_cm2, validation_placement_loss_cm2: The placement readout's
+            squared error (cm², dyaw in degrees) when the run weighs it (``--placement-loss``).
         best: This epoch's checkpoint became ``best.pt``.
         epoch_s: Wall time of the epoch (training + validation).
         elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.
@@ -206,6 +208,8 @@ class EpochLogRow(BaseModel):
     validation_angle_loss: float | None = None
     train_palm_loss_cm2: float | None = None
     validation_palm_loss_cm2: float | None = None
+    train_placement_loss_cm2: float | None = None
+    validation_placement_loss_cm2: float | None = None
     best: bool = False
     epoch_s: float
     elapsed_s: float

@@ -23,6 +23,7 @@ Processing, the same at training and at run time:
 from __future__ import annotations
 
 import hashlib
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -298,6 +299,7 @@ class Batch:
             per-step input noise (see :meth:`Augmenter.joints_and_prior`).
         next_palm_sensitivity: ``[B, T-1, 6, 14]`` the targets' palm sensitivity, once the
             dataset computed it (:meth:`SequenceDataset.compute_palm_sensitivity`), else None.
+        placement_cm: ``[B, 3]`` where each sequence's mannequin lay (dx cm, dy cm, dyaw °).
     """
 
     images_left: torch.Tensor
@@ -307,6 +309,7 @@ class Batch:
     next_joints: torch.Tensor
     prior_joints: torch.Tensor | None = None
     next_palm_sensitivity: torch.Tensor | None = None
+    placement_cm: torch.Tensor | None = None
 
 
 class SequenceDataset:
@@ -379,6 +382,9 @@ class SequenceDataset:
         if relabelled:  # a set of demonstrations alone hashes as it always has
             hashed += [target_angles, target_torques]
         self.data_hash = _hash(*hashed)
+        #: ``[N, 3]`` the mannequin's displacement in each episode (dx cm, dy cm, dyaw °) from its
+        #: metadata (0 for an episode without), for the placement term (``--placement-loss``)
+        self.placement_cm = torch.tensor([_placement_cm(e.metadata) for e in episodes], dtype=torch.float32)
         #: ``[N, T, 6, 14]`` per target state, the palms' displacement (cm) per normalised unit
         #: of each angle channel; None until :meth:`compute_palm_sensitivity`.
         self.palm_sensitivity: torch.Tensor | None = None
@@ -467,7 +473,15 @@ class SequenceDataset:
         palm = self.palm_sensitivity[idx][:, 1:] if self.palm_sensitivity is not None else None
         return Batch(images_left=inputs.to(input_dtype), image_right0=inputs_right.to(input_dtype),
                      joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=next_joints.contiguous(),
-                     prior_joints=prior_joints.contiguous(), next_palm_sensitivity=palm)
+                     prior_joints=prior_joints.contiguous(), next_palm_sensitivity=palm,
+                     placement_cm=self.placement_cm[idx])
+
+
+def _placement_cm(metadata) -> tuple[float, float, float]:
+    """An episode's mannequin displacement as (dx cm, dy cm, dyaw °); zeros without metadata."""
+    return (100.0 * float(getattr(metadata, "placement_dx_m", 0.0)),
+            100.0 * float(getattr(metadata, "placement_dy_m", 0.0)),
+            math.degrees(float(getattr(metadata, "placement_dyaw_rad", 0.0))))
 
 
 def _hash(*arrays: np.ndarray) -> str:

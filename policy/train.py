@@ -41,7 +41,7 @@ from policy.config import (
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
 from policy.exceptions import CheckpointError, RunDirError
-from policy.model.sarnn import SARNN, LossTerms, bf16_supported, prediction_loss
+from policy.model.sarnn import SARNN, LossTerms, PlacementReadout, bf16_supported, prediction_loss
 
 
 @dataclass
@@ -55,12 +55,14 @@ class EpochLosses:
     torque: float
     attention: float
     palm: float
+    placement: float
 
     @classmethod
     def mean(cls, terms: list[tuple[LossTerms, int]]) -> "EpochLosses":
         n = sum(count for _, count in terms)
         return cls(*(sum(float(getattr(t, name)) * count for t, count in terms) / n
-                     for name in ("total", "image", "joint", "angle", "torque", "attention", "palm")))
+                     for name in ("total", "image", "joint", "angle", "torque", "attention", "palm",
+                                  "placement")))
 
 
 @dataclass
@@ -154,7 +156,10 @@ class Trainer:
             self.model.joint_step_scale.copy_(train_set.step_scale())
         self.model.bf16_convolutions = config.bf16_convolutions and bf16_supported()
         self.input_dtype = torch.bfloat16 if self.model.bf16_convolutions else torch.float32
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        #: with ``loss_weights.placement`` > 0, the placement readout trained beside the model
+        self.placement_readout = (PlacementReadout(config.model.hidden_size)
+                                  if config.loss_weights.placement > 0.0 else None)
+        self.optimizer = torch.optim.Adam(self._parameters(), lr=config.learning_rate)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
         self._fit_right_point_norm()
@@ -165,6 +170,18 @@ class Trainer:
         self.epoch = 0
         self.best_validation = math.inf
         self.best_epoch = 0
+
+    def _parameters(self) -> list[torch.nn.Parameter]:
+        """What the optimiser steps: the model's weights (and the placement readout's)."""
+        readout = list(self.placement_readout.parameters()) if self.placement_readout is not None else []
+        return list(self.model.parameters()) + readout
+
+    def _loss(self, output, batch) -> LossTerms:
+        readout = self.placement_readout
+        return prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights,
+                               batch.next_palm_sensitivity,
+                               placement_predicted=readout(output.hidden) if readout is not None else None,
+                               placement_cm=batch.placement_cm if readout is not None else None)
 
     # ------------------------------------------------------------- stepping
     def learning_rate(self, epoch: int) -> float:
@@ -190,12 +207,11 @@ class Trainer:
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
             output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints,
                                 joint_input_mix=cfg.joint_input_mix)
-            loss = prediction_loss(output, batch.next_images, batch.next_joints, cfg.loss_weights,
-                                   batch.next_palm_sensitivity)
+            loss = self._loss(output, batch)
             self.optimizer.zero_grad(set_to_none=True)
             loss.total.backward()
             if cfg.grad_clip_norm is not None:
-                torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip_norm)
+                torch.nn.utils.clip_grad_norm_(self._parameters(), cfg.grad_clip_norm)
             self.optimizer.step()
             terms.append((_detached(loss), len(chunk)))
         self._fit_right_point_norm()
@@ -216,8 +232,7 @@ class Trainer:
             chunk = list(range(start, min(start + self.config.batch_size, len(dataset))))
             batch = dataset.batch(chunk, None, self.input_dtype)
             output = self.model(batch.images_left, batch.image_right0, batch.joints)
-            terms.append((prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights,
-                                          batch.next_palm_sensitivity), len(chunk)))
+            terms.append((self._loss(output, batch), len(chunk)))
         return EpochLosses.mean(terms)
 
     def validation_loss(self) -> EpochLosses:
@@ -240,11 +255,15 @@ class Trainer:
     def resume_state(self, elapsed_s: float) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(),
                 "torch_rng": torch.get_rng_state(), "epoch": self.epoch,
-                "best_validation": self.best_validation, "best_epoch": self.best_epoch, "elapsed_s": elapsed_s}
+                "best_validation": self.best_validation, "best_epoch": self.best_epoch, "elapsed_s": elapsed_s,
+                "placement_readout": (self.placement_readout.state_dict()
+                                      if self.placement_readout is not None else None)}
 
     def restore(self, state_dict: dict, resume: dict) -> float:
         """Continue from a ``last.pt``; returns the wall time the run had used."""
         self.model.load_state_dict(state_dict)
+        if self.placement_readout is not None:
+            self.placement_readout.load_state_dict(resume["placement_readout"])
         self.optimizer.load_state_dict(resume["optimizer"])
         self.generator.set_state(resume["generator"])
         torch.set_rng_state(resume["torch_rng"])
@@ -257,7 +276,7 @@ class Trainer:
 def _detached(loss: LossTerms) -> LossTerms:
     return LossTerms(total=loss.total.detach(), image=loss.image.detach(), joint=loss.joint.detach(),
                      angle=loss.angle.detach(), torque=loss.torque.detach(), attention=loss.attention.detach(),
-                     palm=loss.palm.detach())
+                     palm=loss.palm.detach(), placement=loss.placement.detach())
 
 
 def _resumed_config(saved: TrainConfig, epochs: int) -> TrainConfig:
@@ -394,6 +413,9 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
                 validation_joint_loss=validation.joint if validation else None,
                 validation_angle_loss=validation.angle if validation else None,
                 validation_palm_loss_cm2=validation.palm if validation and cfg.loss_weights.palm > 0.0 else None,
+                train_placement_loss_cm2=losses.placement if cfg.loss_weights.placement > 0.0 else None,
+                validation_placement_loss_cm2=(validation.placement
+                                               if validation and cfg.loss_weights.placement > 0.0 else None),
                 best=best,
                 epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent),
                 threads=threads.current)

@@ -393,6 +393,34 @@ def test_angle_channel_weights_weigh_each_angle_error_and_keep_their_mean_at_one
         prediction_loss(out, images, target, LossWeights(angle_channels=(1.0, 1.0, 1.0)))
 
 
+def test_the_placement_term_is_the_readouts_squared_error_summed_over_its_channels_and_averaged_over_steps():
+    """LossWeights.placement: a PlacementReadout of the LSTM state against the episode's
+    placement at every step; it adds w × that to the total and needs both inputs."""
+    from policy.model.sarnn import PlacementReadout
+
+    model = _model()
+    images, right0, joints = _inputs()
+    out = model(images, right0, joints, decode_images=False)
+    assert out.hidden.shape == (B, T, model.config.hidden_size)
+    readout = PlacementReadout(model.config.hidden_size)
+    predicted = readout(out.hidden)
+    placement = torch.tensor([[2.0, -1.0, 3.0]] * B)
+    off = LossWeights(image=0.0, attention=0.0)
+    on = LossWeights(image=0.0, attention=0.0, placement=0.5)
+    plain = prediction_loss(out, images, joints, off)
+    terms = prediction_loss(out, images, joints, on, placement_predicted=predicted, placement_cm=placement)
+    expected = ((predicted - placement[:, None]) ** 2).sum(-1).mean()
+    assert terms.placement.item() == pytest.approx(expected.item()) and expected.item() > 1.0
+    assert (terms.total - plain.total).item() == pytest.approx(0.5 * expected.item(), rel=1e-5)
+    terms.total.backward()
+    assert model.left_attention.parameters().__next__().grad.abs().sum() > 0  # it reaches the visual path
+    with pytest.raises(ValueError, match="placement term"):
+        prediction_loss(out, images, joints, on)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            LossWeights(placement=bad)
+
+
 def test_configs_written_before_the_joint_prior_and_loss_split_still_read():
     assert ModelConfig.model_validate({"joint_residual": True}).joint_prediction == "change"
     assert ModelConfig.model_validate({"joint_residual": False}).joint_prediction == "absolute"

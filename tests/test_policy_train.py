@@ -185,6 +185,60 @@ def _short_dataset(data_dir) -> SequenceDataset:
         return SequenceDataset([library.read(s.id) for s in library.list()], sequence_steps=24)
 
 
+def test_the_dataset_carries_each_episodes_mannequin_placement_from_its_metadata(data_dir):
+    import math
+
+    with EpisodeLibrary(data_dir) as library:
+        episodes = [library.read(s.id) for s in library.list()]
+    dataset = SequenceDataset(episodes, sequence_steps=24)
+    for row, episode in zip(dataset.placement_cm.tolist(), episodes):
+        m = episode.metadata
+        assert row == pytest.approx([100 * m.placement_dx_m, 100 * m.placement_dy_m,
+                                     math.degrees(m.placement_dyaw_rad)], abs=1e-5)
+    assert dataset.placement_cm[0, 0] != dataset.placement_cm[1, 0]  # the two scenes lie differently
+    assert dataset.batch([1, 0]).placement_cm.tolist() == dataset.placement_cm[[1, 0]].tolist()
+
+
+def test_the_placement_term_teaches_the_state_where_the_mannequin_lies(data_dir):
+    """Trained on the placement term alone, the readout of the LSTM state tells the two
+    scenes apart: its error falls far below the best a readout ignoring the state can do
+    (predicting the mean placement) — the visual path learned to carry the placement."""
+    from policy.model.sarnn import LossWeights
+
+    dataset = _short_dataset(data_dir)
+    only = LossWeights(image=0.0, angle=0.0, torque=0.0, attention=0.0, placement=1.0)
+    trainer = Trainer(TrainConfig(batch_size=2, sequence_steps=24, learning_rate=3e-3, loss_weights=only,
+                                  model=ModelConfig(conv_channels=(4, 8))), dataset)
+    head_before = trainer.model.joint_head.weight.detach().clone()
+    for _ in range(60):
+        trainer.train_epoch()
+    ignoring_the_state = (dataset.placement_cm - dataset.placement_cm.mean(0)).pow(2).sum(-1).mean().item()
+    assert trainer.evaluate(dataset).placement < 0.1 * ignoring_the_state
+    assert torch.equal(trainer.model.joint_head.weight, head_before)  # the term does not touch the heads
+
+
+def test_a_placement_loss_run_logs_the_term_resumes_its_readout_and_saves_a_plain_policy(data_dir, tmp_path, capsys):
+    run_dir = tmp_path / "placement"
+    args = ["train", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1", "--placement-loss", "0.05"]
+    assert studio_main([*args, "--epochs", "1"]) == 0
+    config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
+    assert config.loss_weights.placement == 0.05
+    row = read_log(run_dir)[-1]
+    assert row.train_placement_loss_cm2 > 0 and row.validation_placement_loss_cm2 > 0
+    last = load_checkpoint(run_dir / "last.pt")
+    assert set(last.resume["placement_readout"]) == {"linear.weight", "linear.bias"}
+    plain = ModelConfig(image_size_px=last.metadata.model.image_size_px)
+    from policy.model.sarnn import SARNN
+
+    assert set(load_checkpoint(run_dir / "best.pt").state_dict) == set(SARNN(plain).state_dict())  # no readout
+    assert studio_main(["train", "--resume", "--epochs", "2", "--out", str(run_dir)]) == 0
+    assert [r.epoch for r in read_log(run_dir)] == [1, 2]
+    for bad in ("-0.1", "nan"):
+        assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), "--placement-loss", bad]) == 2
+        assert "setting placement" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+
+
 def test_the_same_seed_trains_the_same_model(data_dir):
     dataset = _short_dataset(data_dir)
 

@@ -42,6 +42,8 @@ CONV_CHUNK_IMAGES = 96
 # goes below this (~0.6 px of the attention map), so points that hardly vary between
 # episodes are not blown up into noise.
 RIGHT_POINT_MIN_STD = 0.01
+#: what :class:`PlacementReadout` reads out: the mannequin's dx (cm), dy (cm), dyaw (°)
+PLACEMENT_CHANNELS = 3
 
 
 def bf16_supported() -> bool:
@@ -68,6 +70,8 @@ class SarnnOutput:
             :func:`prediction_loss` (the model's step scale for change/velocity heads, else None).
         joints_ahead: ``[B, T, H − 1, 2·joints]`` predicted J(t+2) … J(t+H) when the model's
             ``joint_horizon`` H > 1, else None.
+        hidden: ``[B, T, hidden]`` the LSTM's output at every step (what the heads read; an
+            auxiliary readout such as :class:`PlacementReadout` reads it too).
     """
 
     joints: torch.Tensor
@@ -80,6 +84,7 @@ class SarnnOutput:
     state: LSTMState
     joint_scale: torch.Tensor | None = None
     joints_ahead: torch.Tensor | None = None
+    hidden: torch.Tensor | None = None
 
 
 class LossWeights(BaseModel):
@@ -109,6 +114,12 @@ class LossWeights(BaseModel):
     #: each target state's palm Jacobian (:mod:`policy.kinematics`), so a joint's error counts
     #: as much as it moves a palm in that pose. ~0.01 weighs like the angle term at 30.
     palm: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
+    #: Weight of the mannequin-placement term in cm² (0: off): a linear readout of the LSTM
+    #: state (:class:`PlacementReadout`, trained beside the model, not part of the policy)
+    #: asked at every step where the mannequin lies (dx, dy in cm, dyaw in degrees, from the
+    #: episode's metadata), so the state has to carry it — the images are the only input
+    #: that tells it. ~0.01 weighs a 1 cm error like the angle term.
+    placement: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _channel_weights_usable(self) -> "LossWeights":
@@ -150,6 +161,22 @@ class LossTerms:
     torque: torch.Tensor
     attention: torch.Tensor
     palm: torch.Tensor = field(default_factory=lambda: torch.zeros(()))
+    placement: torch.Tensor = field(default_factory=lambda: torch.zeros(()))
+
+
+class PlacementReadout(nn.Module):
+    """LSTM state ``[..., hidden]`` → the mannequin's placement ``[..., 3]`` (dx cm, dy cm, dyaw °).
+
+    Training only (``LossWeights.placement``): its error pulls the visual path and the LSTM
+    toward a state that knows where the mannequin lies. The policy never runs it, and it is
+    not saved in the model's checkpoint (only in ``last.pt``'s resume state)."""
+
+    def __init__(self, hidden_size: int) -> None:
+        super().__init__()
+        self.linear = nn.Linear(hidden_size, PLACEMENT_CHANNELS)
+
+    def forward(self, hidden: torch.Tensor) -> torch.Tensor:
+        return self.linear(hidden)
 
 
 class SARNN(nn.Module):
@@ -312,7 +339,8 @@ class SARNN(nn.Module):
         return SarnnOutput(joints=y_joints, points_left=points_left.reshape(b, t, k, 2),
                            points_predicted=points_predicted, points_right=points_right.reshape(b, k, 2),
                            images=images, sk_a=sk_a, sk_b=sk_b, state=state,
-                           joint_scale=None if prior is None else self.joint_step_scale, joints_ahead=joints_ahead)
+                           joint_scale=None if prior is None else self.joint_step_scale, joints_ahead=joints_ahead,
+                           hidden=hidden)
 
     def _joint_outputs(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Hidden states ``[..., hidden]`` → (J(t+1) ``[..., 2·joints]``, J(t+2…t+H) ``[..., H−1, 2·joints]`` or None)."""
@@ -413,7 +441,9 @@ class StepOutput:
 
 
 def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
-                    weights: LossWeights | None = None, palm_sensitivity: torch.Tensor | None = None) -> LossTerms:
+                    weights: LossWeights | None = None, palm_sensitivity: torch.Tensor | None = None,
+                    placement_predicted: torch.Tensor | None = None,
+                    placement_cm: torch.Tensor | None = None) -> LossTerms:
     """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a
     (+ w_palm·palm error).
 
@@ -429,6 +459,10 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
     makes: ``palm_sensitivity[t] @ (ŷ_angles − angles)`` at the target state of each step
     (and of each later horizon's target state).
 
+    With ``weights.placement`` > 0 the total also holds the placement readout's squared
+    error (summed over dx cm, dy cm, dyaw °, averaged over steps): ``placement_predicted[t]``
+    against the episode's ``placement_cm`` at every step.
+
     E_a = (1/K)‖f̂(t+1) − f̂(t+1)_enc‖² with K = 2 × points: the point predicted at step t
     against the point the encoder finds at step t+1, averaged over steps. MSEs are means
     over steps too (a Σ_t up to a constant factor).
@@ -441,10 +475,15 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         palm_sensitivity: ``[B, T, 6, joints]`` per target state, the palms' displacement in
             cm per normalised unit of each angle channel (:func:`policy.kinematics.palm_sensitivity_cm`);
             needed when ``weights.palm`` > 0.
+        placement_predicted: ``[B, T, 3]`` a :class:`PlacementReadout` of ``output.hidden``;
+            needed (with ``placement_cm``) when ``weights.placement`` > 0.
+        placement_cm: ``[B, 3]`` each sequence's placement (dx cm, dy cm, dyaw °).
     """
     weights = weights or LossWeights()
     if weights.palm > 0.0 and palm_sensitivity is None:
         raise ValueError("the palm term (LossWeights.palm > 0) needs the targets' palm sensitivity")
+    if weights.placement > 0.0 and (placement_predicted is None or placement_cm is None):
+        raise ValueError("the placement term (LossWeights.placement > 0) needs the readout and the placements")
     raw_error = output.joints - next_joints
     error = raw_error
     if output.joint_scale is not None:  # in units of a typical step: every joint counts alike
@@ -473,8 +512,11 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
 
     palm = (palm_mse(raw_error[..., :n], palm_sensitivity) if palm_sensitivity is not None
             else torch.zeros((), dtype=joint.dtype))
+    placement = (((placement_predicted - placement_cm[:, None].to(placement_predicted.dtype)) ** 2).sum(-1).mean()
+                 if placement_predicted is not None and placement_cm is not None
+                 else torch.zeros((), dtype=joint.dtype))
     total = (weights.image * image + weights.angle * angle + weights.torque * torque + weights.attention * attention
-             + weights.palm * palm)
+             + weights.palm * palm + weights.placement * placement)
     if output.joints_ahead is not None:  # J(t+h), h = 2..H, where the sequence has it
         ahead_angle = ahead_torque = ahead_palm = 0.0
         horizons = output.joints_ahead.shape[2]
@@ -487,4 +529,4 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
                 ahead_palm = ahead_palm + palm_mse(ahead_error[..., :n], palm_sensitivity[:, h:]) / horizons
         total = total + weights.angle * ahead_angle + weights.torque * ahead_torque + weights.palm * ahead_palm
     return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention,
-                     palm=palm)
+                     palm=palm, placement=placement)
