@@ -198,3 +198,34 @@ class PolicySource(CommandSource):
             command = targets + self.lead * (targets - self._previous_targets)
         self._previous_targets = targets
         return Command.from_array(command, ImpedanceMode.HARD, self.name)
+
+
+class EnsembleSource(CommandSource):
+    """Several policies driving as one: the mean of their hard-mode commands.
+
+    Each member keeps its own recurrent state and reads the same observations (those the
+    averaged command produced); where their errors are independent the mean's is smaller.
+    The members are of one kind (``sknet`` or ``baseline``), its name is the ensemble's, and
+    :attr:`last_step` is the first member's (what the UI overlays).
+    """
+
+    def __init__(self, members: list[PolicySource]) -> None:
+        if not members:
+            raise ValueError("an ensemble needs at least one policy")
+        kinds = {m.name for m in members}
+        if len(kinds) != 1:
+            raise ValueError(f"an ensemble's policies must be of one kind, got {sorted(kinds)}")
+        self.members = members
+        self.name = members[0].name
+
+    @property
+    def last_step(self) -> PolicyStep | None:
+        return self.members[0].last_step
+
+    def reset(self, observation: Observation) -> None:
+        for m in self.members:
+            m.reset(observation)
+
+    def command(self, observation: Observation) -> Command:
+        targets = np.mean([m.command(observation).joint_targets_rad for m in self.members], axis=0)
+        return Command.from_array(targets, ImpedanceMode.HARD, self.name)

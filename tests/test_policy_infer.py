@@ -10,7 +10,7 @@ from policy.bench import synthetic_episodes
 from policy.checkpoint import save_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset, images_to_tensor
-from policy.infer import PolicyRunner, PolicySource
+from policy.infer import EnsembleSource, PolicyRunner, PolicySource
 from policy.model import SARNN, ModelConfig
 from policy.train import Trainer
 from studio.sim.types import ImpedanceMode, Observation
@@ -122,6 +122,31 @@ def test_policy_source_commands_hard_mode_under_the_model_name(tmp_path, episode
             assert step.sk_a[modality] + step.sk_b[modality] == pytest.approx(1.0, abs=1e-6)
     else:
         assert step.sk_a is None and step.sk_b is None
+
+
+def test_an_ensemble_commands_the_mean_of_its_policies_each_on_its_own_state(tmp_path, episodes):
+    """EnsembleSource: each member steps its own recurrent state on the same observations and
+    the command is the mean of the members' commands (feed-forward included), in hard mode."""
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    a, _ = _checkpoint(tmp_path / "a", episodes)  # its command follows its state
+    b, _ = _checkpoint(tmp_path / "b", episodes, joint_output=0.6)
+    ensemble = EnsembleSource([PolicySource.from_checkpoint(a), PolicySource.from_checkpoint(b)])
+    alone = [PolicySource.from_checkpoint(a), PolicySource.from_checkpoint(b)]
+    first = _observation(episodes[0], 0)
+    for source in (ensemble, *alone):
+        source.reset(first)
+    for t in range(4):
+        observation = _observation(episodes[0], t)
+        command = ensemble.command(observation)
+        expected = np.mean([s.command(observation).joint_targets_rad for s in alone], axis=0)
+        np.testing.assert_allclose(command.joint_targets_rad, expected, atol=1e-9)
+        assert command.impedance_mode == ImpedanceMode.HARD and command.source == "sknet"
+    singles = [s.command(_observation(episodes[0], 4)).joint_targets_rad for s in alone]
+    assert not np.allclose(singles[0], singles[1])  # the members disagree: the mean is not either one
+    assert ensemble.last_step is ensemble.members[0].last_step
+    baseline, _ = _checkpoint(tmp_path, episodes, kind="baseline")
+    with pytest.raises(ValueError, match="one kind"):
+        EnsembleSource([PolicySource.from_checkpoint(a), PolicySource.from_checkpoint(baseline)])
 
 
 def test_reset_captures_the_first_right_image(tmp_path, episodes):

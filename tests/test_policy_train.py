@@ -303,6 +303,28 @@ def test_a_short_closed_loop_eval_of_the_checkpoint_prints_the_json_table(traine
     assert row["bed_height_cm"] == 62 and row["known"] is False and row["trials"] == 1
 
 
+def test_an_ensemble_of_one_checkpoint_twice_drives_exactly_as_the_checkpoint_and_bad_ensembles_are_refused(
+        trained, tmp_path, capsys):
+    best = str(trained / "best.pt")
+    common = ["eval", "--trials", "1", "--bed-heights", "62", "--steps", "12", "--workers", "1", "--json"]
+    assert studio_main([*common, "--checkpoint", best, "--trials-out", str(tmp_path / "one.jsonl")]) == 0
+    assert studio_main([*common, "--checkpoint", best, "--ensemble", best,
+                        "--trials-out", str(tmp_path / "two.jsonl")]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["policy"] == "sknet"
+    one, two = (json.loads((tmp_path / f"{n}.jsonl").read_text()) for n in ("one", "two"))
+    assert one["left_hand_height_m"] == two["left_hand_height_m"] and one["wrist_torque_nm"] == two["wrist_torque_nm"]
+    baseline = tmp_path / "baseline"
+    assert studio_main(["train", "--model", "baseline", "--epochs", "1", "--data",
+                        load_checkpoint(best).metadata.train_config.data_dir, "--out", str(baseline),
+                        "--threads", "1"]) == 0
+    capsys.readouterr()
+    for args, says in ((["--policy", "scripted", "--ensemble", best], "needs --checkpoint"),
+                       (["--checkpoint", best, "--ensemble", str(tmp_path / "missing.pt")], "not found"),
+                       (["--checkpoint", best, "--ensemble", str(baseline / "best.pt")], "must match")):
+        assert studio_main([*common, *args]) == 2
+        assert says in capsys.readouterr().err
+
+
 def test_the_thread_chooser_settles_on_the_faster_setting_and_re_probes():
     from policy.train import ThreadChooser
 

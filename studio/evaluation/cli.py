@@ -31,6 +31,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
     src.add_argument("--checkpoint", type=Path, help="evaluate a trained policy checkpoint (*.pt)")
+    parser.add_argument("--ensemble", type=Path, nargs="+", default=[], metavar="CHECKPOINT",
+                        help="more checkpoints (of the same kind) that drive with --checkpoint: each trial "
+                             "commands the mean of their commands")
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
@@ -52,10 +55,17 @@ def run(args: argparse.Namespace) -> int:
 
     if args.trials < 1:
         raise CommandError(f"--trials must be at least 1, got {args.trials}")
+    if args.ensemble and args.checkpoint is None:
+        raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
-        if not args.checkpoint.is_file():
-            raise CommandError(f"checkpoint not found: {args.checkpoint}")
+        paths = [args.checkpoint, *args.ensemble]
+        for path in paths:
+            if not path.is_file():
+                raise CommandError(f"checkpoint not found: {path}")
+        if args.ensemble:
+            _check_ensemble(paths)
         spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()),
+                          ensemble=tuple(str(p.resolve()) for p in args.ensemble),
                           velocity_feedforward=not args.no_feedforward)
     else:
         spec = PolicySpec(kind="scripted")
@@ -92,3 +102,24 @@ def run(args: argparse.Namespace) -> int:
     for line in failures[:20]:
         print("  failed:", line)
     return 0
+
+
+def _check_ensemble(paths) -> None:
+    """Refuse, before any trial, an ensemble whose checkpoints cannot drive one world together."""
+    from policy.checkpoint import load_checkpoint
+    from policy.exceptions import PolicyError
+    from studio.cli import CommandError
+    from studio.episodes.cli import one_line
+
+    seen = []
+    for path in paths:
+        try:
+            model = load_checkpoint(path).metadata.model
+        except PolicyError as exc:
+            raise CommandError(one_line(exc)) from exc
+        seen.append((path, model.kind, model.image_size_px))
+    first = seen[0]
+    for path, kind, size in seen[1:]:
+        if (kind, size) != first[1:]:
+            raise CommandError(f"--ensemble: {path} is a {kind} policy on {size} px images, {first[0]} a "
+                               f"{first[1]} policy on {first[2]} px; an ensemble's policies must match")

@@ -33,6 +33,9 @@ class PolicySpec(BaseModel):
 
     kind: Literal["scripted", "checkpoint"]
     checkpoint: str | None = None
+    #: more checkpoints driving with ``checkpoint``: the command is the mean of theirs
+    #: (:class:`policy.infer.EnsembleSource`)
+    ensemble: tuple[str, ...] = ()
     velocity_feedforward: bool = True  # see policy.infer.PolicySource
 
 
@@ -70,9 +73,11 @@ def make_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
         from studio.teleop.scripted import ScriptedDemonstrator
 
         return ScriptedDemonstrator(world, seed=seed)
-    from policy.infer import PolicySource
+    from policy.infer import EnsembleSource, PolicySource
 
-    return PolicySource.from_checkpoint(spec.checkpoint, velocity_feedforward=spec.velocity_feedforward)
+    members = [PolicySource.from_checkpoint(path, velocity_feedforward=spec.velocity_feedforward)
+               for path in (spec.checkpoint, *spec.ensemble)]
+    return EnsembleSource(members) if spec.ensemble else members[0]
 
 
 _WORLD: World | None = None
