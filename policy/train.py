@@ -41,7 +41,14 @@ from policy.config import (
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
 from policy.exceptions import CheckpointError, RunDirError
-from policy.model.sarnn import SARNN, LossTerms, PlacementReadout, bf16_supported, prediction_loss
+from policy.model.sarnn import (
+    PLACEMENT_READOUT_LR_FACTOR,
+    SARNN,
+    LossTerms,
+    PlacementReadout,
+    bf16_supported,
+    prediction_loss,
+)
 
 
 @dataclass
@@ -159,7 +166,11 @@ class Trainer:
         #: with ``loss_weights.placement`` > 0, the placement readout trained beside the model
         self.placement_readout = (PlacementReadout(config.model.hidden_size)
                                   if config.loss_weights.placement > 0.0 else None)
-        self.optimizer = torch.optim.Adam(self._parameters(), lr=config.learning_rate)
+        groups = [{"params": list(self.model.parameters()), "lr_factor": 1.0}]
+        if self.placement_readout is not None:
+            groups.append({"params": list(self.placement_readout.parameters()),
+                           "lr_factor": PLACEMENT_READOUT_LR_FACTOR})
+        self.optimizer = torch.optim.Adam(groups, lr=config.learning_rate)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
         self._fit_right_point_norm()
@@ -199,7 +210,7 @@ class Trainer:
         self.model.train()
         cfg = self.config
         for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate(self.epoch)
+            group["lr"] = self.learning_rate(self.epoch) * group.get("lr_factor", 1.0)
         order = torch.randperm(len(self.train_set), generator=self.generator).tolist()
         terms: list[tuple[LossTerms, int]] = []
         for start in range(0, len(order), cfg.batch_size):

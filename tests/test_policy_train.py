@@ -203,7 +203,7 @@ def test_the_placement_term_teaches_the_state_where_the_mannequin_lies(data_dir)
     """Trained on the placement term alone, the readout of the LSTM state tells the two
     scenes apart: its error falls far below the best a readout ignoring the state can do
     (predicting the mean placement) — the visual path learned to carry the placement."""
-    from policy.model.sarnn import LossWeights
+    from policy.model.sarnn import PLACEMENT_READOUT_LR_FACTOR, LossWeights
 
     dataset = _short_dataset(data_dir)
     only = LossWeights(image=0.0, angle=0.0, torque=0.0, attention=0.0, placement=1.0)
@@ -215,6 +215,8 @@ def test_the_placement_term_teaches_the_state_where_the_mannequin_lies(data_dir)
     ignoring_the_state = (dataset.placement_cm - dataset.placement_cm.mean(0)).pow(2).sum(-1).mean().item()
     assert trainer.evaluate(dataset).placement < 0.1 * ignoring_the_state
     assert torch.equal(trainer.model.joint_head.weight, head_before)  # the term does not touch the heads
+    model_rate, readout_rate = (g["lr"] for g in trainer.optimizer.param_groups)
+    assert readout_rate == pytest.approx(PLACEMENT_READOUT_LR_FACTOR * model_rate)  # the fresh readout learns faster
 
 
 def test_a_placement_loss_run_logs_the_term_resumes_its_readout_and_saves_a_plain_policy(data_dir, tmp_path, capsys):

@@ -44,6 +44,12 @@ CONV_CHUNK_IMAGES = 96
 RIGHT_POINT_MIN_STD = 0.01
 #: what :class:`PlacementReadout` reads out: the mannequin's dx (cm), dy (cm), dyaw (°)
 PLACEMENT_CHANNELS = 3
+#: its unit output: about the placement's range (±3 cm, ±3°), so the weights stay of order 1
+PLACEMENT_UNIT = 3.0
+#: the readout starts from nothing while the model it reads is trained: it learns this many
+#: times faster (measured: at the fine-tuning rate it had fitted 13 % of the placement's
+#: variance after 6 epochs, too slowly to pass much gradient on)
+PLACEMENT_READOUT_LR_FACTOR = 10.0
 
 
 def bf16_supported() -> bool:
@@ -176,7 +182,7 @@ class PlacementReadout(nn.Module):
         self.linear = nn.Linear(hidden_size, PLACEMENT_CHANNELS)
 
     def forward(self, hidden: torch.Tensor) -> torch.Tensor:
-        return self.linear(hidden)
+        return PLACEMENT_UNIT * self.linear(hidden)
 
 
 class SARNN(nn.Module):
