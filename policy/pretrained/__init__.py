@@ -1,8 +1,8 @@
 """Policies that ship with the studio, so `studio eval` has one to drive without training.
 
-``sknet_dagger.pt`` is the last training of ``bash scripts/headline_dagger.sh`` (iteration 11:
-nine scripted demonstrations, closed-loop relabelling, weight averaging), re-saved without its
-optimiser state. README, "Closed-loop relabelling (DAgger)", gives its table.
+``sknet_dagger.pt`` is the last training of ``bash scripts/headline_dagger.sh`` (iteration 12 of
+its fourth draw: nine scripted demonstrations, closed-loop relabelling, weight averaging),
+re-saved without its optimiser state. README, "Closed-loop relabelling (DAgger)", gives its table.
 """
 
 from pathlib import Path
