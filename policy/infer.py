@@ -145,7 +145,7 @@ class PolicyRunner:
                           predicted_image=predicted)
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=16)  # an ensemble's members, each read once per worker
 def _cached_checkpoint(path: str, mtime_ns: int) -> Checkpoint:
     # one read per worker process for the many trials of an evaluation
     return load_checkpoint(path)
@@ -206,7 +206,7 @@ class EnsembleSource(CommandSource):
     Each member keeps its own recurrent state and reads the same observations (those the
     averaged command produced); where their errors are independent the mean's is smaller.
     The members are of one kind (``sknet`` or ``baseline``), its name is the ensemble's, and
-    :attr:`last_step` is the first member's (what the UI overlays).
+    :attr:`last_step` (attention points, a/b) is the first member's.
     """
 
     def __init__(self, members: list[PolicySource]) -> None:

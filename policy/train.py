@@ -184,8 +184,7 @@ class Trainer:
 
     def _parameters(self) -> list[torch.nn.Parameter]:
         """What the optimiser steps: the model's weights (and the placement readout's)."""
-        readout = list(self.placement_readout.parameters()) if self.placement_readout is not None else []
-        return list(self.model.parameters()) + readout
+        return [p for group in self.optimizer.param_groups for p in group["params"]]
 
     def _loss(self, output, batch) -> LossTerms:
         readout = self.placement_readout

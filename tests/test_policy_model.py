@@ -405,8 +405,8 @@ def test_the_placement_term_is_the_readouts_squared_error_summed_over_its_channe
     readout = PlacementReadout(model.config.hidden_size)
     predicted = readout(out.hidden)
     placement = torch.tensor([[2.0, -1.0, 3.0]] * B)
-    off = LossWeights(image=0.0, attention=0.0)
-    on = LossWeights(image=0.0, attention=0.0, placement=0.5)
+    off = LossWeights(image=0.0, angle=0.0, torque=0.0, attention=0.0)  # nothing but the placement term
+    on = LossWeights(image=0.0, angle=0.0, torque=0.0, attention=0.0, placement=0.5)
     plain = prediction_loss(out, images, joints, off)
     terms = prediction_loss(out, images, joints, on, placement_predicted=predicted, placement_cm=placement)
     expected = ((predicted - placement[:, None]) ** 2).sum(-1).mean()

@@ -219,6 +219,35 @@ def test_the_placement_term_teaches_the_state_where_the_mannequin_lies(data_dir)
     assert readout_rate == pytest.approx(PLACEMENT_READOUT_LR_FACTOR * model_rate)  # the fresh readout learns faster
 
 
+def test_restoring_a_run_restores_its_placement_readout_and_a_run_saved_before_it_still_resumes(data_dir):
+    from policy.model.sarnn import PLACEMENT_READOUT_LR_FACTOR, LossWeights
+
+    dataset = _short_dataset(data_dir)
+    small = ModelConfig(conv_channels=(4, 8))
+    config = TrainConfig(sequence_steps=24, loss_weights=LossWeights(placement=0.05), model=small)
+    trainer = Trainer(config, dataset)
+    trainer.train_epoch()
+    fresh = Trainer(config, dataset)  # the same seed: the readout as it was before the epoch
+    assert not torch.equal(fresh.placement_readout.linear.weight, trainer.placement_readout.linear.weight)
+    fresh.restore(trainer.model.state_dict(), trainer.resume_state(1.0))
+    assert torch.equal(fresh.placement_readout.linear.weight, trainer.placement_readout.linear.weight)
+    fresh.train_epoch()
+    model_rate, readout_rate = (g["lr"] for g in fresh.optimizer.param_groups)
+    assert readout_rate == pytest.approx(PLACEMENT_READOUT_LR_FACTOR * model_rate)
+    # a last.pt written before the readout existed: no readout entry, no lr_factor in its one group
+    plain_config = TrainConfig(sequence_steps=24, model=small)
+    plain = Trainer(plain_config, dataset)
+    plain.train_epoch()
+    old = plain.resume_state(1.0)
+    del old["placement_readout"]
+    for group in old["optimizer"]["param_groups"]:
+        del group["lr_factor"]
+    again = Trainer(plain_config, dataset)
+    again.restore(plain.model.state_dict(), old)
+    again.train_epoch()
+    assert again.optimizer.param_groups[0]["lr"] == pytest.approx(again.learning_rate(1))
+
+
 def test_a_placement_loss_run_logs_the_term_resumes_its_readout_and_saves_a_plain_policy(data_dir, tmp_path, capsys):
     run_dir = tmp_path / "placement"
     args = ["train", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1", "--placement-loss", "0.05"]
@@ -314,6 +343,12 @@ def test_an_ensemble_of_one_checkpoint_twice_drives_exactly_as_the_checkpoint_an
                         "--trials-out", str(tmp_path / "two.jsonl")]) == 0
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["policy"] == "sknet"
     one, two = (json.loads((tmp_path / f"{n}.jsonl").read_text()) for n in ("one", "two"))
+    from policy.infer import EnsembleSource
+    from studio.evaluation.runner import PolicySpec, make_source
+
+    source = make_source(PolicySpec(kind="checkpoint", checkpoint=best, ensemble=(best,)), None, 0)
+    assert isinstance(source, EnsembleSource) and len(source.members) == 2  # the spec's ensemble drives
+    assert source.members[0].runner is not source.members[1].runner  # each its own state
     assert one["left_hand_height_m"] == two["left_hand_height_m"] and one["wrist_torque_nm"] == two["wrist_torque_nm"]
     baseline = tmp_path / "baseline"
     assert studio_main(["train", "--model", "baseline", "--epochs", "1", "--data",

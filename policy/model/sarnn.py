@@ -123,8 +123,9 @@ class LossWeights(BaseModel):
     #: Weight of the mannequin-placement term in cm² (0: off): a linear readout of the LSTM
     #: state (:class:`PlacementReadout`, trained beside the model, not part of the policy)
     #: asked at every step where the mannequin lies (dx, dy in cm, dyaw in degrees, from the
-    #: episode's metadata), so the state has to carry it — the images are the only input
-    #: that tells it. ~0.01 weighs a 1 cm error like the angle term.
+    #: episode's metadata), so the state has to carry it — mainly from the images (teacher
+    #: forced, the demonstrator's joints, which follow the mannequin, tell some of it too).
+    #: 0.01 × a readout that ignores the state (~9) is about a fine-tuning run's total loss.
     placement: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
 
     @model_validator(mode="after")
