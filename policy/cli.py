@@ -79,7 +79,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--placement-loss", type=float, default=weights.placement, metavar="W",
                         help="weight of a readout of the LSTM state asked where the mannequin lies (cm², from "
                              "each episode's metadata; trained beside the model, not part of the policy; "
-                             "~0.01 weighs a 1 cm error like the angle term; default 0: off)")
+                             "0.01 × the ~9 of a readout that ignores the state is about a fine-tuning run's "
+                             "total loss; default 0: off)")
     parser.add_argument("--joint-head", choices=("absolute", "change", "velocity"),
                         default=defaults.model.joint_prediction,
                         help="what the joint head predicts: J(t+1) itself, its change from J(t), or the change "
