@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from studio.evaluation.runner import PolicySpec, run_trial
+from studio.evaluation.runner import PolicySpec, drive, run_trial
+from studio.evaluation.success import judge
 from studio.sim import ImpedanceMode
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
@@ -50,15 +51,7 @@ def test_demonstrator_follows_a_displaced_mannequin(headless_world):
 
     w = headless_world
     obs = w.reset(bed_height_cm=68.0, placement=MannequinPlacement(dx_m=0.03, dy_m=-0.03, dyaw_rad=0.04))
-    demo = ScriptedDemonstrator(w, seed=2)
-    demo.reset(obs)
-    from studio.evaluation.success import Trajectory, judge
-
-    traj = Trajectory()
-    for _ in range(EPISODE_STEPS):
-        obs = w.step(demo.command(obs))
-        traj.append(obs, w.truth())
-    verdict = judge(traj)
+    verdict = judge(drive(w, ScriptedDemonstrator(w, seed=2), obs, EPISODE_STEPS))
     assert verdict.reaching_success and verdict.lifting_success, verdict.reasons
 
 
@@ -67,7 +60,6 @@ def test_demonstrator_does_the_task_with_the_mannequin_at_the_widest_placement_d
                                                                                               height_cm):
     """`studio dagger --placement-cm` may lay the mannequin up to MAX_PLACEMENT_XY_M off along and
     across the bed; the demonstrator relabels those scenes, so it must do the task at each corner."""
-    from studio.evaluation.success import Trajectory, judge
     from studio.sim.world import MAX_PLACEMENT_XY_M, MannequinPlacement
 
     w = headless_world
@@ -75,13 +67,7 @@ def test_demonstrator_does_the_task_with_the_mannequin_at_the_widest_placement_d
         placement = MannequinPlacement(dx_m=sx * MAX_PLACEMENT_XY_M, dy_m=sy * MAX_PLACEMENT_XY_M,
                                        dyaw_rad=float(np.deg2rad(3.0)) * sx * sy)
         obs = w.reset(bed_height_cm=height_cm, placement=placement)
-        demo = ScriptedDemonstrator(w, seed=40 + k)
-        demo.reset(obs)
-        traj = Trajectory()
-        for _ in range(EPISODE_STEPS):
-            obs = w.step(demo.command(obs))
-            traj.append(obs, w.truth())
-        verdict = judge(traj)
+        verdict = judge(drive(w, ScriptedDemonstrator(w, seed=40 + k), obs, EPISODE_STEPS))
         assert verdict.reaching_success and verdict.lifting_success, (placement, verdict.reasons)
 
 
