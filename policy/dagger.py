@@ -24,7 +24,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 
 from policy.checkpoint import checkpoint_hash
 from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
@@ -37,6 +37,8 @@ from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 ROLLOUT_SOURCE = "dagger"
 ROLLOUT_TAG = "dagger"
+#: the farthest ``min_along_body_m`` may ask, as a share of ``placement_xy_m``
+MAX_ALONG_SHARE = 0.8
 
 
 class RolloutSettings(BaseModel):
@@ -50,6 +52,10 @@ class RolloutSettings(BaseModel):
         placement_xy_m: Largest displacement of the mannequin along and across the bed (uniform in
             ±this; ``studio eval`` draws ±3 cm). Wider scenes give the policy more of what the
             mannequin's placement changes to learn from.
+        min_along_body_m: Keep only scenes with the mannequin at least this far along the body
+            (|dx|) off nominal: each height's scenes are the first of its seeded draws that are
+            (0: every draw). At most ``MAX_ALONG_SHARE`` of ``placement_xy_m``, so at least a fifth
+            of the draws pass.
     """
 
     bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)
@@ -57,6 +63,25 @@ class RolloutSettings(BaseModel):
     beta: float = Field(default=0.5, ge=0.0, le=1.0)
     seed: int = 0
     placement_xy_m: float = Field(default=PLACEMENT_XY_M, ge=0.0, le=MAX_PLACEMENT_XY_M)
+    min_along_body_m: float = Field(default=0.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _some_draws_pass(self) -> "RolloutSettings":
+        if self.min_along_body_m > MAX_ALONG_SHARE * self.placement_xy_m:
+            raise ValueError(f"min_along_body_m {self.min_along_body_m * 100:g} cm: at most "
+                             f"{MAX_ALONG_SHARE:g} of the placement range "
+                             f"({MAX_ALONG_SHARE * self.placement_xy_m * 100:g} cm)")
+        return self
+
+    def scene_seeds(self, height: float) -> list[int]:
+        """The seeds of one height's scenes: its draws k = 0, 1, .. that lie far enough along."""
+        seeds, k = [], 0
+        while len(seeds) < self.rollouts_per_height:
+            seed = trial_seed(self.seed, height, k)
+            if abs(MannequinPlacement.sample(seed, xy_m=self.placement_xy_m).dx_m) >= self.min_along_body_m:
+                seeds.append(seed)
+            k += 1
+        return seeds
 
 
 class RelabelledRollout(BaseModel):
@@ -113,8 +138,8 @@ def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSe
     done: list[RelabelledRollout] = []
     try:
         for height in settings.bed_heights_cm:
-            for k in range(settings.rollouts_per_height):
-                done.append(_scene(world, library, policy, model_hash, float(height), k, settings, steps))
+            for seed in settings.scene_seeds(float(height)):
+                done.append(_scene(world, library, policy, model_hash, float(height), seed, settings, steps))
                 if on_rollout is not None:
                     on_rollout(done[-1])
     finally:
@@ -123,9 +148,8 @@ def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSe
     return done
 
 
-def _scene(world: World, library, policy: CommandSource, model_hash: str, height: float, k: int,
+def _scene(world: World, library, policy: CommandSource, model_hash: str, height: float, seed: int,
            settings: RolloutSettings, steps: int) -> RelabelledRollout:
-    seed = trial_seed(settings.seed, height, k)
     placement = MannequinPlacement.sample(seed, xy_m=settings.placement_xy_m)
     observation = world.reset(bed_height_cm=height, placement=placement)
     demonstration = record_episode(library, world, ScriptedDemonstrator(world, seed=seed), observation,

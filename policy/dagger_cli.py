@@ -1,5 +1,5 @@
 """``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]
-[--placement-cm CM]``.
+[--placement-cm CM] [--min-along-cm CM]``.
 
 Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
 scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
@@ -36,6 +36,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="the mannequin lies displaced up to ±CM along and across the bed "
                              f"(default {defaults.placement_xy_m * 100:g}, as studio eval; at most "
                              f"{MAX_PLACEMENT_XY_M * 100:g})")
+    parser.add_argument("--min-along-cm", type=float, default=0.0, metavar="CM",
+                        help="only scenes with the mannequin at least CM along the body off nominal: each "
+                             "height's first draws that are (default 0: every draw; at most 0.8 of "
+                             "--placement-cm)")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 
@@ -56,12 +60,14 @@ def run(args: argparse.Namespace) -> int:
     heights = parse_bed_heights(args.bed_heights)
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
-                                   seed=args.seed, placement_xy_m=args.placement_cm / 100)
+                                   seed=args.seed, placement_xy_m=args.placement_cm / 100,
+                                   min_along_body_m=args.min_along_cm / 100)
     except ValidationError as exc:
         first = exc.errors()[0]
-        option = {"rollouts_per_height": "--rollouts", "beta": "--beta",
-                  "placement_xy_m": "--placement-cm"}.get(str(first["loc"][0]), "a setting")
-        raise CommandError(f"{option}: {first['msg']}") from exc
+        where = str(first["loc"][0]) if first["loc"] else "min_along_body_m"  # the model-level check
+        option = {"rollouts_per_height": "--rollouts", "beta": "--beta", "placement_xy_m": "--placement-cm",
+                  "min_along_body_m": "--min-along-cm"}.get(where, "a setting")
+        raise CommandError(f"{option}: {first['msg'].removeprefix('Value error, ')}") from exc
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")
     try:

@@ -252,6 +252,26 @@ def test_wider_scenes_lay_the_mannequin_as_far_off_as_asked_and_record_where(che
                 assert (metadata.placement_dx_m, metadata.placement_dy_m) == pytest.approx((wide.dx_m, wide.dy_m))
 
 
+def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(checkpoint, tmp_path):
+    """--min-along-cm skips the seeded draws with the mannequin nearer nominal along the body
+    than asked and takes the next; the episodes lie where those draws put them."""
+    from studio.evaluation.runner import trial_seed
+    from studio.sim.world import MannequinPlacement
+
+    draws = [trial_seed(5, 65.0, k) for k in range(40)]
+    far = [seed for seed in draws if abs(MannequinPlacement.sample(seed).dx_m) >= 0.02][:2]
+    assert far != draws[:2]  # the filter has something to skip at this seed
+    with EpisodeLibrary(tmp_path / "along") as library:
+        scenes = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=2,
+                                                                        beta=0.0, seed=5, min_along_body_m=0.02),
+                                  steps=5)
+        assert [scene.seed for scene in scenes] == far
+        for scene in scenes:
+            metadata = library.read(scene.rollout_id).metadata
+            assert abs(metadata.placement_dx_m) >= 0.02
+            assert metadata.placement_dx_m == pytest.approx(MannequinPlacement.sample(scene.seed).dx_m)
+
+
 def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoint, tmp_path, capsys):
     data, _ = collected
     with EpisodeLibrary(data) as library:
@@ -265,7 +285,10 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
         assert len(library.list()) == before + 2
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
                           (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
-                          (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm")):
+                          (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm"),
+                          (["--min-along-cm", "2.5"], "at most 0.8"), (["--min-along-cm", "-1"], "--min-along-cm"),
+                          (["--min-along-cm", "nan"], "--min-along-cm"),
+                          (["--placement-cm", "2", "--min-along-cm", "1.7"], "--min-along-cm")):
         assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "new"), *args]) == 2
         assert message in capsys.readouterr().err
     assert studio_main(["dagger", "--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path / "new")]) == 2
