@@ -2,8 +2,9 @@
 # The headline policy from scratch, in one command: nine scripted demonstrations, the start
 # policy, then closed-loop relabelling (studio dagger) with weight averaging (studio average),
 # through the average of the palm-weighted iterations 9 and 10 (the README's best policy in its
-# first draw), iteration 11 from that average, to iteration 12 on twice the scenes (the best
-# measured, which ships as policy/pretrained/sknet_dagger.pt).
+# first draw), iteration 11 from that average, iteration 12 on twice the scenes, to iteration
+# 13xs on scenes with the mannequin far along the body (the best measured, which ships as
+# policy/pretrained/sknet_dagger.pt).
 #
 #   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger; needs
 #                                                     `studio` on PATH: . .venv/bin/activate)
@@ -11,7 +12,7 @@
 # THREADS (default 2) sets each training's torch threads. Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
 # cut off (an interrupted training starts that training over; a cut-off rollout collection
-# keeps what it recorded and records its scenes again). About 130 minutes on 2 cores.
+# keeps what it recorded and records its scenes again). About 155 minutes on 2 cores.
 # Runs only the steps that led to the best policy: the README's iteration 5 (even split),
 # 8 (training), 9 unweighted and 10 with the milder weights are side branches and left out;
 # iteration 8's rollouts are recorded, since the later iterations train on them.
@@ -38,12 +39,13 @@ train() {
         --threads "$THREADS" "$@"
 }
 # collect SEED CHECKPOINT BETA "HEIGHTS ROLLOUTS" ...: relabelled rollouts at each group of heights
+# (COLLECT_OPTS: more studio dagger options)
 collect() {
     local seed=$1 ckpt=$2 beta=$3; shift 3
     for group in "$@"; do
         set -- $group
         studio dagger --checkpoint "$ckpt" --data "$DATA" --bed-heights "$1" --rollouts "$2" \
-            --beta "$beta" --seed "$seed"
+            --beta "$beta" --seed "$seed" ${COLLECT_OPTS:-}
     done
 }
 # soup OUT CKPT CKPT: the two checkpoints' weights averaged
@@ -94,7 +96,13 @@ step soup9_10 soup "$OUT/soup9_10.pt" "$OUT/it9w/last.pt" "$OUT/it10s/last.pt"
 step collect11 collect 18 "$OUT/soup9_10.pt" 0 "${SPLIT[@]}"
 step it11s train it11s "$OUT/soup9_10.pt" 12 --angle-channel-weights "$PALM2"
 # iteration 12: twice the scenes, driven by iteration 11 (the fourth draw's: 177/180 at eval seed 0,
-# 180/180 at seed 1; ships as policy/pretrained/sknet_dagger.pt)
+# 180/180 at seed 1)
 step collect12 collect 19 "$OUT/it11s/last.pt" 0 "71 24" "59 16" "65 8"
 step it12 train it12 "$OUT/it11s/last.pt" 12 --angle-channel-weights "$PALM2"
-log "done: studio eval --checkpoint $OUT/it12/last.pt --trials 30 --json"
+# iteration 13xs: scenes with the mannequin >= 1.5 cm along the body, the palm weights on both
+# arms (the fourth draw's: 179, 176, 179, 179 of 180 at eval seeds 0-3; ships as
+# policy/pretrained/sknet_dagger.pt)
+PALM2S=6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1
+COLLECT_OPTS="--min-along-cm 1.5" step collect13x collect 22 "$OUT/it12/last.pt" 0 "71 26" "59 17" "65 8"
+step it13xs train it13xs "$OUT/it12/last.pt" 12 --angle-channel-weights "$PALM2S"
+log "done: studio eval --checkpoint $OUT/it13xs/last.pt --trials 30 --json"

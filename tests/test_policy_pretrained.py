@@ -1,6 +1,6 @@
 """The policy that ships in policy/pretrained/ loads and still does the task closed loop.
 
-It is iteration 12 of `scripts/headline_dagger.sh`; this guards it against a change to the world,
+It is iteration 13xs of `scripts/headline_dagger.sh`; this guards it against a change to the world,
 the command path or the inference that would leave it unable to reach and lift.
 """
 

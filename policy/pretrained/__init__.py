@@ -1,6 +1,6 @@
 """Policies that ship with the studio, so `studio eval` has one to drive without training.
 
-``sknet_dagger.pt`` is the last training of ``bash scripts/headline_dagger.sh`` (iteration 12 of
+``sknet_dagger.pt`` is the last training of ``bash scripts/headline_dagger.sh`` (iteration 13xs of
 its fourth draw: nine scripted demonstrations, closed-loop relabelling, weight averaging),
 re-saved without its optimiser state. README, "Closed-loop relabelling (DAgger)", gives its table.
 """
