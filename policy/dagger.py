@@ -67,10 +67,10 @@ class RolloutSettings(BaseModel):
 
     @model_validator(mode="after")
     def _some_draws_pass(self) -> "RolloutSettings":
-        if self.min_along_body_m > MAX_ALONG_SHARE * self.placement_xy_m:
-            raise ValueError(f"min_along_body_m {self.min_along_body_m * 100:g} cm: at most "
-                             f"{MAX_ALONG_SHARE:g} of the placement range "
-                             f"({MAX_ALONG_SHARE * self.placement_xy_m * 100:g} cm)")
+        limit_m = MAX_ALONG_SHARE * self.placement_xy_m
+        if self.min_along_body_m > limit_m + 1e-9:  # the limit itself passes, whatever cm -> m rounded
+            raise ValueError(f"{self.min_along_body_m * 100:g} cm along the body asked: at most "
+                             f"{MAX_ALONG_SHARE:g} of the placement range ({limit_m * 100:g} cm)")
         return self
 
     def scene_seeds(self, height: float) -> list[int]:

@@ -9,7 +9,8 @@
 #   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger; needs
 #                                                     `studio` on PATH: . .venv/bin/activate)
 #
-# THREADS (default 2) sets each training's torch threads. Every finished step leaves a marker
+# THREADS (default 2) sets each training's torch threads (the README's fourth-draw iterations 12
+# and 13xs, and the shipped policy, were trained with THREADS=1). Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
 # cut off (an interrupted training starts that training over; a cut-off rollout collection
 # keeps what it recorded and records its scenes again). About 155 minutes on 2 cores.

@@ -259,17 +259,18 @@ def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(ch
     from studio.sim.world import MannequinPlacement
 
     draws = [trial_seed(5, 65.0, k) for k in range(40)]
-    far = [seed for seed in draws if abs(MannequinPlacement.sample(seed).dx_m) >= 0.02][:2]
+    far = [seed for seed in draws if abs(MannequinPlacement.sample(seed, xy_m=0.04).dx_m) >= 0.025][:2]
     assert far != draws[:2]  # the filter has something to skip at this seed
     with EpisodeLibrary(tmp_path / "along") as library:
         scenes = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=2,
-                                                                        beta=0.0, seed=5, min_along_body_m=0.02),
-                                  steps=5)
-        assert [scene.seed for scene in scenes] == far
+                                                                        beta=0.0, seed=5, placement_xy_m=0.04,
+                                                                        min_along_body_m=0.025), steps=5)
+        assert [scene.seed for scene in scenes] == far  # drawn in the ±4 cm asked, not the default ±3
         for scene in scenes:
             metadata = library.read(scene.rollout_id).metadata
-            assert abs(metadata.placement_dx_m) >= 0.02
-            assert metadata.placement_dx_m == pytest.approx(MannequinPlacement.sample(scene.seed).dx_m)
+            assert abs(metadata.placement_dx_m) >= 0.025
+            assert metadata.placement_dx_m == pytest.approx(MannequinPlacement.sample(scene.seed, xy_m=0.04).dx_m)
+    assert RolloutSettings(placement_xy_m=0.045, min_along_body_m=0.036).min_along_body_m == 0.036  # the limit passes
 
 
 def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoint, tmp_path, capsys):
