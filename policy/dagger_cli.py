@@ -16,7 +16,7 @@ from studio.cli import CommandError
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from policy.dagger import RolloutSettings
+    from policy.dagger import MAX_ALONG_SHARE, RolloutSettings
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
 
@@ -38,7 +38,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                              f"{MAX_PLACEMENT_XY_M * 100:g})")
     parser.add_argument("--min-along-cm", type=float, default=0.0, metavar="CM",
                         help="only scenes with the mannequin at least CM along the body off nominal: each "
-                             "height's first draws that are (default 0: every draw; at most 0.8 of "
+                             f"height's first draws that are (default 0: every draw; at most {MAX_ALONG_SHARE:g} of "
                              "--placement-cm)")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
