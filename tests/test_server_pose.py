@@ -170,7 +170,8 @@ def test_a_1khz_flood_is_rate_limited_while_other_clients_carry_on(server, api):
     def watch():
         with connect(state_url, open_timeout=5) as viewer:
             while not stop.is_set():
-                frames_seen.append(json.loads(viewer.recv(timeout=5))["step"])
+                step = json.loads(viewer.recv(timeout=5))["step"]
+                frames_seen.append((time.monotonic(), step))
 
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
@@ -183,13 +184,20 @@ def test_a_1khz_flood_is_rate_limited_while_other_clients_carry_on(server, api):
             ws.send(frame.replace('"seq": 0', f'"seq": {sent + 1}'))
             sent += 1
         rate_hz = sent / (time.monotonic() - start)
+        flood_end = time.monotonic()
         notice = _next_notice(ws, code="rate_limited", kind="error", timeout_s=5.0)
         assert "at most" in notice["error"]
+    deadline = time.monotonic() + 10.0  # on a loaded machine the state stream runs slower than its 20 Hz
+    while len(frames_seen) < 20 and time.monotonic() < deadline:
+        time.sleep(0.05)
     stop.set()
     watcher.join(6)
     assert rate_hz > 1000
     assert api.get("/api/health").json()["ok"] is True
-    assert len(frames_seen) >= 20 and frames_seen[-1] > frames_seen[0]  # the viewer kept getting frames
+    during_flood = [step for t, step in frames_seen if start <= t <= flood_end]
+    assert len(during_flood) >= 5  # the viewer kept getting frames while the flood ran
+    steps = [step for _, step in frames_seen]
+    assert len(steps) >= 20 and steps[-1] > steps[0]  # and the stream carried on after it
     assert api.get("/api/stats").json()["missed_deadlines"] >= 0
 
 

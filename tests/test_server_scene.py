@@ -79,9 +79,13 @@ def test_dragging_a_hand_gizmo_moves_that_arm_through_ik(server, api):
     target = pos + np.array([0.04, 0.06, -0.05])
     _drag(scene, "right", target, wxyz, phase="start")
     _drag(scene, "right", target, wxyz, phase="end")
-    time.sleep(1.5)
-    state = api.get("/api/state").json()
-    after = np.array(state["joint_targets_rad"])
+    deadline = time.monotonic() + 10.0  # the control thread applies it within a few steps; a loaded CI box is slower
+    while True:
+        after = np.array(api.get("/api/state").json()["joint_targets_rad"])
+        reached = np.linalg.norm(server.service.control.world.truth().right_palm_pos_m - target) < 0.02
+        if (np.max(np.abs(after[7:] - before[7:])) > 0.02 and reached) or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
     assert np.max(np.abs(after[7:] - before[7:])) > 0.02
     np.testing.assert_allclose(after[:7], before[:7], atol=1e-9)
     truth = server.service.control.world.truth()
