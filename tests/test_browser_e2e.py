@@ -1,12 +1,13 @@
 """End to end in headless Chromium: the page, the 3D view, the impedance key, a recorded episode."""
 
 import os
-import time
 
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
+
+from waiting import poll
 
 from studio.episodes.library import EpisodeLibrary
 
@@ -67,15 +68,17 @@ def test_operator_session_in_a_real_browser(server, browser, tmp_path):
 
     # the 3D view is drawn: the viser canvas shows a scene, not a blank
     box = page.locator("#viser-frame").bounding_box()
-    deadline = time.monotonic() + 30
-    while True:
+
+    def view_pixels():
         shot = tmp_path / "view.png"
         page.screenshot(path=str(shot), clip=box, timeout=30_000)
-        pixels = np.asarray(Image.open(shot).convert("RGB")).reshape(-1, 3)
-        distinct = len(np.unique(pixels // 16, axis=0))
-        if distinct > 40 or time.monotonic() > deadline:
-            break
-    assert pixels.std() > 10 and distinct > 40
+        return np.asarray(Image.open(shot).convert("RGB")).reshape(-1, 3)
+
+    def distinct_colours(pixels):
+        return len(np.unique(pixels // 16, axis=0))
+
+    pixels = poll(view_pixels, lambda p: distinct_colours(p) > 40, timeout_s=30, period_s=0)
+    assert pixels.std() > 10 and distinct_colours(pixels) > 40
     # eye cameras are live on the page
     page.wait_for_function("document.getElementById('eye-left').src.startsWith('data:image/png')")
 
@@ -105,9 +108,7 @@ def test_operator_session_in_a_real_browser(server, browser, tmp_path):
     operator_tab = page.context.new_cdp_session(page)
     operator_tab.send("Page.setWebLifecycleState", {"state": "frozen"})
     watcher = _open_page(browser, server, width=560, height=360, canvas_state="attached")
-    deadline = time.monotonic() + 30
-    while api.get("/api/state").json()["viewers"]["views_3d"] < 2 and time.monotonic() < deadline:
-        time.sleep(0.1)
+    poll(lambda: api.get("/api/state").json()["viewers"]["views_3d"] >= 2, timeout_s=30, period_s=0.1)
     watcher.wait_for_function("document.getElementById('control-status').dataset.state === 'other'")
     # (focus by script, not clicks: the watcher's tab is busy compiling its 3D view's shaders)
     watcher.evaluate("document.activeElement && document.activeElement.blur()")
@@ -133,9 +134,7 @@ def test_operator_session_in_a_real_browser(server, browser, tmp_path):
     page.locator("#topbar h1").click()
     page.keyboard.press("R")
     page.wait_for_function("document.getElementById('rec-badge').dataset.recording === 'true'", timeout=5000)
-    deadline = time.monotonic() + 10
-    while api.get("/api/state").json()["recording_state"]["steps"] < 12 and time.monotonic() < deadline:
-        time.sleep(0.1)
+    poll(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 12, timeout_s=10, period_s=0.1)
     page.keyboard.press("S")
     page.wait_for_function("document.getElementById('rec-badge').dataset.recording === 'false'", timeout=10_000)
     page.wait_for_function("document.getElementById('rec-detail').dataset.lastEpisode !== ''", timeout=5000)

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from loopback_ws import LoopbackServer
+from waiting import wait_until
 
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.pose_stream import PoseMessageError, parse_client_message
@@ -76,27 +77,20 @@ def orient(page, alpha: float, beta: float, gamma: float) -> None:
                   "{alpha: a, beta: b, gamma: g}))", [alpha, beta, gamma])
 
 
-def wait_for(predicate, timeout_s: float = 5.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.02)
-
-
 def test_phone_streams_one_segment_calibrates_and_shows_server_errors(browser):
     with PhoneServer() as server:
         page = browser.new_page()
         page.goto(f"http://127.0.0.1:{server.port}/phone?client_id=phone-test-1&token=t0k")
         page.click("#start")
-        wait_for(lambda: server.ws_paths)
+        wait_until(lambda: server.ws_paths)
         assert "client_id=phone-test-1" in server.ws_paths[0] and "token=t0k" in server.ws_paths[0]
 
         # the phone flat, screen up, its top pointing 30° west of north (any heading will do)
         orient(page, 30, 0, 0)
-        wait_for(lambda: len(server.received) >= 3)
+        wait_until(lambda: len(server.received) >= 3)
         page.wait_for_function("!document.getElementById('calibrate').disabled")
         page.click("#calibrate")
-        wait_for(lambda: server.source.status["calibrated"])
+        wait_until(lambda: server.source.status["calibrated"])
         page.wait_for_function("document.getElementById('calibrated').textContent === 'yes'")
 
         # tilt the phone's top up by 40° for about a second
@@ -140,7 +134,7 @@ def test_phone_streams_one_segment_calibrates_and_shows_server_errors(browser):
         # switching the segment streams the new one (and asks for a calibration)
         page.select_option("#segment", "LeftHand")
         orient(page, 30, 12, 0)
-        wait_for(lambda: "LeftHand" in server.received[-1][1])
+        wait_until(lambda: "LeftHand" in server.received[-1][1])
         assert "press Calibrate" in page.inner_text("#calibrated")
         page.close()
 

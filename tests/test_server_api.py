@@ -12,6 +12,8 @@ from PIL import Image
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
+from waiting import wait_until
+
 from studio.episodes.library import EpisodeLibrary
 from studio.server.runner import StudioServer
 from studio.server.service import StudioConfig
@@ -26,16 +28,6 @@ def server(studio_server):
 @pytest.fixture()
 def api(studio_api):
     return studio_api
-
-
-def _wait_for(predicate, timeout_s=5.0, period_s=0.05):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(period_s)
-    raise AssertionError("condition not met within %.1f s" % timeout_s)
 
 
 def test_health_says_ok(api):
@@ -67,9 +59,9 @@ def test_the_world_advances_at_twenty_hertz(api):
 
 def test_mode_toggles_and_the_controller_follows(api):
     assert api.post("/api/mode", json={"mode": "toggle"}).json() == {"operator_mode": "hard"}
-    _wait_for(lambda: api.get("/api/state").json()["impedance_mode"] == "hard")
+    wait_until(lambda: api.get("/api/state").json()["impedance_mode"] == "hard")
     assert api.post("/api/mode", json={"mode": "soft"}).json() == {"operator_mode": "soft"}
-    _wait_for(lambda: api.get("/api/state").json()["impedance_mode"] == "soft")
+    wait_until(lambda: api.get("/api/state").json()["impedance_mode"] == "soft")
 
 
 @pytest.mark.parametrize("path, body, expected", [
@@ -158,7 +150,7 @@ def test_record_start_stop_writes_an_indexed_episode(server, api):
     episode_id = started["episode_id"]
     again = api.post("/api/record/start", json={})
     assert again.status_code == 409 and "already recording" in again.json()["error"]
-    _wait_for(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 8)
+    wait_until(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 8)
     stopped = api.post("/api/record/stop").json()
     assert stopped["recording"] is False and stopped["last_episode_id"] == episode_id
     assert api.post("/api/record/stop").status_code == 409
@@ -171,14 +163,14 @@ def test_record_start_stop_writes_an_indexed_episode(server, api):
 
 def test_recording_stops_by_itself_after_max_steps(server, api):
     episode_id = api.post("/api/record/start", json={"max_steps": 6}).json()["episode_id"]
-    state = _wait_for(lambda: (s := api.get("/api/state").json())["recording"] is False and s)
+    state = wait_until(lambda: (s := api.get("/api/state").json())["recording"] is False and s)
     assert state["recording_state"]["last_episode_id"] == episode_id
 
     def indexed():
         with EpisodeLibrary(server.config.data_dir) as library:
             return [e for e in library.list() if e.id == episode_id]
 
-    assert _wait_for(indexed)[0].steps == 6
+    assert wait_until(indexed)[0].steps == 6
 
 
 def test_the_scripted_demonstrator_drives_and_keeps_its_own_mode(api):
@@ -287,15 +279,15 @@ def test_recording_a_demonstration_restarts_it_and_records_its_seed(server, api)
     started = api.post("/api/record/start", json={"max_steps": 8}).json()
     state = api.get("/api/state").json()
     assert state["step"] <= 3  # the scene was reset: the episode starts at the demonstration's start
-    _wait_for(lambda: api.get("/api/state").json()["recording"] is False)
+    wait_until(lambda: api.get("/api/state").json()["recording"] is False)
 
     def indexed():
         with EpisodeLibrary(server.config.data_dir) as library:
             return [e for e in library.list() if e.id == started["episode_id"]]
 
-    episode = _wait_for(indexed)[0]
+    episode = wait_until(indexed)[0]
     assert episode.source == "scripted" and episode.seed == 41 and episode.steps == 8
     second = api.post("/api/record/start", json={"max_steps": 4}).json()
-    _wait_for(lambda: api.get("/api/state").json()["recording"] is False)
+    wait_until(lambda: api.get("/api/state").json()["recording"] is False)
     with EpisodeLibrary(server.config.data_dir) as library:
         assert library.get(second["episode_id"]).seed == 42  # the next recording, the next demonstration

@@ -9,6 +9,8 @@ import pytest
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
+from waiting import poll
+
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.pose_stream import MAX_MESSAGE_BYTES
 from studio.teleop.retarget import joint_angles_to_segments
@@ -187,9 +189,7 @@ def test_a_1khz_flood_is_rate_limited_while_other_clients_carry_on(server, api):
         flood_end = time.monotonic()
         notice = _next_notice(ws, code="rate_limited", kind="error", timeout_s=5.0)
         assert "at most" in notice["error"]
-    deadline = time.monotonic() + 10.0  # on a loaded machine the state stream runs slower than its 20 Hz
-    while len(frames_seen) < 20 and time.monotonic() < deadline:
-        time.sleep(0.05)
+    poll(lambda: len(frames_seen) >= 20, timeout_s=10.0)  # on a loaded machine the stream runs slower than 20 Hz
     stop.set()
     watcher.join(6)
     assert rate_hz > 1000

@@ -10,6 +10,8 @@ import mujoco
 import numpy as np
 import pytest
 
+from waiting import poll
+
 from studio.server.runner import StudioServer
 from studio.server.scene import build_batches
 from studio.server.service import StudioConfig, is_loopback
@@ -79,13 +81,14 @@ def test_dragging_a_hand_gizmo_moves_that_arm_through_ik(server, api):
     target = pos + np.array([0.04, 0.06, -0.05])
     _drag(scene, "right", target, wxyz, phase="start")
     _drag(scene, "right", target, wxyz, phase="end")
-    deadline = time.monotonic() + 10.0  # the control thread applies it within a few steps; a loaded CI box is slower
-    while True:
+
+    def right_arm_moved_to_target():
         after = np.array(api.get("/api/state").json()["joint_targets_rad"])
         reached = np.linalg.norm(server.service.control.world.truth().right_palm_pos_m - target) < 0.02
-        if (np.max(np.abs(after[7:] - before[7:])) > 0.02 and reached) or time.monotonic() > deadline:
-            break
-        time.sleep(0.1)
+        return after, np.max(np.abs(after[7:] - before[7:])) > 0.02 and reached
+
+    # the control thread applies the drag within a few steps; a loaded CI box is slower
+    after, _ = poll(right_arm_moved_to_target, lambda result: result[1], timeout_s=10.0, period_s=0.1)
     assert np.max(np.abs(after[7:] - before[7:])) > 0.02
     np.testing.assert_allclose(after[:7], before[:7], atol=1e-9)
     truth = server.service.control.world.truth()
@@ -157,9 +160,7 @@ def test_stopping_the_server_while_recording_keeps_the_episode(tmp_path):
     try:
         with httpx.Client(base_url=srv.url, headers=srv.auth_headers(), timeout=15.0) as api:
             episode_id = api.post("/api/record/start", json={"max_steps": None}).json()["episode_id"]
-            deadline = time.monotonic() + 10
-            while api.get("/api/state").json()["recording_state"]["steps"] < 10 and time.monotonic() < deadline:
-                time.sleep(0.05)
+            poll(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 10, timeout_s=10)
     finally:
         srv.stop()
     with EpisodeLibrary(data) as library:
