@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
+from typing import Literal
 from pathlib import Path
 
 import numpy as np
@@ -56,6 +57,9 @@ class RolloutSettings(BaseModel):
             (|dx|) off nominal: each height's scenes are the first of its seeded draws that are
             (0: every draw). At most ``MAX_ALONG_SHARE`` of ``placement_xy_m``, so at least a fifth
             of the draws pass.
+        along_side: Which way along the body those scenes lie: ``"head"`` (the mannequin shifted
+            toward the bed's head end, dx < 0), ``"feet"`` (dx > 0) or ``"either"``. One side is
+            at least a tenth of the draws.
     """
 
     bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)
@@ -64,6 +68,7 @@ class RolloutSettings(BaseModel):
     seed: int = 0
     placement_xy_m: float = Field(default=PLACEMENT_XY_M, ge=0.0, le=MAX_PLACEMENT_XY_M)
     min_along_body_m: float = Field(default=0.0, ge=0.0)
+    along_side: Literal["either", "head", "feet"] = "either"
 
     @model_validator(mode="after")
     def _some_draws_pass(self) -> "RolloutSettings":
@@ -74,14 +79,18 @@ class RolloutSettings(BaseModel):
         return self
 
     def scene_seeds(self, height: float) -> list[int]:
-        """The seeds of one height's scenes: its draws k = 0, 1, .. that lie far enough along."""
+        """The seeds of one height's scenes: its draws k = 0, 1, .. that lie far enough along, on the side asked."""
         seeds, k = [], 0
         while len(seeds) < self.rollouts_per_height:
             seed = trial_seed(self.seed, height, k)
-            if abs(MannequinPlacement.sample(seed, xy_m=self.placement_xy_m).dx_m) >= self.min_along_body_m:
+            if self.along_body_m(MannequinPlacement.sample(seed, xy_m=self.placement_xy_m)) >= self.min_along_body_m:
                 seeds.append(seed)
             k += 1
         return seeds
+
+    def along_body_m(self, placement: MannequinPlacement) -> float:
+        """How far the mannequin lies along the body off nominal, toward the side asked (negative: the other way)."""
+        return {"either": abs(placement.dx_m), "head": -placement.dx_m, "feet": placement.dx_m}[self.along_side]
 
 
 class RelabelledRollout(BaseModel):

@@ -1,5 +1,5 @@
 """``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]
-[--placement-cm CM] [--min-along-cm CM]``.
+[--placement-cm CM] [--min-along-cm CM] [--along-side SIDE]``.
 
 Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
 scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
@@ -40,6 +40,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="only scenes with the mannequin at least CM along the body off nominal: each "
                              f"height's first draws that are (default 0: every draw; at most {MAX_ALONG_SHARE:g} of "
                              "--placement-cm)")
+    parser.add_argument("--along-side", choices=("either", "head", "feet"), default="either",
+                        help="with --min-along-cm: the scenes lie that far toward the bed's head end (head), "
+                             "toward its foot end (feet) or either way (default)")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 
@@ -61,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
                                    seed=args.seed, placement_xy_m=args.placement_cm / 100,
-                                   min_along_body_m=args.min_along_cm / 100)
+                                   min_along_body_m=args.min_along_cm / 100, along_side=args.along_side)
     except ValidationError as exc:
         first = exc.errors()[0]
         where = str(first["loc"][0]) if first["loc"] else "min_along_body_m"  # the model-level check

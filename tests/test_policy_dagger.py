@@ -273,6 +273,32 @@ def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(ch
     assert RolloutSettings(placement_xy_m=0.045, min_along_body_m=0.036).min_along_body_m == 0.036  # the limit passes
 
 
+def test_one_sided_along_body_scenes_lie_toward_the_side_asked(checkpoint, tmp_path):
+    """--along-side head keeps only the far draws with the mannequin toward the bed's head end (dx < 0),
+    feet only those toward its foot end; each is the first such draws, in order."""
+    from studio.evaluation.runner import trial_seed
+    from studio.sim.world import MannequinPlacement
+
+    dx_m = {seed: MannequinPlacement.sample(seed).dx_m for seed in (trial_seed(6, 59.0, k) for k in range(80))}
+    toward_head = [seed for seed, dx in dx_m.items() if dx <= -0.02][:2]
+    toward_feet = [seed for seed, dx in dx_m.items() if dx >= 0.02][:2]
+    either = [seed for seed, dx in dx_m.items() if abs(dx) >= 0.02][:2]
+    assert toward_head != either and toward_feet != either  # one side's filter has draws to skip at this seed
+    for side, expected in (("head", toward_head), ("feet", toward_feet)):
+        settings = RolloutSettings(bed_heights_cm=(59.0,), rollouts_per_height=2, beta=0.0, seed=6,
+                                   min_along_body_m=0.02, along_side=side)
+        assert settings.scene_seeds(59.0) == expected
+    with EpisodeLibrary(tmp_path / "head") as library:
+        scenes = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(59.0,), rollouts_per_height=2,
+                                                                        beta=0.0, seed=6, min_along_body_m=0.02,
+                                                                        along_side="head"), steps=5)
+        assert [scene.seed for scene in scenes] == toward_head
+        for scene in scenes:
+            assert library.read(scene.rollout_id).metadata.placement_dx_m <= -0.02
+    with pytest.raises(ValueError):
+        RolloutSettings(along_side="up")
+
+
 def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoint, tmp_path, capsys):
     data, _ = collected
     with EpisodeLibrary(data) as library:
@@ -297,4 +323,7 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert studio_main(["dagger", "--checkpoint", str(tmp_path / "junk.pt"), "--data", str(tmp_path / "new")]) == 2
     assert "junk.pt" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as refused:  # argparse's own refusal: usage and exit status 2
+        studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "new"), "--along-side", "up"])
+    assert refused.value.code == 2 and "--along-side" in capsys.readouterr().err
     assert not (tmp_path / "new").exists()  # nothing was created for a refused command
