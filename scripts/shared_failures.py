@@ -1,0 +1,123 @@
+"""Which evaluation scenes several policies fail, and where along the body the mannequin lay in them.
+
+    python scripts/shared_failures.py NAME=TRIALS.jsonl[,TRIALS.jsonl..] NAME=.. [--min-policies 3] [--far-cm 2] [--json]
+
+Each NAME is one policy; its files are `studio eval --trials-out` JSON lines (one file per eval
+seed, say). A scene is a trial's bed height and seed, so the same eval seed gives every policy
+the same scenes; only the scenes every policy was evaluated on are compared. A failure is a
+trial that did not both reach and lift. The report says how many scenes fail for 1, 2, ..
+policies, lists those failed by at least --min-policies with the mannequin's placement and the
+first reason, and splits each policy's failure rate by where the mannequin lay along the body:
+at least --far-cm toward the bed's head end (dx < 0), as far toward its foot end, or between.
+Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from studio.evaluation.runner import TrialResult
+from studio.sim.world import MannequinPlacement
+
+Scene = tuple[float, int]  # (bed height cm, trial seed)
+
+
+def read_trials(paths: list[Path]) -> dict[Scene, TrialResult]:
+    """One policy's trials by scene; a file that is not `--trials-out` JSON lines is refused with its line."""
+    trials: dict[Scene, TrialResult] = {}
+    for path in paths:
+        try:
+            lines = path.read_text().splitlines()
+        except OSError as exc:
+            raise SystemExit(f"{path}: {exc.strerror or exc}") from exc
+        for number, line in enumerate(lines, 1):
+            if not line.strip():
+                continue
+            try:
+                trial = TrialResult.model_validate_json(line)
+            except ValidationError as exc:
+                raise SystemExit(f"{path}:{number}: not a studio eval --trials-out line "
+                                 f"({exc.errors()[0]['msg']})") from exc
+            trials[(trial.bed_height_cm, trial.seed)] = trial
+    return trials
+
+
+def failed(trial: TrialResult) -> bool:
+    return not (trial.verdict.reaching_success and trial.verdict.lifting_success)
+
+
+def side(dx_m: float, far_m: float) -> str:
+    return "head" if dx_m <= -far_m else "feet" if dx_m >= far_m else "between"
+
+
+def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, far_m: float) -> dict:
+    """The report as a dict (see the module docstring)."""
+    scenes = sorted(set.intersection(*(set(t) for t in policies.values())))
+    if not scenes:
+        raise SystemExit("the policies share no scene: evaluate them at the same eval seeds and heights")
+    failures = {name: {s for s in scenes if failed(trials[s])} for name, trials in policies.items()}
+    times_failed = Counter(s for fails in failures.values() for s in fails)
+    shared = [s for s in scenes if times_failed[s] >= min_policies]
+    placement = {s: MannequinPlacement.sample(s[1]) for s in scenes}
+    where = {s: side(placement[s].dx_m, far_m) for s in scenes}
+    scenes_on = Counter(where.values())
+    first = next(iter(policies.values()))
+    return {
+        "scenes": len(scenes),
+        "failed_by_n_policies": {str(n): k for n, k in sorted(Counter(times_failed.values()).items())},
+        "shared": [{"bed_height_cm": s[0], "trial": first[s].trial, "seed": s[1], "policies_failed": times_failed[s],
+                    "dx_cm": round(100 * placement[s].dx_m, 2), "dy_cm": round(100 * placement[s].dy_m, 2),
+                    "reason": next((policies[n][s].verdict.reasons or ["-"])[0] for n in policies if s in failures[n])}
+                   for s in shared],
+        "policies": {name: {"failures": len(fails), "on_shared_scenes": len(fails & set(shared)),
+                            "failure_rate_by_side": {k: round(sum(where[s] == k for s in fails) / scenes_on[k], 4)
+                                                     for k in ("head", "between", "feet") if scenes_on[k]}}
+                     for name, fails in failures.items()},
+        "scenes_by_side": dict(scenes_on),
+    }
+
+
+def _policy(text: str) -> tuple[str, list[Path]]:
+    name, sep, files = text.partition("=")
+    if not sep or not name or not files:
+        raise argparse.ArgumentTypeError(f"expected NAME=FILE[,FILE..], got {text!r}")
+    return name, [Path(f) for f in files.split(",")]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("policies", nargs="+", type=_policy, metavar="NAME=TRIALS.jsonl[,..]")
+    parser.add_argument("--min-policies", type=int, default=None,
+                        help="list the scenes failed by at least this many policies (default: all but one, at least 1)")
+    parser.add_argument("--far-cm", type=float, default=2.0, help="far along the body from this (default 2 cm)")
+    parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    args = parser.parse_args(argv)
+    names = [name for name, _ in args.policies]
+    if len(set(names)) != len(names):
+        parser.error("each NAME once")
+    min_policies = args.min_policies or max(1, len(names) - 1)
+    if not 1 <= min_policies <= len(names):
+        parser.error(f"--min-policies must be 1..{len(names)}")
+    report = compare({name: read_trials(paths) for name, paths in args.policies}, min_policies, args.far_cm / 100)
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    print(f"{report['scenes']} scenes; failed by n policies: {report['failed_by_n_policies']}")
+    print(f"scenes failed by at least {min_policies}:")
+    for s in report["shared"]:
+        print(f"  {s['bed_height_cm']:g} cm trial {s['trial']} (seed {s['seed']}): dx {s['dx_cm']:+.1f} cm, "
+              f"dy {s['dy_cm']:+.1f} cm, failed by {s['policies_failed']}: {s['reason']}")
+    print(f"scenes by side (far = {args.far_cm:g} cm): {report['scenes_by_side']}")
+    for name, p in report["policies"].items():
+        rates = ", ".join(f"{k} {100 * v:.1f} %" for k, v in p["failure_rate_by_side"].items())
+        print(f"{name}: {p['failures']} failures, {p['on_shared_scenes']} on those scenes; failure rate {rates}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,73 @@
+"""scripts/shared_failures.py: scenes several policies fail, counted over `studio eval --trials-out` files."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from studio.evaluation.runner import TrialResult, trial_seed
+from studio.evaluation.success import TrialVerdict
+from studio.sim.world import MannequinPlacement
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "shared_failures.py"
+spec = importlib.util.spec_from_file_location("shared_failures", SCRIPT)
+shared_failures = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(shared_failures)
+
+
+def _trial(height_cm: float, trial: int, ok: bool, reason: str = "left wrist torque") -> TrialResult:
+    verdict = TrialVerdict(reaching_success=ok, lifting_success=ok, insertion_step=None, lift_onset_step=None,
+                           max_reach_wrist_torque_nm=0.5, max_torso_pitch_deg=0.0, reasons=[] if ok else [reason])
+    return TrialResult(policy="sknet", bed_height_cm=height_cm, trial=trial, seed=trial_seed(0, height_cm, trial),
+                       verdict=verdict, left_hand_height_m=[], wrist_torque_nm=[])
+
+
+def _write(path: Path, failing: set[int], trials: int = 20, height_cm: float = 65.0) -> str:
+    path.write_text("".join(_trial(height_cm, k, k not in failing).model_dump_json() + "\n" for k in range(trials)))
+    return str(path)
+
+
+def test_scenes_failed_by_several_policies_are_listed_with_where_the_mannequin_lay(tmp_path, capsys):
+    a = _write(tmp_path / "a.jsonl", {1, 2, 3})
+    b = _write(tmp_path / "b.jsonl", {2, 3, 7})
+    c = _write(tmp_path / "c.jsonl", {3, 9})
+    assert shared_failures.main([f"a={a}", f"b={b}", f"c={c}", "--min-policies", "2", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["scenes"] == 20
+    assert report["failed_by_n_policies"] == {"1": 3, "2": 1, "3": 1}  # 1, 7, 9 once; 2 twice; 3 thrice
+    listed = {s["trial"]: s["policies_failed"] for s in report["shared"]}
+    assert listed == {2: 2, 3: 3}
+    dx_cm = 100 * MannequinPlacement.sample(trial_seed(0, 65.0, 3)).dx_m
+    assert next(s["dx_cm"] for s in report["shared"] if s["trial"] == 3) == pytest.approx(dx_cm, abs=0.01)
+    assert (report["policies"]["a"]["failures"], report["policies"]["a"]["on_shared_scenes"]) == (3, 2)
+    sides = report["scenes_by_side"]
+    assert sum(sides.values()) == 20
+    rates = report["policies"]["c"]["failure_rate_by_side"]
+    assert sum(rates[k] * sides[k] for k in rates) == pytest.approx(2, abs=0.01)  # c's two failures, wherever they lay
+
+
+def test_only_the_scenes_every_policy_ran_are_compared(tmp_path, capsys):
+    a = _write(tmp_path / "a.jsonl", {1}, trials=10)
+    b = _write(tmp_path / "b.jsonl", {1, 15}, trials=20)  # trial 15 only b ran: not compared
+    assert shared_failures.main([f"a={a}", f"b={b}", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["scenes"] == 10 and report["policies"]["b"]["failures"] == 1
+
+
+def test_bad_input_is_refused_with_the_file_and_line(tmp_path, capsys):
+    good = _write(tmp_path / "good.jsonl", set())
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text(_trial(65.0, 0, True).model_dump_json() + "\n{\"policy\": \"sknet\"}\n")
+    with pytest.raises(SystemExit, match=r"bad.jsonl:2: not a studio eval --trials-out line"):
+        shared_failures.main([f"a={good}", f"b={bad}"])
+    with pytest.raises(SystemExit, match="missing.jsonl"):
+        shared_failures.main([f"a={good}", f"b={tmp_path / 'missing.jsonl'}"])
+    other = _write(tmp_path / "other.jsonl", set(), height_cm=59.0)
+    with pytest.raises(SystemExit, match="share no scene"):
+        shared_failures.main([f"a={good}", f"b={other}"])
+    with pytest.raises(SystemExit):  # argparse: a NAME without files, twice the same NAME
+        shared_failures.main(["a"])
+    with pytest.raises(SystemExit):
+        shared_failures.main([f"a={good}", f"a={good}"])
+    assert "each NAME once" in capsys.readouterr().err
