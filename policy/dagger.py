@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-from typing import Literal
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
@@ -54,12 +54,12 @@ class RolloutSettings(BaseModel):
             ±this; ``studio eval`` draws ±3 cm). Wider scenes give the policy more of what the
             mannequin's placement changes to learn from.
         min_along_body_m: Keep only scenes with the mannequin at least this far along the body
-            (|dx|) off nominal: each height's scenes are the first of its seeded draws that are
+            off nominal (|dx|, or dx toward ``along_side``): each height's scenes are the first of its seeded draws that are
             (0: every draw). At most ``MAX_ALONG_SHARE`` of ``placement_xy_m``, so at least a fifth
-            of the draws pass.
+            of the draws pass (a tenth on one side).
         along_side: Which way along the body those scenes lie: ``"head"`` (the mannequin shifted
-            toward the bed's head end, dx < 0), ``"feet"`` (dx > 0) or ``"either"``. One side is
-            at least a tenth of the draws.
+            toward the bed's head end, dx ≤ 0), ``"feet"`` (dx ≥ 0) or ``"either"``; one side keeps
+            its sign even with ``min_along_body_m`` 0.
     """
 
     bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)

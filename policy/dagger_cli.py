@@ -41,8 +41,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                              f"height's first draws that are (default 0: every draw; at most {MAX_ALONG_SHARE:g} of "
                              "--placement-cm)")
     parser.add_argument("--along-side", choices=("either", "head", "feet"), default="either",
-                        help="with --min-along-cm: the scenes lie that far toward the bed's head end (head), "
-                             "toward its foot end (feet) or either way (default)")
+                        help="the scenes lie --min-along-cm or more toward the bed's head end (head), toward its "
+                             "foot end (feet) or either way (default); head/feet keep that side even at 0")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 

@@ -6,8 +6,8 @@ Each NAME is one policy; its files are `studio eval --trials-out` JSON lines (on
 seed, say). A scene is a trial's bed height and seed, so the same eval seed gives every policy
 the same scenes; only the scenes every policy was evaluated on are compared. A failure is a
 trial that did not both reach and lift. The report says how many scenes fail for 1, 2, ..
-policies, lists those failed by at least --min-policies with the mannequin's placement and the
-first reason, and splits each policy's failure rate by where the mannequin lay along the body:
+policies, lists those failed by at least --min-policies with the mannequin's placement and each
+failing policy's first reason, and splits each policy's failure rate by where the mannequin lay along the body:
 at least --far-cm toward the bed's head end (dx < 0), as far toward its foot end, or between.
 Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections import Counter
 from pathlib import Path
@@ -43,7 +44,11 @@ def read_trials(paths: list[Path]) -> dict[Scene, TrialResult]:
             except ValidationError as exc:
                 raise SystemExit(f"{path}:{number}: not a studio eval --trials-out line "
                                  f"({exc.errors()[0]['msg']})") from exc
-            trials[(trial.bed_height_cm, trial.seed)] = trial
+            scene = (trial.bed_height_cm, trial.seed)
+            if scene in trials:
+                raise SystemExit(f"{path}:{number}: {trial.bed_height_cm:g} cm trial seed {trial.seed} read twice "
+                                 "for this policy (the same file or eval seed given again?)")
+            trials[scene] = trial
     return trials
 
 
@@ -63,6 +68,7 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
     failures = {name: {s for s in scenes if failed(trials[s])} for name, trials in policies.items()}
     times_failed = Counter(s for fails in failures.values() for s in fails)
     shared = [s for s in scenes if times_failed[s] >= min_policies]
+    # where studio eval laid the mannequin: its trial's seed, drawn in the default ±3 cm (eval has no other range)
     placement = {s: MannequinPlacement.sample(s[1]) for s in scenes}
     where = {s: side(placement[s].dx_m, far_m) for s in scenes}
     scenes_on = Counter(where.values())
@@ -72,9 +78,10 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
         "failed_by_n_policies": {str(n): k for n, k in sorted(Counter(times_failed.values()).items())},
         "shared": [{"bed_height_cm": s[0], "trial": first[s].trial, "seed": s[1], "policies_failed": times_failed[s],
                     "dx_cm": round(100 * placement[s].dx_m, 2), "dy_cm": round(100 * placement[s].dy_m, 2),
-                    "reason": next((policies[n][s].verdict.reasons or ["-"])[0] for n in policies if s in failures[n])}
+                    "reasons": {n: (policies[n][s].verdict.reasons or ["-"])[0] for n in policies if s in failures[n]}}
                    for s in shared],
-        "policies": {name: {"failures": len(fails), "on_shared_scenes": len(fails & set(shared)),
+        "policies": {name: {"scenes_read": len(policies[name]), "failures": len(fails),
+                            "on_shared_scenes": len(fails & set(shared)),
                             "failure_rate_by_side": {k: round(sum(where[s] == k for s in fails) / scenes_on[k], 4)
                                                      for k in ("head", "between", "feet") if scenes_on[k]}}
                      for name, fails in failures.items()},
@@ -100,9 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     names = [name for name, _ in args.policies]
     if len(set(names)) != len(names):
         parser.error("each NAME once")
-    min_policies = args.min_policies or max(1, len(names) - 1)
+    min_policies = args.min_policies if args.min_policies is not None else max(1, len(names) - 1)
     if not 1 <= min_policies <= len(names):
         parser.error(f"--min-policies must be 1..{len(names)}")
+    if not (math.isfinite(args.far_cm) and args.far_cm > 0):
+        parser.error(f"--far-cm must be a positive number of cm, got {args.far_cm:g}")
     report = compare({name: read_trials(paths) for name, paths in args.policies}, min_policies, args.far_cm / 100)
     if args.json:
         print(json.dumps(report))
@@ -111,12 +120,22 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scenes failed by at least {min_policies}:")
     for s in report["shared"]:
         print(f"  {s['bed_height_cm']:g} cm trial {s['trial']} (seed {s['seed']}): dx {s['dx_cm']:+.1f} cm, "
-              f"dy {s['dy_cm']:+.1f} cm, failed by {s['policies_failed']}: {s['reason']}")
+              f"dy {s['dy_cm']:+.1f} cm, failed by {s['policies_failed']}")
+        for reason, who in _grouped(s["reasons"]).items():
+            print(f"      {', '.join(who)}: {reason}")
     print(f"scenes by side (far = {args.far_cm:g} cm): {report['scenes_by_side']}")
     for name, p in report["policies"].items():
         rates = ", ".join(f"{k} {100 * v:.1f} %" for k, v in p["failure_rate_by_side"].items())
-        print(f"{name}: {p['failures']} failures, {p['on_shared_scenes']} on those scenes; failure rate {rates}")
+        print(f"{name}: {p['failures']} failures in {report['scenes']} scenes compared (of {p['scenes_read']} read), "
+              f"{p['on_shared_scenes']} on those listed; failure rate {rates}")
     return 0
+
+
+def _grouped(reasons: dict[str, str]) -> dict[str, list[str]]:
+    grouped: dict[str, list[str]] = {}
+    for name, reason in reasons.items():
+        grouped.setdefault(reason, []).append(name)
+    return grouped
 
 
 if __name__ == "__main__":

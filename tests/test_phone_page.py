@@ -82,15 +82,15 @@ def test_phone_streams_one_segment_calibrates_and_shows_server_errors(browser):
         page = browser.new_page()
         page.goto(f"http://127.0.0.1:{server.port}/phone?client_id=phone-test-1&token=t0k")
         page.click("#start")
-        wait_until(lambda: server.ws_paths)
+        wait_until(lambda: server.ws_paths, period_s=0.02)
         assert "client_id=phone-test-1" in server.ws_paths[0] and "token=t0k" in server.ws_paths[0]
 
         # the phone flat, screen up, its top pointing 30° west of north (any heading will do)
         orient(page, 30, 0, 0)
-        wait_until(lambda: len(server.received) >= 3)
+        wait_until(lambda: len(server.received) >= 3, period_s=0.02)
         page.wait_for_function("!document.getElementById('calibrate').disabled")
         page.click("#calibrate")
-        wait_until(lambda: server.source.status["calibrated"])
+        wait_until(lambda: server.source.status["calibrated"], period_s=0.02)
         page.wait_for_function("document.getElementById('calibrated').textContent === 'yes'")
 
         # tilt the phone's top up by 40° for about a second
@@ -134,7 +134,7 @@ def test_phone_streams_one_segment_calibrates_and_shows_server_errors(browser):
         # switching the segment streams the new one (and asks for a calibration)
         page.select_option("#segment", "LeftHand")
         orient(page, 30, 12, 0)
-        wait_until(lambda: "LeftHand" in server.received[-1][1])
+        wait_until(lambda: "LeftHand" in server.received[-1][1], period_s=0.02)
         assert "press Calibrate" in page.inner_text("#calibrated")
         page.close()
 

@@ -25,6 +25,7 @@ from policy.train import Trainer, train
 from studio.cli import main as studio_main
 from studio.episodes import EpisodeLibrary
 from studio.sim.types import Command, ImpedanceMode
+from studio.sim.world import MannequinPlacement
 from studio.teleop.base import CommandSource
 from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
 
@@ -238,7 +239,6 @@ def test_an_interrupted_rollout_is_kept_marked_failed_and_not_linked(collected, 
 def test_wider_scenes_lay_the_mannequin_as_far_off_as_asked_and_record_where(checkpoint, tmp_path):
     """--placement-cm scales each scene's seeded displacement; the episodes' metadata says where it lay."""
     from studio.evaluation.runner import trial_seed
-    from studio.sim.world import MannequinPlacement
 
     with EpisodeLibrary(tmp_path / "wide") as library:
         scenes = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=2,
@@ -256,7 +256,6 @@ def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(ch
     """--min-along-cm skips the seeded draws with the mannequin nearer nominal along the body
     than asked and takes the next; the episodes lie where those draws put them."""
     from studio.evaluation.runner import trial_seed
-    from studio.sim.world import MannequinPlacement
 
     draws = [trial_seed(5, 65.0, k) for k in range(40)]
     far = [seed for seed in draws if abs(MannequinPlacement.sample(seed, xy_m=0.04).dx_m) >= 0.025][:2]
@@ -277,7 +276,6 @@ def test_one_sided_along_body_scenes_lie_toward_the_side_asked(checkpoint, tmp_p
     """--along-side head keeps only the far draws with the mannequin toward the bed's head end (dx < 0),
     feet only those toward its foot end; each is the first such draws, in order."""
     from studio.evaluation.runner import trial_seed
-    from studio.sim.world import MannequinPlacement
 
     dx_m = {seed: MannequinPlacement.sample(seed).dx_m for seed in (trial_seed(6, 59.0, k) for k in range(80))}
     toward_head = [seed for seed, dx in dx_m.items() if dx <= -0.02][:2]
@@ -310,6 +308,13 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
     assert report["rollout_reaching"] == 1  # beta 1 executes the demonstrator's joints (in hard mode)
     with EpisodeLibrary(data) as library:
         assert len(library.list()) == before + 2
+    assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "head"), "--bed-heights",
+                        "59", "--rollouts", "1", "--beta", "1", "--min-along-cm", "2", "--along-side", "head",
+                        "--json"]) == 0
+    (scene,) = json.loads(capsys.readouterr().out)["scenes"]
+    assert scene["seed"] == RolloutSettings(bed_heights_cm=(59.0,), rollouts_per_height=1, seed=0, min_along_body_m=0.02,
+                                            along_side="head").scene_seeds(59.0)[0]  # the option reaches the draw
+    assert MannequinPlacement.sample(scene["seed"]).dx_m <= -0.02
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
                           (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
                           (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm"),

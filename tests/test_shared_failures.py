@@ -16,8 +16,10 @@ shared_failures = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(shared_failures)
 
 
-def _trial(height_cm: float, trial: int, ok: bool, reason: str = "left wrist torque") -> TrialResult:
-    verdict = TrialVerdict(reaching_success=ok, lifting_success=ok, insertion_step=None, lift_onset_step=None,
+def _trial(height_cm: float, trial: int, ok: bool, reason: str = "left wrist torque", reached: bool | None = None
+           ) -> TrialResult:
+    reached = ok if reached is None else reached
+    verdict = TrialVerdict(reaching_success=reached, lifting_success=ok, insertion_step=None, lift_onset_step=None,
                            max_reach_wrist_torque_nm=0.5, max_torso_pitch_deg=0.0, reasons=[] if ok else [reason])
     return TrialResult(policy="sknet", bed_height_cm=height_cm, trial=trial, seed=trial_seed(0, height_cm, trial),
                        verdict=verdict, left_hand_height_m=[], wrist_torque_nm=[])
@@ -41,10 +43,24 @@ def test_scenes_failed_by_several_policies_are_listed_with_where_the_mannequin_l
     dx_cm = 100 * MannequinPlacement.sample(trial_seed(0, 65.0, 3)).dx_m
     assert next(s["dx_cm"] for s in report["shared"] if s["trial"] == 3) == pytest.approx(dx_cm, abs=0.01)
     assert (report["policies"]["a"]["failures"], report["policies"]["a"]["on_shared_scenes"]) == (3, 2)
-    sides = report["scenes_by_side"]
-    assert sum(sides.values()) == 20
-    rates = report["policies"]["c"]["failure_rate_by_side"]
-    assert sum(rates[k] * sides[k] for k in rates) == pytest.approx(2, abs=0.01)  # c's two failures, wherever they lay
+    # the side is the mannequin's: at least 2 cm toward the head end is dx <= -2 cm (the head lies at -x)
+    dx_m = [MannequinPlacement.sample(trial_seed(0, 65.0, k)).dx_m for k in range(20)]
+    side = ["head" if dx <= -0.02 else "feet" if dx >= 0.02 else "between" for dx in dx_m]
+    assert report["scenes_by_side"] == {k: side.count(k) for k in set(side)}
+    assert len(set(side)) == 3  # all three sides are among these scenes, so a swapped sign would show
+    a_failed_by_side = {k: sum(side[t] == k for t in (1, 2, 3)) / side.count(k) for k in set(side)}
+    assert report["policies"]["a"]["failure_rate_by_side"] == pytest.approx(a_failed_by_side, abs=1e-4)
+
+
+def test_a_reach_that_does_not_lift_is_a_failure(tmp_path, capsys):
+    a = tmp_path / "a.jsonl"
+    a.write_text(_trial(65.0, 0, ok=False, reason="torso pitch 12 deg", reached=True).model_dump_json() + "\n"
+                 + _trial(65.0, 1, ok=True).model_dump_json() + "\n")
+    b = _write(tmp_path / "b.jsonl", {0}, trials=2)
+    assert shared_failures.main([f"a={a}", f"b={b}", "--min-policies", "2"]) == 0
+    text = capsys.readouterr().out
+    assert "failed by n policies: {'2': 1}" in text
+    assert "a: torso pitch 12 deg" in text and "b: left wrist torque" in text  # each policy's own reason
 
 
 def test_only_the_scenes_every_policy_ran_are_compared(tmp_path, capsys):
@@ -71,3 +87,10 @@ def test_bad_input_is_refused_with_the_file_and_line(tmp_path, capsys):
     with pytest.raises(SystemExit):
         shared_failures.main([f"a={good}", f"a={good}"])
     assert "each NAME once" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="read twice"):
+        shared_failures.main([f"a={good},{good}", f"b={good}"])
+    for option, message in ((["--min-policies", "0"], "--min-policies must be 1..2"),
+                            (["--far-cm", "-1"], "--far-cm"), (["--far-cm", "nan"], "--far-cm")):
+        with pytest.raises(SystemExit):
+            shared_failures.main([f"a={good}", f"b={good}", *option])
+        assert message in capsys.readouterr().err
