@@ -54,9 +54,9 @@ class RolloutSettings(BaseModel):
             ±this; ``studio eval`` draws ±3 cm). Wider scenes give the policy more of what the
             mannequin's placement changes to learn from.
         min_along_body_m: Keep only scenes with the mannequin at least this far along the body
-            off nominal (|dx|, or dx toward ``along_side``): each height's scenes are the first of its seeded draws that are
-            (0: every draw). At most ``MAX_ALONG_SHARE`` of ``placement_xy_m``, so at least a fifth
-            of the draws pass (a tenth on one side).
+            off nominal (|dx|, or dx toward ``along_side``): each height's scenes are the first of
+            its seeded draws that are (0: every draw). At most ``MAX_ALONG_SHARE`` of
+            ``placement_xy_m``, so at least a fifth of the draws pass (a tenth on one side).
         along_side: Which way along the body those scenes lie: ``"head"`` (the mannequin shifted
             toward the bed's head end, dx ≤ 0), ``"feet"`` (dx ≥ 0) or ``"either"``; one side keeps
             its sign even with ``min_along_body_m`` 0.

@@ -1,14 +1,16 @@
 """Which evaluation scenes several policies fail, and where along the body the mannequin lay in them.
 
-    python scripts/shared_failures.py NAME=TRIALS.jsonl[,TRIALS.jsonl..] NAME=.. [--min-policies 3] [--far-cm 2] [--json]
+    python scripts/shared_failures.py NAME=TRIALS.jsonl[,TRIALS.jsonl..] NAME=.. [--min-policies K]
+        [--far-cm 2] [--json]
 
 Each NAME is one policy; its files are `studio eval --trials-out` JSON lines (one file per eval
 seed, say). A scene is a trial's bed height and seed, so the same eval seed gives every policy
 the same scenes; only the scenes every policy was evaluated on are compared. A failure is a
 trial that did not both reach and lift. The report says how many scenes fail for 1, 2, ..
-policies, lists those failed by at least --min-policies with the mannequin's placement and each
-failing policy's first reason, and splits each policy's failure rate by where the mannequin lay along the body:
-at least --far-cm toward the bed's head end (dx < 0), as far toward its foot end, or between.
+policies, lists those failed by at least --min-policies (default: all but one) with the
+mannequin's placement and each failing policy's first reason, and splits each policy's failure
+rate by where the mannequin lay along the body: at least --far-cm toward the bed's head end
+(dx ≤ −far), as far toward its foot end, or between.
 Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
 """
 from __future__ import annotations

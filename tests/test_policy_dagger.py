@@ -312,8 +312,9 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
                         "59", "--rollouts", "1", "--beta", "1", "--min-along-cm", "2", "--along-side", "head",
                         "--json"]) == 0
     (scene,) = json.loads(capsys.readouterr().out)["scenes"]
-    assert scene["seed"] == RolloutSettings(bed_heights_cm=(59.0,), rollouts_per_height=1, seed=0, min_along_body_m=0.02,
-                                            along_side="head").scene_seeds(59.0)[0]  # the option reaches the draw
+    head_end = RolloutSettings(bed_heights_cm=(59.0,), rollouts_per_height=1, seed=0, min_along_body_m=0.02,
+                               along_side="head")
+    assert scene["seed"] == head_end.scene_seeds(59.0)[0]  # the option reaches the draw
     assert MannequinPlacement.sample(scene["seed"]).dx_m <= -0.02
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
                           (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
