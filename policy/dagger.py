@@ -73,7 +73,8 @@ class RolloutSettings(BaseModel):
     @model_validator(mode="after")
     def _some_draws_pass(self) -> "RolloutSettings":
         limit_m = MAX_ALONG_SHARE * self.placement_xy_m
-        if self.min_along_body_m > limit_m + 1e-9:  # the limit itself passes, whatever cm -> m rounded
+        # the limit itself passes, whatever cm -> m rounded; with no placement range no draw lies off nominal
+        if self.min_along_body_m > limit_m + 1e-9 or (self.min_along_body_m > 0 and limit_m == 0):
             raise ValueError(f"{self.min_along_body_m * 100:g} cm along the body asked: at most "
                              f"{MAX_ALONG_SHARE:g} of the placement range ({limit_m * 100:g} cm)")
         return self

@@ -270,6 +270,8 @@ def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(ch
             assert abs(metadata.placement_dx_m) >= 0.025
             assert metadata.placement_dx_m == pytest.approx(MannequinPlacement.sample(scene.seed, xy_m=0.04).dx_m)
     assert RolloutSettings(placement_xy_m=0.045, min_along_body_m=0.036).min_along_body_m == 0.036  # the limit passes
+    with pytest.raises(ValueError, match="at most"):  # every draw lies at nominal: it would draw forever
+        RolloutSettings(placement_xy_m=0.0, min_along_body_m=1e-10)
 
 
 def test_one_sided_along_body_scenes_lie_toward_the_side_asked(checkpoint, tmp_path):
