@@ -40,6 +40,13 @@ ROLLOUT_SOURCE = "dagger"
 ROLLOUT_TAG = "dagger"
 #: the farthest ``min_along_body_m`` may ask, as a share of ``placement_xy_m``
 MAX_ALONG_SHARE = 0.8
+#: which way along the body: toward the bed's head end (dx < 0: the head lies at −x), its foot end, or either
+AlongSide = Literal["either", "head", "feet"]
+
+
+def along_body_m(placement: MannequinPlacement, side: AlongSide) -> float:
+    """How far the mannequin lies along the body off nominal, toward ``side`` (negative: the other way)."""
+    return {"either": abs(placement.dx_m), "head": -placement.dx_m, "feet": placement.dx_m}[side]
 
 
 class RolloutSettings(BaseModel):
@@ -68,7 +75,7 @@ class RolloutSettings(BaseModel):
     seed: int = 0
     placement_xy_m: float = Field(default=PLACEMENT_XY_M, ge=0.0, le=MAX_PLACEMENT_XY_M)
     min_along_body_m: float = Field(default=0.0, ge=0.0)
-    along_side: Literal["either", "head", "feet"] = "either"
+    along_side: AlongSide = "either"
 
     @model_validator(mode="after")
     def _some_draws_pass(self) -> "RolloutSettings":
@@ -84,14 +91,11 @@ class RolloutSettings(BaseModel):
         seeds, k = [], 0
         while len(seeds) < self.rollouts_per_height:
             seed = trial_seed(self.seed, height, k)
-            if self.along_body_m(MannequinPlacement.sample(seed, xy_m=self.placement_xy_m)) >= self.min_along_body_m:
+            placement = MannequinPlacement.sample(seed, xy_m=self.placement_xy_m)
+            if along_body_m(placement, self.along_side) >= self.min_along_body_m:
                 seeds.append(seed)
             k += 1
         return seeds
-
-    def along_body_m(self, placement: MannequinPlacement) -> float:
-        """How far the mannequin lies along the body off nominal, toward the side asked (negative: the other way)."""
-        return {"either": abs(placement.dx_m), "head": -placement.dx_m, "feet": placement.dx_m}[self.along_side]
 
 
 class RelabelledRollout(BaseModel):

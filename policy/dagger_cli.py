@@ -16,7 +16,9 @@ from studio.cli import CommandError
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from policy.dagger import MAX_ALONG_SHARE, RolloutSettings
+    from typing import get_args
+
+    from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
 
@@ -40,7 +42,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="only scenes with the mannequin at least CM along the body off nominal: each "
                              f"height's first draws that are (default 0: every draw; at most {MAX_ALONG_SHARE:g} of "
                              "--placement-cm)")
-    parser.add_argument("--along-side", choices=("either", "head", "feet"), default="either",
+    parser.add_argument("--along-side", choices=get_args(AlongSide), default=defaults.along_side,
                         help="the scenes lie --min-along-cm or more toward the bed's head end (head), toward its "
                              "foot end (feet) or either way (default); head/feet keep that side even at 0")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from policy.dagger import along_body_m
 from studio.evaluation.runner import TrialResult
 from studio.sim.world import MannequinPlacement
 
@@ -58,8 +59,11 @@ def failed(trial: TrialResult) -> bool:
     return not (trial.verdict.reaching_success and trial.verdict.lifting_success)
 
 
-def side(dx_m: float, far_m: float) -> str:
-    return "head" if dx_m <= -far_m else "feet" if dx_m >= far_m else "between"
+def side(placement: MannequinPlacement, far_m: float) -> str:
+    for toward in ("head", "feet"):
+        if along_body_m(placement, toward) >= far_m:
+            return toward
+    return "between"
 
 
 def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, far_m: float) -> dict:
@@ -70,9 +74,10 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
     failures = {name: {s for s in scenes if failed(trials[s])} for name, trials in policies.items()}
     times_failed = Counter(s for fails in failures.values() for s in fails)
     shared = [s for s in scenes if times_failed[s] >= min_policies]
+    shared_set = set(shared)
     # where studio eval laid the mannequin: its trial's seed, drawn in the default ±3 cm (eval has no other range)
     placement = {s: MannequinPlacement.sample(s[1]) for s in scenes}
-    where = {s: side(placement[s].dx_m, far_m) for s in scenes}
+    where = {s: side(placement[s], far_m) for s in scenes}
     scenes_on = Counter(where.values())
     first = next(iter(policies.values()))
     return {
@@ -83,7 +88,7 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
                     "reasons": {n: (policies[n][s].verdict.reasons or ["-"])[0] for n in policies if s in failures[n]}}
                    for s in shared],
         "policies": {name: {"scenes_read": len(policies[name]), "failures": len(fails),
-                            "on_shared_scenes": len(fails & set(shared)),
+                            "on_shared_scenes": len(fails & shared_set),
                             "failure_rate_by_side": {k: round(sum(where[s] == k for s in fails) / scenes_on[k], 4)
                                                      for k in ("head", "between", "feet") if scenes_on[k]}}
                      for name, fails in failures.items()},
