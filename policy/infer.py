@@ -100,6 +100,13 @@ class PolicyRunner:
     def kind(self) -> str:
         return self.metadata.model.kind
 
+    @property
+    def recurrent_state(self) -> LSTMState | None:
+        """The LSTM's (h, c) after the latest step, each ``[1, 1, hidden]`` (None before the first step).
+
+        Read-only use, for probes of what the state carries (``scripts/placement_decoding.py``)."""
+        return self._state
+
     def _image(self, image: np.ndarray | None, which: str) -> torch.Tensor:
         size = self.metadata.model.image_size_px
         if image is None or np.shape(image) != (size, size, 3):

@@ -1,0 +1,77 @@
+"""scripts/placement_decoding.py: how precisely each stage of a policy's path tells where the neck lies."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "placement_decoding.py"
+spec = importlib.util.spec_from_file_location("placement_decoding", SCRIPT)
+placement_decoding = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = placement_decoding  # its pydantic models resolve their annotations there
+spec.loader.exec_module(placement_decoding)
+
+SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
+
+
+@pytest.mark.parametrize("features", [30, 400], ids=["fewer_features_than_scenes", "more_features_than_scenes"])
+def test_held_out_decoding_finds_a_linear_signal_and_cannot_fit_noise(features):
+    rng = np.random.default_rng(1)
+    # like pixels: many correlated features driven by a few causes (one of them the value decoded)
+    causes = rng.normal(size=(120, 3))
+    x = causes @ rng.normal(size=(3, features)) + 0.05 * rng.normal(size=(120, features))
+    signal = causes @ np.array([1.0, -2.0, 0.5])
+    noise = rng.normal(size=120)
+    signal_rmse, _ = placement_decoding.ridge_cv_rmse(x, signal)
+    noise_rmse, _ = placement_decoding.ridge_cv_rmse(x, noise)
+    # a stage that carries the value decodes it; with more features than scenes, fitting the
+    # held-out scenes too would "decode" pure noise: held out, it stays at its spread
+    assert signal_rmse < 0.1 * signal.std()
+    assert noise_rmse > 0.9 * noise.std()
+
+
+def test_too_few_scenes_for_the_folds_are_refused():
+    with pytest.raises(ValueError, match="too few"):
+        placement_decoding.ridge_cv_rmse(np.zeros((8, 2)), np.zeros(8))
+
+
+def test_a_closed_loop_recording_of_the_shipped_policy_decodes_every_stage_at_every_step():
+    rec = placement_decoding.record(str(SHIPPED), trials=2, seed=5000, last_step=6)
+    assert rec["left_pixels"].shape == (12, 7, 64, 64, 3)
+    assert rec["right_pixels_0"].shape == (12, 64, 64, 3)
+    assert rec["left_points"].shape == (12, 7, 10) and rec["right_points"].shape == (12, 10)
+    assert rec["lstm_h"].shape == rec["lstm_c"].shape == (12, 7, 64)
+    assert rec["command"].shape == (12, 7, 14)
+    assert np.std(rec["neck_x_m"][:, 0]) > 0.005  # the scenes' placements differ
+    assert np.abs(np.diff(rec["lstm_h"], axis=1)).max() > 0  # the state is read after each step, not once
+    report = placement_decoding.decode(rec, (3, 6), str(SHIPPED))
+    assert report.scenes == 12
+    assert set(report.steps) == {3, 6}
+    for step in (3, 6):
+        assert set(report.steps[step]) == set(placement_decoding.STAGES)
+        assert all(np.isfinite(d.rmse_cm) and d.rmse_cm > 0 for d in report.steps[step].values())
+        # the bed height says nothing about where the mannequin lies along the body
+        assert report.steps[step]["bed_height_only"].rmse_cm > 0.8 * report.neck_x_spread_cm
+
+
+def test_the_cli_refuses_too_few_scenes_a_bad_step_and_a_missing_checkpoint(tmp_path, capsys):
+    with pytest.raises(SystemExit) as too_few:
+        placement_decoding.main([str(SHIPPED), "--trials", "1"])
+    assert too_few.value.code == 2
+    assert "cross-validation needs 10" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as bad_step:
+        placement_decoding.main([str(SHIPPED), "--steps", "20,300"])
+    assert bad_step.value.code == 2
+    assert "0..259" in capsys.readouterr().err
+    assert placement_decoding.main([str(tmp_path / "none.pt"), "--trials", "2"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_the_cli_prints_a_json_report(capsys):
+    assert placement_decoding.main([str(SHIPPED), "--trials", "2", "--steps", "2", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["scenes"] == 12 and set(report["steps"]["2"]) == set(placement_decoding.STAGES)
