@@ -21,7 +21,6 @@ might do better, so a loss here is an upper bound on what the stage keeps linear
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from collections.abc import Callable, Sequence
