@@ -17,6 +17,10 @@ penalty the one of a fixed grid that predicts best). The bed height alone is the
 a stage that carries nothing (≈ the neck's own spread). A stage that decodes worse than the
 one before it has lost some of the placement there — for a linear reader; a nonlinear one
 might do better, so a loss here is an upper bound on what the stage keeps linearly.
+
+Beside it, the outcome on the same scenes: where the left palm is along the body when it
+first comes within 12 cm of the mattress (the rule of `placement_tracking.py`), as the slope
+of palm on neck position and the palm's scatter about that line.
 """
 from __future__ import annotations
 
@@ -30,7 +34,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from pydantic import BaseModel  # noqa: E402
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from placement_tracking import DESCENT_HEIGHT_M, MAX_STEPS as LANDING_STEPS  # noqa: E402
 from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, make_source, trial_seed  # noqa: E402
+
+LANDING_FROM_STEP = 31  # the palm starts above the bed: its first 1.5 s do not count
 
 DEFAULT_STEPS = (20, 40)
 FOLDS = 5
@@ -55,11 +63,19 @@ class StageDecoding(BaseModel):
     ridge_penalty: float
 
 
+class Landing(BaseModel):
+    """The left palm against the neck along the body when it first comes low (see the module docstring)."""
+    scenes: int  # those whose palm came that low within the steps recorded
+    slope: float  # of palm on neck position (1: follows the mannequin; 0: the same place every time)
+    scatter_cm: float  # standard deviation of the palm about that line
+
+
 class DecodingReport(BaseModel):
     checkpoint: str
     scenes: int
     neck_x_spread_cm: float  # the standard deviation of what is decoded
     steps: dict[int, dict[str, StageDecoding]]  # step -> stage -> decoding
+    landing: Landing | None  # None: fewer than 3 palms came low
 
 
 def ridge_cv_rmse(features: np.ndarray, target: np.ndarray, folds: int = FOLDS,
@@ -103,8 +119,9 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int,
     torch.set_num_threads(1)
     spec = PolicySpec(kind="checkpoint", checkpoint=checkpoint)
     world = World(WorldConfig())
-    rows: dict[str, list] = {k: [] for k in ("bed_height_cm", "neck_x_m", "left_pixels", "right_pixels_0",
-                                            "left_points", "right_points", "lstm_h", "lstm_c", "command")}
+    rows: dict[str, list] = {k: [] for k in ("bed_height_cm", "neck_x_m", "left_palm_m", "left_pixels",
+                                            "right_pixels_0", "left_points", "right_points", "lstm_h", "lstm_c",
+                                            "command")}
     try:
         for height_cm in DEFAULT_EVAL_HEIGHTS_CM:
             for trial in range(trials):
@@ -113,8 +130,8 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int,
                 source = make_source(spec, world, s)
                 source.reset(observation)
                 loop = ControlLoop(world, observation)
-                per_step: dict[str, list] = {k: [] for k in ("neck_x_m", "left_pixels", "left_points", "lstm_h",
-                                                             "lstm_c", "command")}
+                per_step: dict[str, list] = {k: [] for k in ("neck_x_m", "left_palm_m", "left_pixels",
+                                                             "left_points", "lstm_h", "lstm_c", "command")}
                 for _ in range(last_step + 1):
                     per_step["left_pixels"].append(loop.observation.left_image.copy())  # what the step reads
                     loop.step(source)
@@ -124,7 +141,9 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int,
                     per_step["lstm_h"].append(h.reshape(-1).numpy().copy())
                     per_step["lstm_c"].append(c.reshape(-1).numpy().copy())
                     per_step["command"].append(decided.joint_targets_rad.copy())
-                    per_step["neck_x_m"].append(float(world.truth().neck_pos_m[0]))
+                    truth = world.truth()
+                    per_step["neck_x_m"].append(float(truth.neck_pos_m[0]))
+                    per_step["left_palm_m"].append(truth.left_palm_pos_m.copy())
                 for k, v in per_step.items():
                     rows[k].append(np.array(v))
                 rows["bed_height_cm"].append(height_cm)
@@ -152,6 +171,23 @@ def stage_features(rec: dict[str, np.ndarray], step: int) -> dict[str, np.ndarra
     }
 
 
+def landing(rec: dict[str, np.ndarray]) -> Landing | None:
+    """Palm against neck along the body at each scene's first step from :data:`LANDING_FROM_STEP`
+    with the palm within ``DESCENT_HEIGHT_M`` of the mattress (None: fewer than 3 scenes got there)."""
+    palm, neck = [], []
+    for i, height_cm in enumerate(rec["bed_height_cm"]):
+        low = np.flatnonzero(rec["left_palm_m"][i, LANDING_FROM_STEP:, 2] - height_cm / 100.0 < DESCENT_HEIGHT_M)
+        if low.size:
+            t = LANDING_FROM_STEP + int(low[0])
+            palm.append(rec["left_palm_m"][i, t, 0])
+            neck.append(rec["neck_x_m"][i, t])
+    if len(palm) < 3:
+        return None
+    fit = np.polyfit(neck, palm, 1)
+    scatter = np.std(np.asarray(palm) - np.polyval(fit, neck))
+    return Landing(scenes=len(palm), slope=round(float(fit[0]), 3), scatter_cm=round(100 * float(scatter), 3))
+
+
 def decode(rec: dict[str, np.ndarray], steps: Sequence[int], checkpoint: str) -> DecodingReport:
     """Decode the neck's x at each of ``steps`` from every stage (see the module docstring)."""
     out: dict[int, dict[str, StageDecoding]] = {}
@@ -163,7 +199,7 @@ def decode(rec: dict[str, np.ndarray], steps: Sequence[int], checkpoint: str) ->
             out[step][name] = StageDecoding(rmse_cm=round(100 * rmse_m, 3), ridge_penalty=penalty)
     spread_cm = 100 * float(np.std(rec["neck_x_m"][:, steps[0]]))
     return DecodingReport(checkpoint=checkpoint, scenes=len(rec["bed_height_cm"]),
-                          neck_x_spread_cm=round(spread_cm, 3), steps=out)
+                          neck_x_spread_cm=round(spread_cm, 3), steps=out, landing=landing(rec))
 
 
 def _steps(text: str) -> tuple[int, ...]:
@@ -194,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    rec = record(args.checkpoint, args.trials, args.seed, max(args.steps),
+    rec = record(args.checkpoint, args.trials, args.seed, max(max(args.steps), LANDING_STEPS - 1),
                  on_trial=lambda n: print(f"\r{n}/{scenes} scenes", end="", file=sys.stderr, flush=True))
     print(file=sys.stderr)
     report = decode(rec, args.steps, args.checkpoint)
@@ -205,6 +241,13 @@ def main(argv: list[str] | None = None) -> int:
     print("RMSE (cm) of the neck's x decoded from" + "".join(f"{'step ' + str(s):>10}" for s in args.steps))
     for name, what in STAGES.items():
         print(f"  {what:<58}" + "".join(f"{report.steps[s][name].rmse_cm:>10.2f}" for s in args.steps))
+    if report.landing is None:
+        print(f"fewer than 3 left palms came within {100 * DESCENT_HEIGHT_M:.0f} cm of the mattress by step "
+              f"{LANDING_STEPS - 1}")
+    else:
+        print(f"left palm on the neck when it first comes within {100 * DESCENT_HEIGHT_M:.0f} cm of the mattress "
+              f"({report.landing.scenes} scenes): slope {report.landing.slope:.2f}, "
+              f"scatter {report.landing.scatter_cm:.2f} cm")
     return 0
 
 

@@ -50,12 +50,33 @@ def test_a_closed_loop_recording_of_the_shipped_policy_decodes_every_stage_at_ev
     assert np.abs(np.diff(rec["lstm_h"], axis=1)).max() > 0  # the state is read after each step, not once
     report = placement_decoding.decode(rec, (3, 6), str(SHIPPED))
     assert report.scenes == 12
+    assert report.landing is None  # no palm comes down in the first 7 steps
     assert set(report.steps) == {3, 6}
     for step in (3, 6):
         assert set(report.steps[step]) == set(placement_decoding.STAGES)
         assert all(np.isfinite(d.rmse_cm) and d.rmse_cm > 0 for d in report.steps[step].values())
         # the bed height says nothing about where the mannequin lies along the body
         assert report.steps[step]["bed_height_only"].rmse_cm > 0.8 * report.neck_x_spread_cm
+
+
+def test_the_landing_is_the_palm_against_the_neck_when_it_first_comes_low_after_the_start():
+    rng = np.random.default_rng(2)
+    scenes, steps = 12, 60
+    neck_x = rng.uniform(-0.03, 0.03, size=scenes)
+    heights_cm = np.full(scenes, 65.0)
+    palm = np.zeros((scenes, steps, 3))
+    palm[:, :, 2] = 0.65 + 0.30  # high above the mattress ...
+    palm[:, :5, 2] = 0.65 + 0.05  # ... but for the first steps, low at a place that does not follow the neck
+    palm[:, 40:, 2] = 0.65 + 0.10  # then down, 10 cm over the mattress, from step 40
+    palm[:, 40, 0] = 0.5 * neck_x + 0.002 * np.sign(rng.normal(size=scenes))  # follows the neck half way
+    palm[:, 41:, 0] = neck_x[:, None]  # later steps do not count
+    rec = {"bed_height_cm": heights_cm, "left_palm_m": palm, "neck_x_m": np.repeat(neck_x[:, None], steps, axis=1)}
+    landed = placement_decoding.landing(rec)
+    assert landed.scenes == scenes
+    assert landed.slope == pytest.approx(0.5, abs=0.1)
+    assert landed.scatter_cm == pytest.approx(0.2, abs=0.05)
+    rec["left_palm_m"] = palm[:, :40]  # none comes down within the steps recorded
+    assert placement_decoding.landing(rec) is None
 
 
 def test_the_cli_refuses_too_few_scenes_a_bad_step_and_a_missing_checkpoint(tmp_path, capsys):
@@ -75,3 +96,5 @@ def test_the_cli_prints_a_json_report(capsys):
     assert placement_decoding.main([str(SHIPPED), "--trials", "2", "--steps", "2", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["scenes"] == 12 and set(report["steps"]["2"]) == set(placement_decoding.STAGES)
+    # the run goes on until the palms come down: the shipped policy's follow the neck along the body
+    assert report["landing"]["scenes"] == 12 and report["landing"]["slope"] > 0.3
