@@ -1,0 +1,82 @@
+"""A policy checkpoint with a wider LSTM state that behaves exactly as the original.
+
+    python scripts/widen_lstm.py CHECKPOINT OUT.pt --hidden 128 [--seed 0]
+
+The new units get freshly initialised weights into their gates and zero weights out of them
+(into the old units' gates and into the joint and point heads), so until training moves those
+the policy's every output is the original's. Fine-tune it with
+`studio train --init OUT.pt ...`, which takes the architecture from the checkpoint. The
+optimiser state is not carried over (it does not fit the new shapes).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+import torch
+from pydantic import ValidationError
+
+from policy.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from policy.model.sarnn import SARNN
+
+GATES = 4  # torch's LSTM stacks the input, forget, cell and output gates' rows
+HEADS_READING_THE_STATE = ("joint_head.weight", "point_head.weight")
+
+
+def widen(checkpoint: str, out: str, hidden: int, seed: int = 0) -> int:
+    """Write the widened checkpoint to ``out``; its parameter count."""
+    source = load_checkpoint(checkpoint)
+    old_hidden = source.metadata.model.hidden_size
+    if hidden <= old_hidden:
+        raise ValueError(f"--hidden {hidden} does not widen the state ({old_hidden} already)")
+    model_config = type(source.metadata.model).model_validate({**source.metadata.model.model_dump(),
+                                                               "hidden_size": hidden})  # in range, or refused
+    train_config = source.metadata.train_config.model_copy(update={"model": model_config})
+    metadata = source.metadata.model_copy(update={"model": model_config, "train_config": train_config})
+    torch.manual_seed(seed)
+    model = SARNN(model_config)  # its fresh weights are the new units'
+    weights = model.state_dict()
+    for name, old in source.state_dict.items():
+        new = weights[name].clone()
+        if name.startswith("lstm."):
+            for g in range(GATES):
+                rows_new, rows_old = slice(g * hidden, g * hidden + old_hidden), slice(g * old_hidden, (g + 1) * old_hidden)
+                if name.startswith("lstm.weight_hh"):
+                    new[rows_new, :old_hidden] = old[rows_old]
+                    new[rows_new, old_hidden:] = 0.0  # the new units do not drive the old ones
+                else:
+                    new[rows_new] = old[rows_old]
+        elif name in HEADS_READING_THE_STATE:
+            new.zero_()  # nor the heads
+            new[:, :old_hidden] = old
+        elif new.shape == old.shape:
+            new = old.clone()
+        else:
+            raise CheckpointError(f"{checkpoint}: {name} depends on the state size in a way this script does not know")
+        weights[name] = new
+    model.load_state_dict(weights)
+    save_checkpoint(out, model, metadata)
+    return sum(p.numel() for p in model.parameters())
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("checkpoint")
+    ap.add_argument("out")
+    ap.add_argument("--hidden", type=int, required=True, help="the new LSTM state size")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the new units' initial weights")
+    args = ap.parse_args(argv)
+    try:
+        params = widen(args.checkpoint, args.out, args.hidden, args.seed)
+    except ValidationError as exc:
+        print(f"error: --hidden {args.hidden}: {exc.errors()[0]['msg']}", file=sys.stderr)
+        return 2
+    except (CheckpointError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.out}: LSTM state {args.hidden}, {params} parameters")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,51 @@
+"""scripts/widen_lstm.py: a wider LSTM state that, until trained, drives exactly as the original."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+from policy.checkpoint import load_checkpoint
+from policy.infer import PolicyRunner
+from studio.sim import World, WorldConfig
+from studio.sim.types import Command, ImpedanceMode
+from studio.sim.world import MannequinPlacement
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("widen_lstm", ROOT / "scripts" / "widen_lstm.py")
+widen_lstm = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(widen_lstm)
+
+SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
+
+
+def test_the_widened_policy_commands_what_the_original_does(tmp_path):
+    out = tmp_path / "wide.pt"
+    assert widen_lstm.main([str(SHIPPED), str(out), "--hidden", "96"]) == 0
+    wide = load_checkpoint(out)
+    assert wide.metadata.model.hidden_size == wide.metadata.train_config.model.hidden_size == 96
+    assert wide.state_dict["lstm.weight_hh_l0"].shape == (4 * 96, 96)
+    original, widened = PolicyRunner.load(SHIPPED), PolicyRunner.load(out)
+    world = World(WorldConfig())
+    try:
+        obs = world.reset(bed_height_cm=62.0, placement=MannequinPlacement.sample(7))
+        original.reset(obs)
+        widened.reset(obs)
+        for _ in range(25):  # the recurrence carries the new units along: any leak would grow
+            a, b = original.step(obs), widened.step(obs)
+            np.testing.assert_allclose(b.joint_targets_rad, a.joint_targets_rad, atol=1e-5)
+            np.testing.assert_allclose(b.points_predicted_px, a.points_predicted_px, atol=1e-4)
+            obs = world.step(Command.from_array(a.joint_targets_rad, ImpedanceMode.HARD, "sknet"))
+        assert widened.recurrent_state[0][..., 64:].abs().max() > 0  # the new units are live, not dead
+    finally:
+        world.close()
+
+
+def test_a_narrower_or_out_of_range_state_and_a_missing_checkpoint_are_refused(tmp_path, capsys):
+    assert widen_lstm.main([str(SHIPPED), str(tmp_path / "a.pt"), "--hidden", "64"]) == 2
+    assert "does not widen" in capsys.readouterr().err
+    assert widen_lstm.main([str(SHIPPED), str(tmp_path / "b.pt"), "--hidden", "5000"]) == 2
+    assert "--hidden 5000" in capsys.readouterr().err
+    assert widen_lstm.main([str(tmp_path / "none.pt"), str(tmp_path / "c.pt"), "--hidden", "96"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert not any(tmp_path.glob("*.pt"))  # nothing written
