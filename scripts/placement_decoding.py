@@ -13,10 +13,13 @@ regression, from each stage the information passes through on its way to the com
     the LSTM state (h, and h with c); the command (14 joint targets).
 
 Each value is the RMSE in cm of the held-out predictions (5 folds over scenes, the ridge
-penalty the one of a fixed grid that predicts best). The bed height alone is the reference of
-a stage that carries nothing (≈ the neck's own spread). A stage that decodes worse than the
-one before it has lost some of the placement there — for a linear reader; a nonlinear one
-might do better, so a loss here is an upper bound on what the stage keeps linearly.
+penalty the one of a fixed grid that predicts best; on our policies it mostly comes out at the
+grid's lowest, i.e. near least squares, and for the pixels near the minimum-norm fit). The bed
+height alone is the reference of a stage that carries nothing (≈ the neck's own spread). A
+stage that decodes worse than the one before it has lost some of the placement there for a
+linear reader; a nonlinear one might read more, so each value bounds the best reader's error
+from above (the stage carries at least that much). No error bar is computed: treat differences
+of a few hundredths of a cm with caution.
 
 Beside it, the outcome on the same scenes: where the left palm is along the body when it
 first comes within 12 cm of the mattress (the rule of `placement_tracking.py`), as the slope
@@ -107,9 +110,10 @@ def ridge_cv_rmse(features: np.ndarray, target: np.ndarray, folds: int = FOLDS,
     return best
 
 
-def record(checkpoint: str, trials: int, seed: int, last_step: int,
+def record(checkpoint: str, trials: int, seed: int, last_step: int, landing_steps: int = 0,
            on_trial: Callable[[int], None] | None = None) -> dict[str, np.ndarray]:
-    """Drive ``checkpoint`` for ``trials`` scenes per evaluation height; each stage's values at steps 0..last_step."""
+    """Drive ``checkpoint`` for ``trials`` scenes per evaluation height: each stage's values at
+    steps 0..last_step, and the neck and left palm at every step driven (at least ``landing_steps``)."""
     import torch
 
     from studio.control.loop import ControlLoop
@@ -132,15 +136,17 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int,
                 loop = ControlLoop(world, observation)
                 per_step: dict[str, list] = {k: [] for k in ("neck_x_m", "left_palm_m", "left_pixels",
                                                              "left_points", "lstm_h", "lstm_c", "command")}
-                for _ in range(last_step + 1):
-                    per_step["left_pixels"].append(loop.observation.left_image.copy())  # what the step reads
+                for step in range(max(last_step + 1, landing_steps)):
+                    image = loop.observation.left_image  # what this step reads
                     loop.step(source)
                     decided = source.last_step
-                    h, c = source.runner.recurrent_state
-                    per_step["left_points"].append(decided.points_current_px.ravel())
-                    per_step["lstm_h"].append(h.reshape(-1).numpy().copy())
-                    per_step["lstm_c"].append(c.reshape(-1).numpy().copy())
-                    per_step["command"].append(decided.joint_targets_rad.copy())
+                    if step <= last_step:
+                        h, c = source.runner.recurrent_state
+                        per_step["left_pixels"].append(image.copy())
+                        per_step["left_points"].append(decided.points_current_px.ravel())
+                        per_step["lstm_h"].append(h.reshape(-1).numpy().copy())
+                        per_step["lstm_c"].append(c.reshape(-1).numpy().copy())
+                        per_step["command"].append(decided.joint_targets_rad.copy())
                     truth = world.truth()
                     per_step["neck_x_m"].append(float(truth.neck_pos_m[0]))
                     per_step["left_palm_m"].append(truth.left_palm_pos_m.copy())
@@ -176,7 +182,8 @@ def landing(rec: dict[str, np.ndarray]) -> Landing | None:
     with the palm within ``DESCENT_HEIGHT_M`` of the mattress (None: fewer than 3 scenes got there)."""
     palm, neck = [], []
     for i, height_cm in enumerate(rec["bed_height_cm"]):
-        low = np.flatnonzero(rec["left_palm_m"][i, LANDING_FROM_STEP:, 2] - height_cm / 100.0 < DESCENT_HEIGHT_M)
+        window = rec["left_palm_m"][i, LANDING_FROM_STEP:LANDING_STEPS, 2]  # placement_tracking's 8 s
+        low = np.flatnonzero(window - height_cm / 100.0 < DESCENT_HEIGHT_M)
         if low.size:
             t = LANDING_FROM_STEP + int(low[0])
             palm.append(rec["left_palm_m"][i, t, 0])
@@ -230,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    rec = record(args.checkpoint, args.trials, args.seed, max(max(args.steps), LANDING_STEPS - 1),
+    rec = record(args.checkpoint, args.trials, args.seed, max(args.steps), landing_steps=LANDING_STEPS,
                  on_trial=lambda n: print(f"\r{n}/{scenes} scenes", end="", file=sys.stderr, flush=True))
     print(file=sys.stderr)
     report = decode(rec, args.steps, args.checkpoint)

@@ -6,7 +6,9 @@ The new units get freshly initialised weights into their gates and zero weights 
 (into the old units' gates and into the joint and point heads), so until training moves those
 the policy's every output is the original's. Fine-tune it with
 `studio train --init OUT.pt ...`, which takes the architecture from the checkpoint. The
-optimiser state is not carried over (it does not fit the new shapes).
+optimiser state is not carried over (it does not fit the new shapes). The metadata keeps the
+source's training record (epoch, losses, data, bounds: it computes the same function) with the
+new architecture and a new creation time.
 """
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ import torch
 from pydantic import ValidationError
 
 from policy.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from policy.config import utc_now
 from policy.model.sarnn import SARNN
 
 GATES = 4  # torch's LSTM stacks the input, forget, cell and output gates' rows
@@ -32,7 +35,8 @@ def widen(checkpoint: str, out: str, hidden: int, seed: int = 0) -> int:
     model_config = type(source.metadata.model).model_validate({**source.metadata.model.model_dump(),
                                                                "hidden_size": hidden})  # in range, or refused
     train_config = source.metadata.train_config.model_copy(update={"model": model_config})
-    metadata = source.metadata.model_copy(update={"model": model_config, "train_config": train_config})
+    metadata = source.metadata.model_copy(update={"model": model_config, "train_config": train_config,
+                                                  "created": utc_now()})
     torch.manual_seed(seed)
     model = SARNN(model_config)  # its fresh weights are the new units'
     weights = model.state_dict()

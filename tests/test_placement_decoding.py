@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from policy.infer import PolicyRunner
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "placement_decoding.py"
 spec = importlib.util.spec_from_file_location("placement_decoding", SCRIPT)
@@ -24,8 +26,8 @@ def test_held_out_decoding_finds_a_linear_signal_and_cannot_fit_noise(features):
     # like pixels: many correlated features driven by a few causes (one of them the value decoded)
     causes = rng.normal(size=(120, 3))
     x = causes @ rng.normal(size=(3, features)) + 0.05 * rng.normal(size=(120, features))
-    signal = causes @ np.array([1.0, -2.0, 0.5])
-    noise = rng.normal(size=120)
+    signal = causes @ np.array([1.0, -2.0, 0.5]) + 30.0  # the neck's x is far from 0 too
+    noise = rng.normal(size=120) + 30.0
     signal_rmse, _ = placement_decoding.ridge_cv_rmse(x, signal)
     noise_rmse, _ = placement_decoding.ridge_cv_rmse(x, noise)
     # a stage that carries the value decodes it; with more features than scenes, fitting the
@@ -48,13 +50,18 @@ def test_a_closed_loop_recording_of_the_shipped_policy_decodes_every_stage_at_ev
     assert rec["command"].shape == (12, 7, 14)
     assert np.std(rec["neck_x_m"][:, 0]) > 0.005  # the scenes' placements differ
     assert np.abs(np.diff(rec["lstm_h"], axis=1)).max() > 0  # the state is read after each step, not once
+    # each step's pixels are the image that step read: its attention points come from them
+    runner = PolicyRunner.load(SHIPPED)
+    for scene, step in ((0, 0), (5, 3), (11, 6)):
+        image = runner._image(rec["left_pixels"][scene, step], "left")[None]
+        points = runner._to_px(runner.model.attention_points(image)[0])
+        np.testing.assert_allclose(points.ravel(), rec["left_points"][scene, step], atol=0.02)
     report = placement_decoding.decode(rec, (3, 6), str(SHIPPED))
     assert report.scenes == 12
-    assert report.landing is None  # no palm comes down in the first 7 steps
     assert set(report.steps) == {3, 6}
     for step in (3, 6):
         assert set(report.steps[step]) == set(placement_decoding.STAGES)
-        assert all(np.isfinite(d.rmse_cm) and d.rmse_cm > 0 for d in report.steps[step].values())
+        assert all(np.isfinite(d.rmse_cm) for d in report.steps[step].values())
         # the bed height says nothing about where the mannequin lies along the body
         assert report.steps[step]["bed_height_only"].rmse_cm > 0.8 * report.neck_x_spread_cm
 
@@ -65,17 +72,18 @@ def test_the_landing_is_the_palm_against_the_neck_when_it_first_comes_low_after_
     neck_x = rng.uniform(-0.03, 0.03, size=scenes)
     heights_cm = np.full(scenes, 65.0)
     palm = np.zeros((scenes, steps, 3))
-    palm[:, :, 2] = 0.65 + 0.30  # high above the mattress ...
-    palm[:, :5, 2] = 0.65 + 0.05  # ... but for the first steps, low at a place that does not follow the neck
-    palm[:, 40:, 2] = 0.65 + 0.10  # then down, 10 cm over the mattress, from step 40
-    palm[:, 40, 0] = 0.5 * neck_x + 0.002 * np.sign(rng.normal(size=scenes))  # follows the neck half way
-    palm[:, 41:, 0] = neck_x[:, None]  # later steps do not count
+    palm[:, :, 2] = 0.65 + 0.05  # low over the mattress from the start, at a place that does not follow the
+    palm[:, :, 0] = rng.uniform(-0.03, 0.03, size=(scenes, 1))  # neck, through step 30, which does not count;
+    first = placement_decoding.LANDING_FROM_STEP
+    assert first == 31
+    palm[:, first, 0] = 0.5 * neck_x + 0.002 * np.sign(rng.normal(size=scenes))  # step 31 follows it half way
+    palm[:, first + 1:, 0] = neck_x[:, None]  # later steps do not count
     rec = {"bed_height_cm": heights_cm, "left_palm_m": palm, "neck_x_m": np.repeat(neck_x[:, None], steps, axis=1)}
     landed = placement_decoding.landing(rec)
     assert landed.scenes == scenes
     assert landed.slope == pytest.approx(0.5, abs=0.1)
     assert landed.scatter_cm == pytest.approx(0.2, abs=0.05)
-    rec["left_palm_m"] = palm[:, :40]  # none comes down within the steps recorded
+    palm[:, :, 2] = 0.65 + 0.30  # never within 12 cm of the mattress
     assert placement_decoding.landing(rec) is None
 
 
