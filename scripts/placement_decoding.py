@@ -38,10 +38,10 @@ import numpy as np  # noqa: E402
 from pydantic import BaseModel  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from placement_tracking import DESCENT_HEIGHT_M, MAX_STEPS as LANDING_STEPS  # noqa: E402
-from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, make_source, trial_seed  # noqa: E402
-
-LANDING_FROM_STEP = 31  # the palm starts above the bed: its first 1.5 s do not count
+from placement_tracking import DESCENT_HEIGHT_M, landing_step  # noqa: E402
+from placement_tracking import MAX_STEPS as LANDING_STEPS  # noqa: E402
+from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, drive, make_source, trial_seed  # noqa: E402
+from studio.sim.types import Observation  # noqa: E402
 
 DEFAULT_STEPS = (20, 40)
 FOLDS = 5
@@ -116,7 +116,6 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int, landing_step
     steps 0..last_step, and the neck and left palm at every step driven (at least ``landing_steps``)."""
     import torch
 
-    from studio.control.loop import ControlLoop
     from studio.sim import World, WorldConfig
     from studio.sim.world import MannequinPlacement
 
@@ -132,29 +131,28 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int, landing_step
                 s = trial_seed(seed, height_cm, trial)
                 observation = world.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(s))
                 source = make_source(spec, world, s)
-                source.reset(observation)
-                loop = ControlLoop(world, observation)
-                per_step: dict[str, list] = {k: [] for k in ("neck_x_m", "left_palm_m", "left_pixels",
-                                                             "left_points", "lstm_h", "lstm_c", "command")}
-                for step in range(max(last_step + 1, landing_steps)):
-                    image = loop.observation.left_image  # what this step reads
-                    loop.step(source)
+                per_step: dict[str, list] = {k: [] for k in ("left_pixels", "left_points", "lstm_h", "lstm_c",
+                                                             "command")}
+
+                def keep(step: int, read: Observation) -> None:
+                    if step > last_step:
+                        return
                     decided = source.last_step
-                    if step <= last_step:
-                        h, c = source.runner.recurrent_state
-                        per_step["left_pixels"].append(image.copy())
-                        per_step["left_points"].append(decided.points_current_px.ravel())
-                        per_step["lstm_h"].append(h.reshape(-1).numpy().copy())
-                        per_step["lstm_c"].append(c.reshape(-1).numpy().copy())
-                        per_step["command"].append(decided.joint_targets_rad.copy())
-                    truth = world.truth()
-                    per_step["neck_x_m"].append(float(truth.neck_pos_m[0]))
-                    per_step["left_palm_m"].append(truth.left_palm_pos_m.copy())
+                    h, c = source.runner.recurrent_state
+                    per_step["left_pixels"].append(read.left_image.copy())
+                    per_step["left_points"].append(decided.points_current_px.ravel())
+                    per_step["lstm_h"].append(h.reshape(-1).numpy().copy())
+                    per_step["lstm_c"].append(c.reshape(-1).numpy().copy())
+                    per_step["command"].append(decided.joint_targets_rad.copy())
+
+                traj = drive(world, source, observation, max(last_step + 1, landing_steps), on_step=keep)
                 for k, v in per_step.items():
                     rows[k].append(np.array(v))
+                rows["neck_x_m"].append(np.array(traj.neck_m)[:, 0])
+                rows["left_palm_m"].append(np.array(traj.left_palm_m))
                 rows["bed_height_cm"].append(height_cm)
                 rows["right_pixels_0"].append(observation.right_image.copy())
-                rows["right_points"].append(decided.points_right_px.ravel())
+                rows["right_points"].append(source.last_step.points_right_px.ravel())
                 if on_trial:
                     on_trial(len(rows["bed_height_cm"]))
     finally:
@@ -178,14 +176,12 @@ def stage_features(rec: dict[str, np.ndarray], step: int) -> dict[str, np.ndarra
 
 
 def landing(rec: dict[str, np.ndarray]) -> Landing | None:
-    """Palm against neck along the body at each scene's first step from :data:`LANDING_FROM_STEP`
-    with the palm within ``DESCENT_HEIGHT_M`` of the mattress (None: fewer than 3 scenes got there)."""
+    """Palm against neck along the body at each scene's landing step (``placement_tracking.landing_step``)
+    (None: fewer than 3 scenes got there)."""
     palm, neck = [], []
     for i, height_cm in enumerate(rec["bed_height_cm"]):
-        window = rec["left_palm_m"][i, LANDING_FROM_STEP:LANDING_STEPS, 2]  # placement_tracking's 8 s
-        low = np.flatnonzero(window - height_cm / 100.0 < DESCENT_HEIGHT_M)
-        if low.size:
-            t = LANDING_FROM_STEP + int(low[0])
+        t = landing_step(rec["left_palm_m"][i], height_cm / 100.0)
+        if t is not None:
             palm.append(rec["left_palm_m"][i, t, 0])
             neck.append(rec["neck_x_m"][i, t])
     if len(palm) < 3:

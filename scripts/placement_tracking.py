@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from collections.abc import Sequence
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -26,7 +27,15 @@ from studio.sim import World, WorldConfig  # noqa: E402
 from studio.sim.world import MannequinPlacement  # noqa: E402
 
 DESCENT_HEIGHT_M = 0.12
+DESCENT_FROM_STEP = 31  # the palm starts above the bed: its first 1.5 s do not count
 MAX_STEPS = 160
+
+
+def landing_step(left_palm_m: Sequence[np.ndarray], bed_m: float) -> int | None:
+    """The first step in DESCENT_FROM_STEP..MAX_STEPS − 1 with the left palm within
+    DESCENT_HEIGHT_M of the mattress (None: it never comes that low in the steps given)."""
+    return next((t for t in range(DESCENT_FROM_STEP, min(MAX_STEPS, len(left_palm_m)))
+                 if left_palm_m[t][2] - bed_m < DESCENT_HEIGHT_M), None)
 
 
 def measure(policy: str, trials: int, seed: int) -> dict:
@@ -42,10 +51,10 @@ def measure(policy: str, trials: int, seed: int) -> dict:
             obs = world.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(s))
             traj = drive(world, make_source(spec, world, s), obs, MAX_STEPS)
             bed_m = world.truth().bed_height_m
-            low = [t for t in range(31, MAX_STEPS) if traj.left_palm_m[t][2] - bed_m < DESCENT_HEIGHT_M]
-            if low:
-                neck.append(traj.neck_m[low[0]][:2])
-                palm.append(traj.left_palm_m[low[0]][:2])
+            t = landing_step(traj.left_palm_m, bed_m)
+            if t is not None:
+                neck.append(traj.neck_m[t][:2])
+                palm.append(traj.left_palm_m[t][:2])
     world.close()
     neck_m, palm_m = np.array(neck), np.array(palm)
     if len(neck_m) < 2:

@@ -74,7 +74,7 @@ def test_the_landing_is_the_palm_against_the_neck_when_it_first_comes_low_after_
     palm = np.zeros((scenes, steps, 3))
     palm[:, :, 2] = 0.65 + 0.05  # low over the mattress from the start, at a place that does not follow the
     palm[:, :, 0] = rng.uniform(-0.03, 0.03, size=(scenes, 1))  # neck, through step 30, which does not count;
-    first = placement_decoding.LANDING_FROM_STEP
+    first = sys.modules["placement_tracking"].DESCENT_FROM_STEP  # the rule the script reads its landing by
     assert first == 31
     palm[:, first, 0] = 0.5 * neck_x + 0.002 * np.sign(rng.normal(size=scenes))  # step 31 follows it half way
     palm[:, first + 1:, 0] = neck_x[:, None]  # later steps do not count

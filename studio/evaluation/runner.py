@@ -90,14 +90,21 @@ def _worker_world() -> World:
     return _WORLD
 
 
-def drive(world: World, source: CommandSource, observation: Observation, steps: int) -> Trajectory:
-    """Let ``source`` drive ``world`` from ``observation`` for ``steps`` control steps; the trajectory."""
+def drive(world: World, source: CommandSource, observation: Observation, steps: int,
+          on_step: Callable[[int, Observation], None] | None = None) -> Trajectory:
+    """Let ``source`` drive ``world`` from ``observation`` for ``steps`` control steps; the trajectory.
+
+    ``on_step(t, read)``, if given, runs after step t with the observation that step's command
+    was computed from (for probes of the source's state at that step)."""
     source.reset(observation)
     loop = ControlLoop(world, observation)
     traj = Trajectory()
-    for _ in range(steps):
+    for t in range(steps):
+        read = loop.observation
         record = loop.step(source)
         traj.append(record.observation, world.truth())
+        if on_step is not None:
+            on_step(t, read)
     return traj
 
 
