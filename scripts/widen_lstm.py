@@ -1,10 +1,11 @@
-"""A policy checkpoint with a wider LSTM state that behaves exactly as the original.
+"""A policy checkpoint with a wider LSTM state or a point skip that behaves exactly as the original.
 
-    python scripts/widen_lstm.py CHECKPOINT OUT.pt --hidden 128 [--seed 0]
+    python scripts/widen_lstm.py CHECKPOINT OUT.pt [--hidden 128] [--point-skip] [--seed 0]
 
 The new units get freshly initialised weights into their gates and zero weights out of them
-(into the old units' gates and into the joint and point heads), so until training moves those
-the policy's every output is the original's. Fine-tune it with
+(into the old units' gates and into the joint and point heads); the point skip
+(``ModelConfig.point_skip``: the attention points straight into the joint head) starts at
+zero. So until training moves those the policy's every output is the original's. Fine-tune it with
 `studio train --init OUT.pt ...`, which takes the architecture from the checkpoint. The
 optimiser state is not carried over (it does not fit the new shapes). The metadata keeps the
 source's training record (epoch, losses, data, bounds: it computes the same function) with the
@@ -26,19 +27,24 @@ GATES = 4  # torch's LSTM stacks the input, forget, cell and output gates' rows
 HEADS_READING_THE_STATE = ("joint_head.weight", "point_head.weight")
 
 
-def widen(checkpoint: str, out: str, hidden: int, seed: int = 0) -> int:
-    """Write the widened checkpoint to ``out``; its parameter count."""
+def widen(checkpoint: str, out: str, hidden: int | None = None, seed: int = 0, point_skip: bool = False) -> int:
+    """Write the widened checkpoint (``hidden`` None: the state as it is) to ``out``, with a
+    point skip if asked; its parameter count."""
     source = load_checkpoint(checkpoint)
     old_hidden = source.metadata.model.hidden_size
-    if hidden <= old_hidden:
+    hidden = old_hidden if hidden is None else hidden
+    if hidden < old_hidden or (hidden == old_hidden and not point_skip):
         raise ValueError(f"--hidden {hidden} does not widen the state ({old_hidden} already)")
+    if point_skip and source.metadata.model.point_skip:
+        raise ValueError(f"{checkpoint} has a point skip already")
     model_config = type(source.metadata.model).model_validate({**source.metadata.model.model_dump(),
-                                                               "hidden_size": hidden})  # in range, or refused
+                                                               "hidden_size": hidden,
+                                                               "point_skip": point_skip or source.metadata.model.point_skip})
     train_config = source.metadata.train_config.model_copy(update={"model": model_config})
     metadata = source.metadata.model_copy(update={"model": model_config, "train_config": train_config,
                                                   "created": utc_now()})
     torch.manual_seed(seed)
-    model = SARNN(model_config)  # its fresh weights are the new units'
+    model = SARNN(model_config)  # its fresh weights are the new units' (a new point skip's are zero)
     weights = model.state_dict()
     for name, old in source.state_dict.items():
         new = weights[name].clone()
@@ -67,18 +73,23 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoint")
     ap.add_argument("out")
-    ap.add_argument("--hidden", type=int, required=True, help="the new LSTM state size")
+    ap.add_argument("--hidden", type=int, default=None, help="the new LSTM state size (default: as it is)")
+    ap.add_argument("--point-skip", action="store_true",
+                    help="add the attention points' straight path into the joint head (starts at zero)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the new units' initial weights")
     args = ap.parse_args(argv)
+    if args.hidden is None and not args.point_skip:
+        ap.error("give --hidden, --point-skip or both")
     try:
-        params = widen(args.checkpoint, args.out, args.hidden, args.seed)
+        params = widen(args.checkpoint, args.out, args.hidden, args.seed, args.point_skip)
     except ValidationError as exc:
         print(f"error: --hidden {args.hidden}: {exc.errors()[0]['msg']}", file=sys.stderr)
         return 2
     except (CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(f"{args.out}: LSTM state {args.hidden}, {params} parameters")
+    skip = ", point skip" if args.point_skip else ""
+    print(f"{args.out}: LSTM state {args.hidden or 'as before'}{skip}, {params} parameters")
     return 0
 
 

@@ -545,3 +545,36 @@ def test_a_multi_step_head_commands_its_first_step_and_learns_the_later_ones():
     assert torch.allclose(step.joints, out.joints[0, 0], atol=1e-5)
     with pytest.raises(ValueError, match="absolute joint head"):
         ModelConfig(joint_horizon=3, joint_prediction="change")
+
+
+def test_the_point_skip_adds_the_points_linear_map_to_the_joint_head_in_training_and_closed_loop_alike():
+    """``point_skip``: y_J = head(h) + skip(points) in the batched pass, the hand-stepped recurrence
+    and ``SARNN.step``; it starts at zero (the same function as without it) and trains."""
+    plain, skip = _model(joint_horizon=3), _model(joint_horizon=3, point_skip=True)
+    skip.load_state_dict({**plain.state_dict(), **{n: p for n, p in skip.state_dict().items() if "point_skip" in n}})
+    images, right0, joints = _inputs(b=1)
+    with torch.no_grad():
+        assert torch.equal(skip(images, right0, joints, decode_images=False).joints,
+                           plain(images, right0, joints, decode_images=False).joints)  # zero at the start
+        skip.point_skip.weight.normal_(0.0, 0.5)
+        whole = skip(images, right0, joints, decode_images=False)
+        visual = torch.cat([whole.points_left.reshape(1, T, -1),
+                            whole.points_right.reshape(1, 1, -1).expand(1, T, -1)], dim=-1)
+        base = plain(images, right0, joints, decode_images=False)
+        expected = base.joints + skip.point_skip(visual)[..., :28]
+        assert torch.allclose(whole.joints, expected, atol=1e-5)
+        assert (whole.joints - base.joints).abs().max() > 1e-2  # the skip is read, not dropped
+        hidden, _, _, _ = skip._mixed_recurrence(visual, joints, None, 1.0)
+        assert torch.allclose(skip._joint_outputs(hidden, visual)[0], whole.joints, atol=1e-5)
+        state, points_right = None, whole.points_right[0]
+        for t in range(T):
+            out = skip.step(images[0, t], joints[0, t], points_right, state)
+            state = out.state
+            assert torch.allclose(out.joints, whole.joints[0, t], atol=1e-5)
+        # fed its own commands (α = 0), each step reads the previous step's output, skip included
+        fed = skip(images, right0, joints, decode_images=False, joint_input_mix=0.0)
+        replayed = skip(images, right0, torch.cat([joints[:, :1], fed.joints[:, :-1]], dim=1), decode_images=False)
+        assert torch.allclose(replayed.joints, fed.joints, atol=1e-5)
+    loss = skip(images, right0, joints, decode_images=False).joints.sum()
+    loss.backward()
+    assert skip.point_skip.weight.grad.abs().sum() > 0

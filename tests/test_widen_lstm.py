@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from policy.checkpoint import load_checkpoint
 from policy.infer import PolicyRunner
@@ -19,12 +20,17 @@ spec.loader.exec_module(widen_lstm)
 SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
 
 
-def test_the_widened_policy_commands_what_the_original_does(tmp_path):
+@pytest.mark.parametrize("options, hidden", [(["--hidden", "96"], 96), (["--hidden", "96", "--point-skip"], 96),
+                                             (["--point-skip"], 64)])
+def test_the_widened_policy_commands_what_the_original_does(tmp_path, options, hidden):
     out = tmp_path / "wide.pt"
-    assert widen_lstm.main([str(SHIPPED), str(out), "--hidden", "96"]) == 0
+    assert widen_lstm.main([str(SHIPPED), str(out), *options]) == 0
     wide = load_checkpoint(out)
-    assert wide.metadata.model.hidden_size == wide.metadata.train_config.model.hidden_size == 96
-    assert wide.state_dict["lstm.weight_hh_l0"].shape == (4 * 96, 96)
+    assert wide.metadata.model.hidden_size == wide.metadata.train_config.model.hidden_size == hidden
+    assert wide.state_dict["lstm.weight_hh_l0"].shape == (4 * hidden, hidden)
+    skip = "--point-skip" in options
+    assert wide.metadata.model.point_skip == wide.metadata.train_config.model.point_skip == skip
+    assert ("point_skip.weight" in wide.state_dict) == skip
     original, widened = PolicyRunner.load(SHIPPED), PolicyRunner.load(out)
     world = World(WorldConfig())
     try:
@@ -36,7 +42,8 @@ def test_the_widened_policy_commands_what_the_original_does(tmp_path):
             np.testing.assert_allclose(b.joint_targets_rad, a.joint_targets_rad, atol=1e-5)
             np.testing.assert_allclose(b.points_predicted_px, a.points_predicted_px, atol=1e-4)
             obs = world.step(Command.from_array(a.joint_targets_rad, ImpedanceMode.HARD, "sknet"))
-        assert widened.recurrent_state[0][..., 64:].abs().max() > 0  # the new units are live, not dead
+        if hidden > 64:
+            assert widened.recurrent_state[0][..., 64:].abs().max() > 0  # the new units are live, not dead
     finally:
         world.close()
 
@@ -48,4 +55,11 @@ def test_a_narrower_or_out_of_range_state_and_a_missing_checkpoint_are_refused(t
     assert "--hidden 5000" in capsys.readouterr().err
     assert widen_lstm.main([str(tmp_path / "none.pt"), str(tmp_path / "c.pt"), "--hidden", "96"]) == 2
     assert "no checkpoint" in capsys.readouterr().err
+    assert widen_lstm.main([str(SHIPPED), str(tmp_path / "d.pt"), "--point-skip"]) == 0
+    assert widen_lstm.main([str(tmp_path / "d.pt"), str(tmp_path / "e.pt"), "--point-skip"]) == 2
+    assert "has a point skip already" in capsys.readouterr().err
+    (tmp_path / "d.pt").unlink()
+    with pytest.raises(SystemExit) as nothing_asked:
+        widen_lstm.main([str(SHIPPED), str(tmp_path / "f.pt")])
+    assert nothing_asked.value.code == 2 and "give --hidden, --point-skip or both" in capsys.readouterr().err
     assert not any(tmp_path.glob("*.pt"))  # nothing written

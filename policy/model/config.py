@@ -52,6 +52,13 @@ class ModelConfig(BaseModel):
             small offset on a constant input; standardised, an input of unit size. Measured:
             it makes the policy's step depend on the images far more, but did not raise
             closed-loop success (README), so it is off by default.
+        point_skip: The joint head also reads this step's attention points (left f̂(t) and
+            the right points, as the LSTM gets them) directly, through a linear map added to
+            its output, past the LSTM. Decoded (``scripts/placement_decoding.py``), a step's
+            points carry where the mannequin lies to 3.4–4.4 mm and the LSTM state to
+            4.3–5.2 mm: the skip lets the command use the points' share the state drops. The
+            map starts at zero, so a policy given one (``scripts/widen_lstm.py --point-skip``)
+            drives as before until fine-tuned.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -70,6 +77,7 @@ class ModelConfig(BaseModel):
     joint_prediction: Literal["absolute", "change", "velocity"] = "absolute"
     joint_horizon: int = Field(default=1, ge=1, le=50)
     right_point_norm: bool = False
+    point_skip: bool = False
 
     @model_validator(mode="before")
     @classmethod

@@ -226,6 +226,11 @@ class SARNN(nn.Module):
         # data (Trainer); the change/velocity heads predict steps in these units
         self.register_buffer("joint_step_scale", torch.ones(config.joint_channels))
         self.point_head = nn.Linear(config.hidden_size, 2 * k)
+        self.point_skip: nn.Linear | None = None
+        if config.point_skip:  # zero at the start: the policy is the LSTM's until trained
+            self.point_skip = nn.Linear(4 * k, config.joint_channels * config.joint_horizon)
+            nn.init.zeros_(self.point_skip.weight)
+            nn.init.zeros_(self.point_skip.bias)
         self.image_decoder = ImageDecoder(k, (c2, c1), 3, slope)
         if config.right_point_norm:
             self.register_buffer("right_point_mean", torch.full((2 * k,), 0.5))
@@ -330,7 +335,7 @@ class SARNN(nn.Module):
             if sk_a is not None:
                 sk_a, sk_b = sk_a.reshape(b, t, -1), sk_b.reshape(b, t, -1)
             hidden, state = self.lstm(torch.cat([visual, proprio.reshape(b, t, -1)], dim=-1), state)
-        y_joints, joints_ahead = self._joint_outputs(hidden)
+        y_joints, joints_ahead = self._joint_outputs(hidden, visual)
         prior = None
         if self.config.joint_prediction != "absolute":  # an absolute head needs no prior: skip the shifted copy
             base = joints if prior_joints is None else prior_joints
@@ -349,9 +354,13 @@ class SARNN(nn.Module):
                            joint_scale=None if prior is None else self.joint_step_scale, joints_ahead=joints_ahead,
                            hidden=hidden)
 
-    def _joint_outputs(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Hidden states ``[..., hidden]`` → (J(t+1) ``[..., 2·joints]``, J(t+2…t+H) ``[..., H−1, 2·joints]`` or None)."""
+    def _joint_outputs(self, hidden: torch.Tensor, visual: torch.Tensor
+                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Hidden states ``[..., hidden]`` and the same steps' LSTM point input ``[..., 4K]`` (read
+        by ``point_skip``) → (J(t+1) ``[..., 2·joints]``, J(t+2…t+H) ``[..., H−1, 2·joints]`` or None)."""
         out = self.joint_head(hidden)
+        if self.point_skip is not None:
+            out = out + self.point_skip(visual)
         if self.config.joint_horizon == 1:
             return out, None
         steps = out.reshape(*out.shape[:-1], self.config.joint_horizon, self.config.joint_channels)
@@ -383,7 +392,7 @@ class SARNN(nn.Module):
             proprio, a, bw = self._proprioception(j, maps)
             h, c = torch.lstm_cell(torch.cat([visual[:, s], proprio], dim=-1), (h, c),
                                    lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0)
-            y = self._joint_outputs(h)[0]
+            y = self._joint_outputs(h, visual[:, s])[0]
             hiddens.append(h)
             a_steps.append(a)
             b_steps.append(bw)
@@ -412,12 +421,13 @@ class SARNN(nn.Module):
         proprio = proprio[0]
         if sk_a is not None:
             sk_a, sk_b = sk_a[0], sk_b[0]
-        rnn_in = torch.cat([points_left.reshape(2 * k), self.right_point_input(points_right.reshape(k, 2)), proprio])
+        visual = torch.cat([points_left.reshape(2 * k), self.right_point_input(points_right.reshape(k, 2))])
+        rnn_in = torch.cat([visual, proprio])
         hidden, state = self.lstm(rnn_in.reshape(1, 1, -1), state)
         hidden = hidden.reshape(-1)
         points_predicted = self.point_head(hidden).reshape(k, 2)
         predicted = self.predict_image(image, points_predicted[None])[0] if decode_image else None
-        y_joints = self._joint_outputs(hidden)[0]
+        y_joints = self._joint_outputs(hidden, visual)[0]
         prior = self.joint_prior(joints, joints if previous_joints is None else previous_joints)
         if prior is not None:
             y_joints = prior + self.joint_step_scale * y_joints
