@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The headline policy from scratch, in one command: nine scripted demonstrations, the start
 # policy, then closed-loop relabelling (studio dagger) with weight averaging (studio average),
-# through the average of the palm-weighted iterations 9 and 10 (the README's best policy in its
+# through the average of the palm-weighted iterations 9 and 10 (docs/headline_run.md's best policy in its
 # first draw), iteration 11 from that average, iteration 12 on twice the scenes, to iteration
 # 13xs on scenes with the mannequin far along the body (the best measured, which ships as
 # policy/pretrained/sknet_dagger.pt).
@@ -9,12 +9,12 @@
 #   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger; needs
 #                                                     `studio` on PATH: . .venv/bin/activate)
 #
-# THREADS (default 2) sets each training's torch threads (the README's fourth-draw iterations 12
+# THREADS (default 2) sets each training's torch threads (docs/headline_run.md's fourth-draw iterations 12
 # and 13xs, and the shipped policy, were trained with THREADS=1). Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
 # cut off (an interrupted training starts that training over; a cut-off rollout collection
 # keeps what it recorded and records its scenes again). About 155 minutes on 2 cores.
-# Runs only the steps that led to the best policy: the README's iteration 5 (even split),
+# Runs only the steps that led to the best policy: docs/headline_run.md's iteration 5 (even split),
 # 8 (training), 9 unweighted and 10 with the milder weights are side branches and left out;
 # iteration 8's rollouts are recorded, since the later iterations train on them.
 set -euo pipefail

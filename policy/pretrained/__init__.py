@@ -2,7 +2,8 @@
 
 ``sknet_dagger.pt`` is the last training of ``bash scripts/headline_dagger.sh`` (iteration 13xs of
 its fourth draw: nine scripted demonstrations, closed-loop relabelling, weight averaging),
-re-saved without its optimiser state. README, "Closed-loop relabelling (DAgger)", gives its table.
+re-saved without its optimiser state. README, "Headline run", gives its table;
+docs/headline_run.md is the full record.
 """
 
 from pathlib import Path
