@@ -27,16 +27,20 @@ GATES = 4  # torch's LSTM stacks the input, forget, cell and output gates' rows
 HEADS_READING_THE_STATE = ("joint_head.weight", "point_head.weight")
 
 
-def widen(checkpoint: str, out: str, hidden: int | None = None, seed: int = 0, point_skip: bool = False) -> int:
+def widen(checkpoint: str, out: str, hidden: int | None = None, seed: int = 0,
+          point_skip: bool = False) -> tuple[int, bool]:
     """Write the widened checkpoint (``hidden`` None: the state as it is) to ``out``, with a
-    point skip if asked; its parameter count."""
+    point skip if asked (a source's own skip is kept); its parameter count and whether it has
+    a point skip."""
     source = load_checkpoint(checkpoint)
     old_hidden = source.metadata.model.hidden_size
+    if point_skip and source.metadata.model.point_skip:
+        raise ValueError(f"{checkpoint} has a point skip already: drop --point-skip")
+    if hidden is None and not point_skip:
+        raise ValueError("nothing to change: give a wider state (--hidden), a point skip (--point-skip) or both")
     hidden = old_hidden if hidden is None else hidden
     if hidden < old_hidden or (hidden == old_hidden and not point_skip):
         raise ValueError(f"--hidden {hidden} does not widen the state ({old_hidden} already)")
-    if point_skip and source.metadata.model.point_skip:
-        raise ValueError(f"{checkpoint} has a point skip already")
     model_config = type(source.metadata.model).model_validate({**source.metadata.model.model_dump(),
                                                                "hidden_size": hidden,
                                                                "point_skip": point_skip or source.metadata.model.point_skip})
@@ -66,7 +70,7 @@ def widen(checkpoint: str, out: str, hidden: int | None = None, seed: int = 0, p
         weights[name] = new
     model.load_state_dict(weights)
     save_checkpoint(out, model, metadata)
-    return sum(p.numel() for p in model.parameters())
+    return sum(p.numel() for p in model.parameters()), model_config.point_skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -81,14 +85,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.hidden is None and not args.point_skip:
         ap.error("give --hidden, --point-skip or both")
     try:
-        params = widen(args.checkpoint, args.out, args.hidden, args.seed, args.point_skip)
+        params, has_skip = widen(args.checkpoint, args.out, args.hidden, args.seed, args.point_skip)
     except ValidationError as exc:
         print(f"error: --hidden {args.hidden}: {exc.errors()[0]['msg']}", file=sys.stderr)
         return 2
     except (CheckpointError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    skip = ", point skip" if args.point_skip else ""
+    skip = ", point skip" if has_skip else ""
     print(f"{args.out}: LSTM state {args.hidden or 'as before'}{skip}, {params} parameters")
     return 0
 

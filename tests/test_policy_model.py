@@ -547,22 +547,28 @@ def test_a_multi_step_head_commands_its_first_step_and_learns_the_later_ones():
         ModelConfig(joint_horizon=3, joint_prediction="change")
 
 
-def test_the_point_skip_adds_the_points_linear_map_to_the_joint_head_in_training_and_closed_loop_alike():
-    """``point_skip``: y_J = head(h) + skip(points) in the batched pass, the hand-stepped recurrence
-    and ``SARNN.step``; it starts at zero (the same function as without it) and trains."""
-    plain, skip = _model(joint_horizon=3), _model(joint_horizon=3, point_skip=True)
-    skip.load_state_dict({**plain.state_dict(), **{n: p for n, p in skip.state_dict().items() if "point_skip" in n}})
+@pytest.mark.parametrize("right_point_norm", [False, True])
+def test_the_point_skip_adds_the_points_linear_map_to_the_joint_head_in_training_and_closed_loop_alike(right_point_norm):
+    """``point_skip``: y_J = head(h) + skip(points) in the batched pass (every horizon), the
+    hand-stepped recurrence and ``SARNN.step``, reading the right points as the LSTM does; it
+    starts at zero (the same function as without it) and trains."""
+    plain = _model(joint_horizon=3, right_point_norm=right_point_norm)
+    skip = _model(joint_horizon=3, right_point_norm=right_point_norm, point_skip=True)
     images, right0, joints = _inputs(b=1)
+    if right_point_norm:  # statistics unlike the defaults, so raw and standardised points differ
+        plain.fit_right_point_norm(torch.cat([right0, _inputs(b=3, seed=5)[1]]))
+    skip.load_state_dict({**plain.state_dict(), **{n: p for n, p in skip.state_dict().items() if "point_skip" in n}})
     with torch.no_grad():
         assert torch.equal(skip(images, right0, joints, decode_images=False).joints,
                            plain(images, right0, joints, decode_images=False).joints)  # zero at the start
         skip.point_skip.weight.normal_(0.0, 0.5)
         whole = skip(images, right0, joints, decode_images=False)
         visual = torch.cat([whole.points_left.reshape(1, T, -1),
-                            whole.points_right.reshape(1, 1, -1).expand(1, T, -1)], dim=-1)
+                            skip.right_point_input(whole.points_right).reshape(1, 1, -1).expand(1, T, -1)], dim=-1)
         base = plain(images, right0, joints, decode_images=False)
-        expected = base.joints + skip.point_skip(visual)[..., :28]
-        assert torch.allclose(whole.joints, expected, atol=1e-5)
+        added = skip.point_skip(visual).reshape(1, T, 3, 28)
+        assert torch.allclose(whole.joints, base.joints + added[:, :, 0], atol=1e-5)
+        assert torch.allclose(whole.joints_ahead, base.joints_ahead + added[:, :, 1:], atol=1e-5)
         assert (whole.joints - base.joints).abs().max() > 1e-2  # the skip is read, not dropped
         hidden, _, _, _ = skip._mixed_recurrence(visual, joints, None, 1.0)
         assert torch.allclose(skip._joint_outputs(hidden, visual)[0], whole.joints, atol=1e-5)

@@ -5,9 +5,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
-from policy.checkpoint import load_checkpoint
+from policy.checkpoint import load_checkpoint, save_checkpoint
 from policy.infer import PolicyRunner
+from policy.model.sarnn import SARNN
 from studio.sim import World, WorldConfig
 from studio.sim.types import Command, ImpedanceMode
 from studio.sim.world import MannequinPlacement
@@ -57,9 +59,26 @@ def test_a_narrower_or_out_of_range_state_and_a_missing_checkpoint_are_refused(t
     assert "no checkpoint" in capsys.readouterr().err
     assert widen_lstm.main([str(SHIPPED), str(tmp_path / "d.pt"), "--point-skip"]) == 0
     assert widen_lstm.main([str(tmp_path / "d.pt"), str(tmp_path / "e.pt"), "--point-skip"]) == 2
-    assert "has a point skip already" in capsys.readouterr().err
+    assert "has a point skip already: drop --point-skip" in capsys.readouterr().err
     (tmp_path / "d.pt").unlink()
     with pytest.raises(SystemExit) as nothing_asked:
         widen_lstm.main([str(SHIPPED), str(tmp_path / "f.pt")])
     assert nothing_asked.value.code == 2 and "give --hidden, --point-skip or both" in capsys.readouterr().err
     assert not any(tmp_path.glob("*.pt"))  # nothing written
+
+
+def test_a_policy_with_a_trained_point_skip_keeps_it_when_widened(tmp_path, capsys):
+    skipped = tmp_path / "skip.pt"
+    assert widen_lstm.main([str(SHIPPED), str(skipped), "--point-skip"]) == 0
+    source = load_checkpoint(skipped)
+    model = SARNN(source.metadata.model)
+    model.load_state_dict(source.state_dict)
+    with torch.no_grad():
+        model.point_skip.weight.normal_(0.0, 0.1)  # as if trained
+    save_checkpoint(skipped, model, source.metadata)
+    capsys.readouterr()
+    assert widen_lstm.main([str(skipped), str(tmp_path / "wide.pt"), "--hidden", "96"]) == 0
+    assert "point skip" in capsys.readouterr().out
+    wide = load_checkpoint(tmp_path / "wide.pt")
+    assert wide.metadata.model.point_skip and wide.metadata.model.hidden_size == 96
+    assert torch.equal(wide.state_dict["point_skip.weight"], model.point_skip.weight)

@@ -51,7 +51,7 @@ class ModelConfig(BaseModel):
             (the neck itself moves 4.4 px in the right eye over 15 cm of bed): raw, that is a
             small offset on a constant input; standardised, an input of unit size. Measured:
             it makes the policy's step depend on the images far more, but did not raise
-            closed-loop success (README), so it is off by default.
+            closed-loop success (docs/headline_run.md), so it is off by default.
         point_skip: The joint head also reads this step's attention points (left f̂(t) and
             the right points, as the LSTM gets them) directly, through a linear map added to
             its output, past the LSTM. Decoded (``scripts/placement_decoding.py``), a step's
