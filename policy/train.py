@@ -43,6 +43,7 @@ from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_datas
 from policy.exceptions import CheckpointError, RunDirError
 from policy.model.sarnn import (
     PLACEMENT_READOUT_LR_FACTOR,
+    POINT_SKIP_LR_FACTOR,
     SARNN,
     LossTerms,
     PlacementReadout,
@@ -166,7 +167,11 @@ class Trainer:
         #: with ``loss_weights.placement`` > 0, the placement readout trained beside the model
         self.placement_readout = (PlacementReadout(config.model.hidden_size)
                                   if config.loss_weights.placement > 0.0 else None)
-        groups = [{"params": list(self.model.parameters()), "lr_factor": 1.0}]
+        skip = self.model.point_skip
+        skip_ids = {id(p) for p in skip.parameters()} if skip is not None else set()
+        groups = [{"params": [p for p in self.model.parameters() if id(p) not in skip_ids], "lr_factor": 1.0}]
+        if skip is not None:
+            groups.append({"params": list(skip.parameters()), "lr_factor": POINT_SKIP_LR_FACTOR})
         if self.placement_readout is not None:
             groups.append({"params": list(self.placement_readout.parameters()),
                            "lr_factor": PLACEMENT_READOUT_LR_FACTOR})

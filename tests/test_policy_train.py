@@ -219,6 +219,25 @@ def test_the_placement_term_teaches_the_state_where_the_mannequin_lies(data_dir)
     assert readout_rate == pytest.approx(PLACEMENT_READOUT_LR_FACTOR * model_rate)  # the fresh readout learns faster
 
 
+def test_a_point_skip_trains_at_its_own_faster_rate_and_the_rest_of_the_model_at_the_runs(data_dir):
+    from policy.model.sarnn import POINT_SKIP_LR_FACTOR
+
+    dataset = _short_dataset(data_dir)
+    config = TrainConfig(sequence_steps=24, model=ModelConfig(conv_channels=(4, 8), point_skip=True))
+    trainer = Trainer(config, dataset)
+    trainer.train_epoch()
+    main, skip = trainer.optimizer.param_groups
+    assert skip["params"] == list(trainer.model.point_skip.parameters())
+    assert len(main["params"]) + len(skip["params"]) == len(list(trainer.model.parameters()))  # each once
+    assert skip["lr"] == pytest.approx(POINT_SKIP_LR_FACTOR * main["lr"])
+    assert trainer.model.point_skip.weight.abs().max() > 0  # it left zero
+    resumed = Trainer(config, dataset)  # a resumed run keeps the two rates
+    resumed.restore(trainer.model.state_dict(), trainer.resume_state(1.0))
+    resumed.train_epoch()
+    main, skip = resumed.optimizer.param_groups
+    assert skip["lr"] == pytest.approx(POINT_SKIP_LR_FACTOR * main["lr"])
+
+
 def test_restoring_a_run_restores_its_placement_readout_and_a_run_saved_before_it_still_resumes(data_dir):
     from policy.model.sarnn import PLACEMENT_READOUT_LR_FACTOR, LossWeights
 

@@ -58,7 +58,8 @@ class ModelConfig(BaseModel):
             points carry where the mannequin lies to 3.4–4.4 mm and the LSTM state to
             4.3–5.2 mm: the skip lets the command use the points' share the state drops. The
             map starts at zero, so a policy given one (``scripts/widen_lstm.py --point-skip``)
-            drives as before until fine-tuned.
+            drives as before until fine-tuned; it trains at ``POINT_SKIP_LR_FACTOR`` (10) times
+            the model's learning rate, as it starts from nothing beside a trained model.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

@@ -50,6 +50,11 @@ PLACEMENT_UNIT = 3.0
 #: times faster (measured: at the fine-tuning rate it had fitted 13 % of the placement's
 #: variance after 6 epochs, too slowly to pass much gradient on)
 PLACEMENT_READOUT_LR_FACTOR = 10.0
+#: the point skip (``ModelConfig.point_skip``) starts from zero beside a trained model: it learns
+#: this many times faster (measured: at the model's fine-tuning rate its weights stayed at
+#: ~0.004, max 0.03, after 12 epochs — next to nothing, as the points move by a few
+#: hundredths of the image between scenes)
+POINT_SKIP_LR_FACTOR = 10.0
 
 
 def bf16_supported() -> bool:
