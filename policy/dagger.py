@@ -4,7 +4,8 @@ A policy trained on demonstrations alone learns from the demonstrator's own hist
 forced, the past angles already tell the bed height, so the image is hardly needed — until
 the policy drives and its history is its own (docs/headline_run.md, "The target is not
 reached"). DAgger (Ross et al., 2011) trains on the states the policy visits, with the
-demonstrator saying what it would have done there. Here, per scene (bed height, mannequin placement, seed):
+demonstrator saying what it would have done there. Here, per scene (bed height, mannequin
+placement, seed):
 
 1. the scripted demonstrator does the scene; its episode is kept, tagged ``relabel-only``;
 2. the policy drives the same scene, its command blended with the demonstrator's

@@ -5,8 +5,8 @@
 The new units get freshly initialised weights into their gates and zero weights out of them
 (into the old units' gates and into the joint and point heads); the point skip
 (``ModelConfig.point_skip``: the attention points straight into the joint head) starts at
-zero. So until training moves those the policy's every output is the original's. Fine-tune it with
-`studio train --init OUT.pt ...`, which takes the architecture from the checkpoint. The
+zero. So until training moves those the policy's every output is the original's. Fine-tune
+it with `studio train --init OUT.pt ...`, which takes the architecture from the checkpoint. The
 optimiser state is not carried over (it does not fit the new shapes). The metadata keeps the
 source's training record (epoch, losses, data, bounds: it computes the same function) with the
 new architecture and a new creation time.
