@@ -426,8 +426,8 @@ class SARNN(nn.Module):
         proprio = proprio[0]
         if sk_a is not None:
             sk_a, sk_b = sk_a[0], sk_b[0]
-        visual = torch.cat([points_left.reshape(2 * k), self.right_point_input(points_right.reshape(k, 2))])
-        rnn_in = torch.cat([visual, proprio])
+        rnn_in = torch.cat([points_left.reshape(2 * k), self.right_point_input(points_right.reshape(k, 2)), proprio])
+        visual = rnn_in[:4 * k]  # the points part, a view (read by the point skip)
         hidden, state = self.lstm(rnn_in.reshape(1, 1, -1), state)
         hidden = hidden.reshape(-1)
         points_predicted = self.point_head(hidden).reshape(k, 2)
