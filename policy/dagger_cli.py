@@ -1,5 +1,5 @@
 """``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]
-[--placement-cm CM] [--min-along-cm CM] [--along-side SIDE]``.
+[--placement-cm CM] [--min-along-cm CM] [--along-side SIDE] [--noise-rad STD [--noise-tau-s TAU]]``.
 
 Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
 scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
@@ -18,7 +18,7 @@ from studio.cli import CommandError
 def register(parser: argparse.ArgumentParser) -> None:
     from typing import get_args
 
-    from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
+    from policy.dagger import MAX_ALONG_SHARE, MAX_NOISE_RAD, MAX_NOISE_TAU_S, AlongSide, RolloutSettings
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
 
@@ -45,6 +45,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--along-side", choices=get_args(AlongSide), default=defaults.along_side,
                         help="the scenes lie --min-along-cm or more toward the bed's head end (head), toward its "
                              "foot end (feet) or either way (default); head/feet keep that side even at 0")
+    parser.add_argument("--noise-rad", type=float, default=defaults.noise_rad, metavar="STD",
+                        help="push every joint's executed target in the rollouts off by a slowly wandering "
+                             "perturbation of this std (DART-style noise injection; the demonstrator's episode "
+                             f"is recorded without it; default 0: none; at most {MAX_NOISE_RAD:g})")
+    parser.add_argument("--noise-tau-s", type=float, default=defaults.noise_tau_s, metavar="TAU",
+                        help=f"the perturbation's correlation time, s (default {defaults.noise_tau_s:g}; "
+                             f"at most {MAX_NOISE_TAU_S:g})")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 
@@ -66,12 +73,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
                                    seed=args.seed, placement_xy_m=args.placement_cm / 100,
-                                   min_along_body_m=args.min_along_cm / 100, along_side=args.along_side)
+                                   min_along_body_m=args.min_along_cm / 100, along_side=args.along_side,
+                                   noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s)
     except ValidationError as exc:
         first = exc.errors()[0]
         where = str(first["loc"][0]) if first["loc"] else "min_along_body_m"  # the model-level check
         option = {"rollouts_per_height": "--rollouts", "beta": "--beta", "placement_xy_m": "--placement-cm",
-                  "min_along_body_m": "--min-along-cm"}.get(where, "a setting")
+                  "min_along_body_m": "--min-along-cm", "noise_rad": "--noise-rad",
+                  "noise_tau_s": "--noise-tau-s"}.get(where, "a setting")
         raise CommandError(f"{option}: {first['msg'].removeprefix('Value error, ')}") from exc
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")
@@ -96,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
         verdict = "reached and lifted" if r.rollout_lifting else "reached" if r.rollout_reaching else "failed"
         print(f"bed {r.bed_height_cm:g} cm  rollout {r.rollout_id} ({verdict})  relabelled by {r.demonstration_id}")
     counts = summarise(rollouts)
-    print(f"{counts['rollouts']} rollouts (beta {settings.beta:g}): {counts['rollout_reaching']} reached, "
+    noise = f", noise {settings.noise_rad:g} rad over {settings.noise_tau_s:g} s" if settings.noise_rad > 0 else ""
+    print(f"{counts['rollouts']} rollouts (beta {settings.beta:g}{noise}): {counts['rollout_reaching']} reached, "
           f"{counts['rollout_lifting']} lifted; fine-tune with: studio train --init {args.checkpoint} "
           f"--data {args.data} --out RUN_DIR")
     return 0
