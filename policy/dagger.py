@@ -10,7 +10,7 @@ placement, seed):
 1. the scripted demonstrator does the scene; its episode is kept, tagged ``relabel-only``;
 2. the policy drives the same scene, its command blended with the demonstrator's
    (``β·demonstrator + (1 − β)·policy``, hard mode, as the policy runs) and, if asked, pushed
-   off by a slowly wandering perturbation (:class:`CommandNoise`: noise injection as in DART,
+   off by a slowly wandering perturbation (:class:`~studio.teleop.perturbed.CommandNoise`: noise injection as in DART,
    Laskey et al., 2017, so the rollouts visit the states just off the policy's own path, with
    the demonstrator's way back as their targets); that episode is tagged ``dagger`` and
    ``relabel:<the demonstrator's id>``.
@@ -36,25 +36,15 @@ from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
 from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, trial_seed
 from studio.recording.demo import record_episode
 from studio.sim.types import Command, ImpedanceMode, Observation
-from studio.sim.world import (
-    CONTROL_PERIOD_S,
-    MAX_PLACEMENT_XY_M,
-    PLACEMENT_XY_M,
-    MannequinPlacement,
-    World,
-    WorldConfig,
-)
+from studio.sim.world import MAX_PLACEMENT_XY_M, PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
+from studio.teleop.perturbed import DEFAULT_NOISE_TAU_S, MAX_NOISE_RAD, MAX_NOISE_TAU_S, CommandNoise, PerturbedSource
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 ROLLOUT_SOURCE = "dagger"
 ROLLOUT_TAG = "dagger"
 #: the farthest ``min_along_body_m`` may ask, as a share of ``placement_xy_m``
 MAX_ALONG_SHARE = 0.8
-#: the largest perturbation std ``noise_rad`` may ask (~11°: well past any useful push)
-MAX_NOISE_RAD = 0.2
-#: the longest correlation time ``noise_tau_s`` may ask (a quarter of an episode's 13 s)
-MAX_NOISE_TAU_S = 3.25
 #: which way along the body: toward the bed's head end (dx < 0: the head lies at −x), its foot end, or either
 AlongSide = Literal["either", "head", "feet"]
 
@@ -83,7 +73,7 @@ class RolloutSettings(BaseModel):
             toward the bed's head end, dx ≤ 0), ``"feet"`` (dx ≥ 0) or ``"either"``; one side keeps
             its sign even with ``min_along_body_m`` 0.
         noise_rad: Std of the perturbation added to every joint's executed target in the
-            rollout (:class:`CommandNoise`; 0: none). The policy reads the states it leads to;
+            rollout (:class:`~studio.teleop.perturbed.CommandNoise`; 0: none). The policy reads the states it leads to;
             the demonstrator's episode is recorded without it.
         noise_tau_s: The perturbation's correlation time: it wanders over about this long.
     """
@@ -96,7 +86,7 @@ class RolloutSettings(BaseModel):
     min_along_body_m: float = Field(default=0.0, ge=0.0)
     along_side: AlongSide = "either"
     noise_rad: float = Field(default=0.0, ge=0.0, le=MAX_NOISE_RAD)
-    noise_tau_s: float = Field(default=0.5, gt=0.0, le=MAX_NOISE_TAU_S)
+    noise_tau_s: float = Field(default=DEFAULT_NOISE_TAU_S, gt=0.0, le=MAX_NOISE_TAU_S)
 
     @model_validator(mode="after")
     def _some_draws_pass(self) -> "RolloutSettings":
@@ -134,67 +124,24 @@ class RelabelledRollout(BaseModel):
     demonstration_success: bool
 
 
-class CommandNoise:
-    """A perturbation of the executed joint targets that wanders slowly, one per joint.
-
-    An Ornstein–Uhlenbeck process sampled every control step: n ← ρ·n + σ·√(1 − ρ²)·ε with
-    ρ = exp(−Δt/τ) and ε standard normal, so each joint's push has std σ once it has run a few τ
-    and stays correlated over about τ. It starts at 0 (the scene's first state is the
-    demonstrator's) and :meth:`reset` replays the same draws (the scene's seed fixes them).
-    A push that held for one 50 ms step only would be filtered out by the arm; one that
-    lasts ~τ moves the hand off the path far enough for the policy to see where it went.
-
-    Args:
-        std_rad: σ, the stationary std of each joint's push.
-        tau_s: τ, its correlation time.
-        seed: Seeds the draws.
-        joints: How many joint targets it perturbs.
-        period_s: Δt, the control period.
-    """
-
-    def __init__(self, std_rad: float, tau_s: float, seed: int, joints: int = 14,
-                 period_s: float = CONTROL_PERIOD_S) -> None:
-        if std_rad < 0 or tau_s <= 0:
-            raise ValueError(f"noise needs std >= 0 and a correlation time > 0, got {std_rad}, {tau_s}")
-        self.std_rad, self.tau_s, self.seed, self.joints = std_rad, tau_s, seed, joints
-        self.rho = float(np.exp(-period_s / tau_s))
-        self.reset()
-
-    def reset(self) -> None:
-        self._rng = np.random.default_rng(self.seed)
-        self._value = np.zeros(self.joints)
-
-    def sample(self) -> np.ndarray:
-        """The next step's push, rad per joint."""
-        step = self.std_rad * np.sqrt(1.0 - self.rho**2)
-        self._value = self.rho * self._value + step * self._rng.standard_normal(self.joints)
-        return self._value.copy()
-
-
 class BlendedSource(CommandSource):
-    """``β·demonstrator + (1 − β)·policy`` joint targets, in hard mode (the policy's), plus an
-    optional :class:`CommandNoise` push."""
+    """``β·demonstrator + (1 − β)·policy`` joint targets, in hard mode (the policy's)."""
 
     name = ROLLOUT_SOURCE
 
-    def __init__(self, demonstrator: CommandSource, policy: CommandSource, beta: float,
-                 noise: CommandNoise | None = None) -> None:
-        self.demonstrator, self.policy, self.beta, self.noise = demonstrator, policy, beta, noise
+    def __init__(self, demonstrator: CommandSource, policy: CommandSource, beta: float) -> None:
+        self.demonstrator, self.policy, self.beta = demonstrator, policy, beta
 
     def reset(self, observation: Observation) -> None:
         self.demonstrator.reset(observation)
         self.policy.reset(observation)
-        if self.noise is not None:
-            self.noise.reset()
 
     def command(self, observation: Observation) -> Command:
         # both are asked every step: the policy's recurrent state must follow the episode
         demonstrated = np.asarray(self.demonstrator.command(observation).joint_targets_rad)
         driven = np.asarray(self.policy.command(observation).joint_targets_rad)
-        targets = self.beta * demonstrated + (1.0 - self.beta) * driven
-        if self.noise is not None:
-            targets = targets + self.noise.sample()
-        return Command.from_array(targets, ImpedanceMode.HARD, self.name)
+        return Command.from_array(self.beta * demonstrated + (1.0 - self.beta) * driven, ImpedanceMode.HARD,
+                                  self.name)
 
 
 def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSettings = RolloutSettings(),
@@ -236,15 +183,16 @@ def _scene(world: World, library, policy: CommandSource, model_hash: str, height
                                    bed_height_cm=height, seed=seed, placement=placement, steps=steps,
                                    tags=(RELABEL_ONLY_TAG,))
     observation = world.reset(bed_height_cm=height, placement=placement)
-    noise = CommandNoise(settings.noise_rad, settings.noise_tau_s, seed) if settings.noise_rad > 0 else None
-    source = BlendedSource(ScriptedDemonstrator(world, seed=seed), policy, settings.beta, noise)
+    source: CommandSource = BlendedSource(ScriptedDemonstrator(world, seed=seed), policy, settings.beta)
+    if settings.noise_rad > 0:
+        source = PerturbedSource(source, CommandNoise(settings.noise_rad, settings.noise_tau_s, seed))
     rollout = record_episode(library, world, source, observation, bed_height_cm=height, seed=seed,
                              placement=placement, steps=steps, model_hash=model_hash, tags=(ROLLOUT_TAG,))
     # linked only once complete: an interrupted rollout stays a failed, unlinked episode
     library.label(rollout.id, tags=(ROLLOUT_TAG, RELABEL_TAG_PREFIX + demonstration.id))
     return RelabelledRollout(rollout_id=rollout.id, demonstration_id=demonstration.id, bed_height_cm=height, seed=seed,
                              beta=settings.beta, noise_rad=settings.noise_rad,
-                             noise_tau_s=settings.noise_tau_s if noise is not None else None,
+                             noise_tau_s=settings.noise_tau_s if settings.noise_rad > 0 else None,
                              rollout_reaching=rollout.reaching_success,
                              rollout_lifting=rollout.lifting_success,
                              demonstration_success=demonstration.reaching_success and demonstration.lifting_success)

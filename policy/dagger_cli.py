@@ -18,7 +18,8 @@ from studio.cli import CommandError
 def register(parser: argparse.ArgumentParser) -> None:
     from typing import get_args
 
-    from policy.dagger import MAX_ALONG_SHARE, MAX_NOISE_RAD, MAX_NOISE_TAU_S, AlongSide, RolloutSettings
+    from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
+    from studio.teleop.perturbed import MAX_NOISE_RAD, MAX_NOISE_TAU_S
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
 

@@ -17,6 +17,7 @@ def test_eval_scripted_json_shape_and_known_flags():
                    "--workers", "2")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
+    assert set(out) == {"policy", "results"}  # no command_noise key unless --noise-rad pushed the trials
     assert out["policy"] == "scripted"
     assert [r["bed_height_cm"] for r in out["results"]] == [56, 59]
     assert [r["known"] for r in out["results"]] == [False, True]

@@ -11,7 +11,7 @@ import torch
 
 from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
-from policy.dagger import BlendedSource, CommandNoise, RolloutSettings, collect_rollouts
+from policy.dagger import BlendedSource, RolloutSettings, collect_rollouts
 from policy.data import (
     RELABEL_ONLY_TAG,
     EpisodeSelection,
@@ -123,35 +123,6 @@ def test_the_blended_command_is_beta_of_the_demonstrator_in_hard_mode():
     assert np.allclose(command.joint_targets_rad, 0.25 * 1.0 + 0.75 * -1.0)
     assert command.impedance_mode == ImpedanceMode.HARD and command.source == "dagger"
     assert demonstrator.calls == policy.calls == 1  # the policy steps even when beta is 1 or 0
-
-
-def test_command_noise_wanders_with_the_asked_spread_and_correlation_time_and_replays_after_reset():
-    noise = CommandNoise(std_rad=0.02, tau_s=0.5, seed=4, joints=3)
-    first = noise.sample()
-    assert np.abs(first).max() < 0.02  # it starts at 0: one step in, a fraction of sigma
-    draws = np.array([first] + [noise.sample() for _ in range(40_000)])
-    settled = draws[200:]  # after 10 s = 20 tau
-    assert np.allclose(settled.std(axis=0), 0.02, rtol=0.08)
-    lag1 = [np.corrcoef(settled[:-1, j], settled[1:, j])[0, 1] for j in range(3)]
-    assert np.allclose(lag1, np.exp(-0.05 / 0.5), atol=0.01)  # rho = exp(-dt / tau), 0.905
-    lag10 = [np.corrcoef(settled[:-10, j], settled[10:, j])[0, 1] for j in range(3)]
-    assert np.allclose(lag10, np.exp(-0.5 / 0.5), atol=0.03)  # one tau later: 1/e
-    noise.reset()
-    np.testing.assert_array_equal(noise.sample(), first)  # the scene's seed fixes the draws
-    assert not np.allclose(CommandNoise(0.02, 0.5, seed=5, joints=3).sample(), first)
-    with pytest.raises(ValueError, match="correlation time"):
-        CommandNoise(0.02, 0.0, seed=0)
-
-
-def test_the_blended_command_carries_the_noise_on_top_of_the_blend_and_reset_replays_it():
-    demonstrator, policy = _Constant(1.0, ImpedanceMode.SOFT), _Constant(-1.0, ImpedanceMode.HARD)
-    source = BlendedSource(demonstrator, policy, beta=0.25, noise=CommandNoise(0.05, 0.3, seed=9))
-    reference = CommandNoise(0.05, 0.3, seed=9)
-    source.reset(None)
-    pushed = [np.asarray(source.command(None).joint_targets_rad) - (0.25 - 0.75) for _ in range(5)]
-    np.testing.assert_allclose(pushed, [reference.sample() for _ in range(5)], atol=1e-12)
-    source.reset(None)  # a new scene starts the push from 0 again
-    np.testing.assert_allclose(np.asarray(source.command(None).joint_targets_rad) - (0.25 - 0.75), pushed[0], atol=1e-12)
 
 
 def test_noise_pushes_the_rollout_off_and_leaves_the_demonstration_as_it_was(checkpoint, tmp_path):

@@ -28,6 +28,8 @@ def _heights(text: str) -> tuple[float, ...]:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    from studio.teleop.perturbed import DEFAULT_NOISE_TAU_S, MAX_NOISE_RAD, MAX_NOISE_TAU_S
+
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
     src.add_argument("--checkpoint", type=Path, help="evaluate a trained policy checkpoint (*.pt)")
@@ -37,6 +39,13 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
+    parser.add_argument("--noise-rad", type=float, default=0.0, metavar="STD",
+                        help="push every joint target off by a seeded, slowly wandering perturbation of this std "
+                             f"(an Ornstein-Uhlenbeck process per joint; default 0: none; at most {MAX_NOISE_RAD:g}): "
+                             "how well the source steers back")
+    parser.add_argument("--noise-tau-s", type=float, default=DEFAULT_NOISE_TAU_S, metavar="TAU",
+                        help=f"the perturbation's correlation time, s (default {DEFAULT_NOISE_TAU_S:g}; "
+                             f"at most {MAX_NOISE_TAU_S:g})")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
                         help="comma-separated cm (default 56,59,62,65,68,71; known: 59,65,71)")
@@ -52,9 +61,15 @@ def register(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from studio.cli import CommandError
     from studio.evaluation.runner import PolicySpec, evaluate
+    from studio.teleop.perturbed import MAX_NOISE_RAD, MAX_NOISE_TAU_S
 
     if args.trials < 1:
         raise CommandError(f"--trials must be at least 1, got {args.trials}")
+    if not 0.0 <= args.noise_rad <= MAX_NOISE_RAD:
+        raise CommandError(f"--noise-rad must be 0..{MAX_NOISE_RAD:g} rad, got {args.noise_rad:g}")
+    if not 0.0 < args.noise_tau_s <= MAX_NOISE_TAU_S:
+        raise CommandError(f"--noise-tau-s must be above 0 and at most {MAX_NOISE_TAU_S:g} s, got {args.noise_tau_s:g}")
+    noise = {"noise_rad": args.noise_rad, "noise_tau_s": args.noise_tau_s}
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
@@ -66,9 +81,9 @@ def run(args: argparse.Namespace) -> int:
             _check_ensemble(paths)
         spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()),
                           ensemble=tuple(str(p.resolve()) for p in args.ensemble),
-                          velocity_feedforward=not args.no_feedforward)
+                          velocity_feedforward=not args.no_feedforward, **noise)
     else:
-        spec = PolicySpec(kind="scripted")
+        spec = PolicySpec(kind="scripted", **noise)
     total = args.trials * len(args.bed_heights)
     progress = bar(total, desc="eval", json_output=args.json, unit="trial")
     failures: list[str] = []
@@ -86,9 +101,10 @@ def run(args: argparse.Namespace) -> int:
             for t in trials:
                 fh.write(t.model_dump_json() + "\n")
     if args.json:
-        print(json.dumps(report.model_dump()))
+        print(json.dumps(report.model_dump(exclude_none=True)))
         return 0
-    print(f"policy: {report.policy}")
+    pushed = f" (pushed: {args.noise_rad:g} rad over {args.noise_tau_s:g} s)" if args.noise_rad > 0 else ""
+    print(f"policy: {report.policy}{pushed}")
     print(f"{'bed cm':>7} {'known':>6} {'reaching':>9} {'lifting':>8}")
     for row in report.results:
         print(f"{row.bed_height_cm:7g} {'yes' if row.known else 'no':>6} "

@@ -1,0 +1,86 @@
+"""A source pushed off its own path: :class:`PerturbedSource` adds :class:`CommandNoise` to
+another source's joint targets.
+
+Two uses: rollouts for training that visit the states just off a policy's path (noise
+injection as in DART, Laskey et al., 2017: ``studio dagger --noise-rad``), and a measure of
+how well a policy steers back when pushed (``studio eval --noise-rad``). The push wanders
+slowly, as a disturbance or a model error would: a kick that lasted one 50 ms step only would
+be filtered out by the arm's impedance.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from studio.sim.types import N_JOINTS, Command, Observation
+from studio.sim.world import CONTROL_PERIOD_S
+from studio.teleop.base import CommandSource
+
+#: the largest push std a command line may ask (~11°: well past any useful push)
+MAX_NOISE_RAD = 0.2
+#: the longest correlation time a command line may ask (a quarter of an episode's 13 s)
+MAX_NOISE_TAU_S = 3.25
+DEFAULT_NOISE_TAU_S = 0.5
+
+
+class CommandNoise:
+    """A perturbation of the joint targets that wanders slowly, one per joint.
+
+    An Ornstein–Uhlenbeck process sampled every control step: n ← ρ·n + σ·√(1 − ρ²)·ε with
+    ρ = exp(−Δt/τ) and ε standard normal, so each joint's push has std σ once it has run a few τ
+    and stays correlated over about τ. It starts at 0 and :meth:`reset` replays the same draws
+    (the seed fixes them, so a scene's push is reproducible).
+
+    Args:
+        std_rad: σ, the stationary std of each joint's push.
+        tau_s: τ, its correlation time.
+        seed: Seeds the draws.
+        joints: How many joint targets it perturbs.
+        period_s: Δt, the control period.
+    """
+
+    def __init__(self, std_rad: float, tau_s: float, seed: int, joints: int = N_JOINTS,
+                 period_s: float = CONTROL_PERIOD_S) -> None:
+        if not (std_rad >= 0 and tau_s > 0):  # also refuses NaN
+            raise ValueError(f"noise needs std >= 0 and a correlation time > 0, got {std_rad}, {tau_s}")
+        self.std_rad, self.tau_s, self.seed, self.joints = std_rad, tau_s, seed, joints
+        self.rho = float(np.exp(-period_s / tau_s))
+        self.reset()
+
+    def reset(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._value = np.zeros(self.joints)
+
+    def sample(self) -> np.ndarray:
+        """The next step's push, rad per joint."""
+        step = self.std_rad * np.sqrt(1.0 - self.rho**2)
+        self._value = self.rho * self._value + step * self._rng.standard_normal(self.joints)
+        return self._value.copy()
+
+
+class PerturbedSource(CommandSource):
+    """``source``'s command with a :class:`CommandNoise` push added to its joint targets.
+
+    The impedance mode and the source name are the wrapped source's (a perturbed policy's
+    episode is still that policy's); :meth:`reset` starts the push from 0 again.
+    """
+
+    def __init__(self, source: CommandSource, noise: CommandNoise) -> None:
+        self.source, self.noise = source, noise
+        self.name = source.name
+
+    @property
+    def last_step(self):
+        """The wrapped source's latest step (a policy's attention points, for the UI), if it has one."""
+        return getattr(self.source, "last_step", None)
+
+    def reset(self, observation: Observation) -> None:
+        self.source.reset(observation)
+        self.noise.reset()
+
+    def command(self, observation: Observation) -> Command:
+        inner = self.source.command(observation)
+        return Command.from_array(inner.as_array() + self.noise.sample(), inner.impedance_mode, inner.source)
+
+    def done(self, observation: Observation) -> bool:
+        return self.source.done(observation)
