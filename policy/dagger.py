@@ -9,10 +9,11 @@ placement, seed):
 
 1. the scripted demonstrator does the scene; its episode is kept, tagged ``relabel-only``;
 2. the policy drives the same scene, its command blended with the demonstrator's
-   (``β·demonstrator + (1 − β)·policy``, hard mode, as the policy runs) and, if asked, pushed
-   off by a slowly wandering perturbation (:class:`~studio.teleop.perturbed.CommandNoise`: noise injection as in DART,
-   Laskey et al., 2017, so the rollouts visit the states just off the policy's own path, with
-   the demonstrator's way back as their targets); that episode is tagged ``dagger`` and
+   (``β·demonstrator + (1 − β)·policy``, hard mode, as the policy runs) and, if asked,
+   pushed off by a slowly wandering perturbation
+   (:class:`~studio.teleop.perturbed.CommandNoise`: noise injection as in DART, Laskey et
+   al., 2017, so the rollouts visit the states just off the policy's own path, with the
+   demonstrator's way back as their targets); that episode is tagged ``dagger`` and
    ``relabel:<the demonstrator's id>``.
 
 Training (:func:`policy.data.load_dataset`) then takes the rollout's images and joints as
@@ -73,7 +74,8 @@ class RolloutSettings(BaseModel):
             toward the bed's head end, dx ≤ 0), ``"feet"`` (dx ≥ 0) or ``"either"``; one side keeps
             its sign even with ``min_along_body_m`` 0.
         noise_rad: Std of the perturbation added to every joint's executed target in the
-            rollout (:class:`~studio.teleop.perturbed.CommandNoise`; 0: none). The policy reads the states it leads to;
+            rollout (:class:`~studio.teleop.perturbed.CommandNoise`, seeded by the scene;
+            0: none). The policy reads the states it leads to;
             the demonstrator's episode is recorded without it.
         noise_tau_s: The perturbation's correlation time: it wanders over about this long.
     """

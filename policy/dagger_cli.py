@@ -19,9 +19,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     from typing import get_args
 
     from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
-    from studio.teleop.perturbed import MAX_NOISE_RAD, MAX_NOISE_TAU_S
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
+    from studio.teleop.perturbed import add_noise_arguments
 
     defaults = RolloutSettings()
     parser.add_argument("--checkpoint", type=Path, required=True, help="the policy that drives (*.pt)")
@@ -46,13 +46,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--along-side", choices=get_args(AlongSide), default=defaults.along_side,
                         help="the scenes lie --min-along-cm or more toward the bed's head end (head), toward its "
                              "foot end (feet) or either way (default); head/feet keep that side even at 0")
-    parser.add_argument("--noise-rad", type=float, default=defaults.noise_rad, metavar="STD",
-                        help="push every joint's executed target in the rollouts off by a slowly wandering "
-                             "perturbation of this std (DART-style noise injection; the demonstrator's episode "
-                             f"is recorded without it; default 0: none; at most {MAX_NOISE_RAD:g})")
-    parser.add_argument("--noise-tau-s", type=float, default=defaults.noise_tau_s, metavar="TAU",
-                        help=f"the perturbation's correlation time, s (default {defaults.noise_tau_s:g}; "
-                             f"at most {MAX_NOISE_TAU_S:g})")
+    add_noise_arguments(parser, "each rollout (DART-style noise injection; the demonstrator's episode is recorded "
+                                "without it)")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 

@@ -64,7 +64,11 @@ def test_an_eval_trial_with_noise_is_pushed_off_reproducibly_and_without_it_is_n
     plain = PolicySpec(kind="scripted")
     pushed = PolicySpec(kind="scripted", noise_rad=0.05, noise_tau_s=0.3)
     assert not isinstance(make_source(plain, headless_world, 1), PerturbedSource)
-    assert isinstance(make_source(pushed, headless_world, 1), PerturbedSource)
+    source = make_source(pushed, headless_world, 7)
+    assert isinstance(source, PerturbedSource)
+    # the push is the spec's, seeded by the trial's seed (so each trial has its own)
+    assert (source.noise.std_rad, source.noise.tau_s, source.noise.seed) == (0.05, 0.3, 7)
+    assert source.phase == "reach"  # the wrapped source's own attributes read through
     runs = [run_trial(spec, 65.0, trial=0, seed=3, steps=40, world=headless_world) for spec in (plain, pushed, pushed)]
     heights = [np.asarray(r.left_hand_height_m) for r in runs]
     assert runs[1].policy == "scripted"  # a pushed source's trials are still its own
@@ -82,7 +86,7 @@ def test_eval_cli_reports_the_push_it_ran_under_and_refuses_a_bad_one():
     proc = _studio("eval", "--policy", "scripted", "--trials", "1", "--bed-heights", "59", "--steps", "20",
                    "--noise-rad", "0.01", "--noise-tau-s", "0.4", "--workers", "1", "--json")
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["command_noise"] == {"std_rad": 0.01, "tau_s": 0.4}
+    assert json.loads(proc.stdout)["command_noise"] == {"noise_rad": 0.01, "noise_tau_s": 0.4}
     for args, message in ((["--noise-rad", "-0.1"], "--noise-rad"), (["--noise-rad", "0.3"], "--noise-rad"),
                           (["--noise-rad", "nan"], "--noise-rad"), (["--noise-tau-s", "0"], "--noise-tau-s"),
                           (["--noise-tau-s", "nan"], "--noise-tau-s"), (["--noise-tau-s", "5"], "--noise-tau-s")):

@@ -125,21 +125,33 @@ def test_the_blended_command_is_beta_of_the_demonstrator_in_hard_mode():
     assert demonstrator.calls == policy.calls == 1  # the policy steps even when beta is 1 or 0
 
 
-def test_noise_pushes_the_rollout_off_and_leaves_the_demonstration_as_it_was(checkpoint, tmp_path):
-    """With --noise-rad the rollout's joints leave where the same scene goes without it; the
-    demonstrator's episode of the scene is the same either way, and the report says the noise."""
+def test_noise_pushes_the_rollout_off_and_leaves_the_demonstration_as_it_was(checkpoint, tmp_path, monkeypatch):
+    """With --noise-rad the rollout's joints leave where the same scene goes without it (pushed
+    as asked, seeded by the scene); the demonstrator's episode of the scene is the same either
+    way, and the report says the noise."""
+    import policy.dagger
+
+    built = []
+
+    class Recorded(policy.dagger.CommandNoise):
+        def __init__(self, std_rad, tau_s, seed):
+            built.append((std_rad, tau_s, seed))
+            super().__init__(std_rad, tau_s, seed)
+
+    monkeypatch.setattr(policy.dagger, "CommandNoise", Recorded)
     runs = {}
     for name, noise_rad in (("plain", 0.0), ("pushed", 0.05)):
         with EpisodeLibrary(tmp_path / name) as library:
-            (scene,) = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=1,
-                                                                              beta=1.0, seed=2, noise_rad=noise_rad,
-                                                                              noise_tau_s=0.3), steps=40)
+            settings = RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=1, beta=1.0, seed=2,
+                                       noise_rad=noise_rad, noise_tau_s=0.3)
+            (scene,) = collect_rollouts(checkpoint, library, settings, steps=40)
             runs[name] = (scene, library.read(scene.rollout_id), library.read(scene.demonstration_id))
     (plain, plain_rollout, plain_demo), (pushed, pushed_rollout, pushed_demo) = runs["plain"], runs["pushed"]
     np.testing.assert_array_equal(pushed_demo.joint_angles_rad, plain_demo.joint_angles_rad)
     gap = np.abs(pushed_rollout.joint_angles_rad - plain_rollout.joint_angles_rad).max(axis=1)
     assert gap[0] < 0.05 and gap[20:].min() > 0.01  # one small push at first, then pushed off by a sizeable share
     assert (plain.noise_rad, plain.noise_tau_s) == (0.0, None) and (pushed.noise_rad, pushed.noise_tau_s) == (0.05, 0.3)
+    assert built == [(0.05, 0.3, pushed.seed)]  # only the pushed scene, with its own seed
 
 
 def test_a_scene_records_the_demonstration_and_the_rollout_that_it_relabels(collected, checkpoint):
@@ -339,7 +351,7 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
                         "59", "--rollouts", "1", "--beta", "1", "--noise-rad", "0.03", "--noise-tau-s", "0.2",
                         "--json"]) == 0
     (scene,) = json.loads(capsys.readouterr().out)["scenes"]
-    assert (scene["noise_rad"], scene["noise_tau_s"]) == (0.03, 0.2)  # both options reach the rollout
+    assert (scene["noise_rad"], scene["noise_tau_s"]) == (0.03, 0.2)  # both options reach the settings
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
                           (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
                           (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm"),

@@ -28,7 +28,7 @@ def _heights(text: str) -> tuple[float, ...]:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from studio.teleop.perturbed import DEFAULT_NOISE_TAU_S, MAX_NOISE_RAD, MAX_NOISE_TAU_S
+    from studio.teleop.perturbed import add_noise_arguments
 
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
@@ -39,17 +39,12 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
-    parser.add_argument("--noise-rad", type=float, default=0.0, metavar="STD",
-                        help="push every joint target off by a seeded, slowly wandering perturbation of this std "
-                             f"(an Ornstein-Uhlenbeck process per joint; default 0: none; at most {MAX_NOISE_RAD:g}): "
-                             "how well the source steers back")
-    parser.add_argument("--noise-tau-s", type=float, default=DEFAULT_NOISE_TAU_S, metavar="TAU",
-                        help=f"the perturbation's correlation time, s (default {DEFAULT_NOISE_TAU_S:g}; "
-                             f"at most {MAX_NOISE_TAU_S:g})")
+    add_noise_arguments(parser, "every trial (how well the source steers back)")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
                         help="comma-separated cm (default 56,59,62,65,68,71; known: 59,65,71)")
-    parser.add_argument("--seed", type=int, default=0, help="seeds mannequin placement and demonstrator variation")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seeds mannequin placement, demonstrator variation and the --noise-rad push")
     parser.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     parser.add_argument("--steps", type=int, default=260, help="control steps per trial (default 260 = 13 s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -60,16 +55,19 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from studio.cli import CommandError
+    from pydantic import ValidationError
+
     from studio.evaluation.runner import PolicySpec, evaluate
-    from studio.teleop.perturbed import MAX_NOISE_RAD, MAX_NOISE_TAU_S
 
     if args.trials < 1:
         raise CommandError(f"--trials must be at least 1, got {args.trials}")
-    if not 0.0 <= args.noise_rad <= MAX_NOISE_RAD:
-        raise CommandError(f"--noise-rad must be 0..{MAX_NOISE_RAD:g} rad, got {args.noise_rad:g}")
-    if not 0.0 < args.noise_tau_s <= MAX_NOISE_TAU_S:
-        raise CommandError(f"--noise-tau-s must be above 0 and at most {MAX_NOISE_TAU_S:g} s, got {args.noise_tau_s:g}")
     noise = {"noise_rad": args.noise_rad, "noise_tau_s": args.noise_tau_s}
+    try:  # PolicySpec holds the push's bounds
+        PolicySpec(kind="scripted", **noise)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        option = "--" + str(first["loc"][0]).replace("_", "-")
+        raise CommandError(f"{option}: {first['msg']} (got {first['input']})") from exc
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:

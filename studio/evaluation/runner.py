@@ -67,8 +67,8 @@ class HeightResult(BaseModel):
 class CommandNoiseSpec(BaseModel):
     """The push an evaluation ran under (see :class:`PolicySpec`)."""
 
-    std_rad: float
-    tau_s: float
+    noise_rad: float
+    noise_tau_s: float
 
 
 class EvalReport(BaseModel):
@@ -174,5 +174,5 @@ def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_
             lifting_success=sum(r.verdict.lifting_success for r in mine)))
     name = results[0].policy if results else spec.kind
     results.sort(key=lambda r: (r.bed_height_cm, r.trial))
-    noise = CommandNoiseSpec(std_rad=spec.noise_rad, tau_s=spec.noise_tau_s) if spec.noise_rad > 0 else None
+    noise = CommandNoiseSpec(noise_rad=spec.noise_rad, noise_tau_s=spec.noise_tau_s) if spec.noise_rad > 0 else None
     return EvalReport(policy=name, results=rows, command_noise=noise), results

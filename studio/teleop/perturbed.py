@@ -10,6 +10,8 @@ be filtered out by the arm's impedance.
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 
 from studio.sim.types import N_JOINTS, Command, Observation
@@ -62,17 +64,23 @@ class PerturbedSource(CommandSource):
     """``source``'s command with a :class:`CommandNoise` push added to its joint targets.
 
     The impedance mode and the source name are the wrapped source's (a perturbed policy's
-    episode is still that policy's); :meth:`reset` starts the push from 0 again.
+    episode is still that policy's), and so is every other attribute it has (a scripted
+    source's ``phase``, a policy's ``last_step``); :meth:`reset` starts the push from 0 again.
+    The push takes one sample per :meth:`command` call, i.e. per ``ControlLoop.step`` (50 ms):
+    its correlation time holds for stepped episodes (eval, dagger), not for a live source
+    polled every 10 ms slice.
     """
 
     def __init__(self, source: CommandSource, noise: CommandNoise) -> None:
         self.source, self.noise = source, noise
         self.name = source.name
 
-    @property
-    def last_step(self):
-        """The wrapped source's latest step (a policy's attention points, for the UI), if it has one."""
-        return getattr(self.source, "last_step", None)
+    def __getattr__(self, attribute: str):
+        # only reached for what this wrapper lacks; "source" itself is never looked up there
+        # (guards an unpickled, not yet initialised instance against endless recursion)
+        if attribute == "source":
+            raise AttributeError(attribute)
+        return getattr(self.source, attribute)
 
     def reset(self, observation: Observation) -> None:
         self.source.reset(observation)
@@ -84,3 +92,14 @@ class PerturbedSource(CommandSource):
 
     def done(self, observation: Observation) -> bool:
         return self.source.done(observation)
+
+
+def add_noise_arguments(parser: argparse.ArgumentParser, pushed: str) -> None:
+    """``--noise-rad`` and ``--noise-tau-s`` for a command that pushes ``pushed`` (its help text)."""
+    parser.add_argument("--noise-rad", type=float, default=0.0, metavar="STD",
+                        help=f"push every joint target of {pushed} off by a seeded, slowly wandering "
+                             "perturbation of this std (an Ornstein-Uhlenbeck process per joint; default 0: none; "
+                             f"at most {MAX_NOISE_RAD:g})")
+    parser.add_argument("--noise-tau-s", type=float, default=DEFAULT_NOISE_TAU_S, metavar="TAU",
+                        help=f"the perturbation's correlation time, s (with --noise-rad; default "
+                             f"{DEFAULT_NOISE_TAU_S:g}; at most {MAX_NOISE_TAU_S:g})")
