@@ -46,8 +46,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--along-side", choices=get_args(AlongSide), default=defaults.along_side,
                         help="the scenes lie --min-along-cm or more toward the bed's head end (head), toward its "
                              "foot end (feet) or either way (default); head/feet keep that side even at 0")
-    add_noise_arguments(parser, "each rollout (DART-style noise injection; the demonstrator's episode is recorded "
-                                "without it)")
+    add_noise_arguments(parser, "each rollout", "; DART-style noise injection, the demonstrator's episode "
+                                                "recorded without it")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 

@@ -39,7 +39,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
-    add_noise_arguments(parser, "every trial (how well the source steers back)")
+    add_noise_arguments(parser, "every trial", ": how well the source steers back")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
                         help="comma-separated cm (default 56,59,62,65,68,71; known: 59,65,71)")
@@ -54,9 +54,9 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from studio.cli import CommandError
     from pydantic import ValidationError
 
+    from studio.cli import CommandError
     from studio.evaluation.runner import PolicySpec, evaluate
 
     if args.trials < 1:

@@ -94,12 +94,13 @@ class PerturbedSource(CommandSource):
         return self.source.done(observation)
 
 
-def add_noise_arguments(parser: argparse.ArgumentParser, pushed: str) -> None:
-    """``--noise-rad`` and ``--noise-tau-s`` for a command that pushes ``pushed`` (its help text)."""
+def add_noise_arguments(parser: argparse.ArgumentParser, pushed: str, why: str) -> None:
+    """``--noise-rad`` and ``--noise-tau-s`` for a command that pushes ``pushed`` (help text: what
+    is pushed, e.g. "every trial", and ``why``)."""
     parser.add_argument("--noise-rad", type=float, default=0.0, metavar="STD",
                         help=f"push every joint target of {pushed} off by a seeded, slowly wandering "
                              "perturbation of this std (an Ornstein-Uhlenbeck process per joint; default 0: none; "
-                             f"at most {MAX_NOISE_RAD:g})")
+                             f"at most {MAX_NOISE_RAD:g}){why}")
     parser.add_argument("--noise-tau-s", type=float, default=DEFAULT_NOISE_TAU_S, metavar="TAU",
                         help=f"the perturbation's correlation time, s (with --noise-rad; default "
                              f"{DEFAULT_NOISE_TAU_S:g}; at most {MAX_NOISE_TAU_S:g})")
