@@ -39,7 +39,7 @@ from studio.recording.demo import record_episode
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.sim.world import MAX_PLACEMENT_XY_M, PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
-from studio.teleop.perturbed import DEFAULT_NOISE_TAU_S, MAX_NOISE_RAD, MAX_NOISE_TAU_S, CommandNoise, PerturbedSource
+from studio.teleop.perturbed import NoiseSettings
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 ROLLOUT_SOURCE = "dagger"
@@ -55,7 +55,7 @@ def along_body_m(placement: MannequinPlacement, side: AlongSide) -> float:
     return {"either": abs(placement.dx_m), "head": -placement.dx_m, "feet": placement.dx_m}[side]
 
 
-class RolloutSettings(BaseModel):
+class RolloutSettings(NoiseSettings):
     """What :func:`collect_rollouts` does.
 
     Attributes:
@@ -87,8 +87,6 @@ class RolloutSettings(BaseModel):
     placement_xy_m: float = Field(default=PLACEMENT_XY_M, ge=0.0, le=MAX_PLACEMENT_XY_M)
     min_along_body_m: float = Field(default=0.0, ge=0.0)
     along_side: AlongSide = "either"
-    noise_rad: float = Field(default=0.0, ge=0.0, le=MAX_NOISE_RAD)
-    noise_tau_s: float = Field(default=DEFAULT_NOISE_TAU_S, gt=0.0, le=MAX_NOISE_TAU_S)
 
     @model_validator(mode="after")
     def _some_draws_pass(self) -> "RolloutSettings":
@@ -185,16 +183,14 @@ def _scene(world: World, library, policy: CommandSource, model_hash: str, height
                                    bed_height_cm=height, seed=seed, placement=placement, steps=steps,
                                    tags=(RELABEL_ONLY_TAG,))
     observation = world.reset(bed_height_cm=height, placement=placement)
-    source: CommandSource = BlendedSource(ScriptedDemonstrator(world, seed=seed), policy, settings.beta)
-    if settings.noise_rad > 0:
-        source = PerturbedSource(source, CommandNoise(settings.noise_rad, settings.noise_tau_s, seed))
+    source = settings.push(BlendedSource(ScriptedDemonstrator(world, seed=seed), policy, settings.beta), seed)
     rollout = record_episode(library, world, source, observation, bed_height_cm=height, seed=seed,
                              placement=placement, steps=steps, model_hash=model_hash, tags=(ROLLOUT_TAG,))
     # linked only once complete: an interrupted rollout stays a failed, unlinked episode
     library.label(rollout.id, tags=(ROLLOUT_TAG, RELABEL_TAG_PREFIX + demonstration.id))
     return RelabelledRollout(rollout_id=rollout.id, demonstration_id=demonstration.id, bed_height_cm=height, seed=seed,
                              beta=settings.beta, noise_rad=settings.noise_rad,
-                             noise_tau_s=settings.noise_tau_s if settings.noise_rad > 0 else None,
+                             noise_tau_s=settings.noise_tau_s if settings.pushed else None,
                              rollout_reaching=rollout.reaching_success,
                              rollout_lifting=rollout.lifting_success,
                              demonstration_success=demonstration.reaching_success and demonstration.lifting_success)

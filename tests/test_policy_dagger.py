@@ -129,16 +129,16 @@ def test_noise_pushes_the_rollout_off_and_leaves_the_demonstration_as_it_was(che
     """With --noise-rad the rollout's joints leave where the same scene goes without it (pushed
     as asked, seeded by the scene); the demonstrator's episode of the scene is the same either
     way, and the report says the noise."""
-    import policy.dagger
+    import studio.teleop.perturbed as perturbed
 
     built = []
 
-    class Recorded(policy.dagger.CommandNoise):
+    class Recorded(perturbed.CommandNoise):
         def __init__(self, std_rad, tau_s, seed):
             built.append((std_rad, tau_s, seed))
             super().__init__(std_rad, tau_s, seed)
 
-    monkeypatch.setattr(policy.dagger, "CommandNoise", Recorded)
+    monkeypatch.setattr(perturbed, "CommandNoise", Recorded)
     runs = {}
     for name, noise_rad in (("plain", 0.0), ("pushed", 0.05)):
         with EpisodeLibrary(tmp_path / name) as library:

@@ -58,12 +58,12 @@ def run(args: argparse.Namespace) -> int:
 
     from studio.cli import CommandError
     from studio.evaluation.runner import PolicySpec, evaluate
+    from studio.teleop.perturbed import NoiseSettings
 
     if args.trials < 1:
         raise CommandError(f"--trials must be at least 1, got {args.trials}")
-    noise = {"noise_rad": args.noise_rad, "noise_tau_s": args.noise_tau_s}
-    try:  # PolicySpec holds the push's bounds
-        PolicySpec(kind="scripted", **noise)
+    try:
+        noise = NoiseSettings(noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s).model_dump()
     except ValidationError as exc:
         first = exc.errors()[0]
         option = "--" + str(first["loc"][0]).replace("_", "-")

@@ -14,14 +14,14 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel
 
 from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
 from studio.sim.types import Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
-from studio.teleop.perturbed import DEFAULT_NOISE_TAU_S, MAX_NOISE_RAD, MAX_NOISE_TAU_S, CommandNoise, PerturbedSource
+from studio.teleop.perturbed import NoiseSettings
 
 KNOWN_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)
 UNKNOWN_BED_HEIGHTS_CM = (56.0, 62.0, 68.0)
@@ -29,7 +29,7 @@ DEFAULT_EVAL_HEIGHTS_CM = (56.0, 59.0, 62.0, 65.0, 68.0, 71.0)
 EPISODE_STEPS = 260
 
 
-class PolicySpec(BaseModel):
+class PolicySpec(NoiseSettings):
     """Which source drives the trials: the scripted demonstrator or a trained checkpoint."""
 
     kind: Literal["scripted", "checkpoint"]
@@ -38,10 +38,8 @@ class PolicySpec(BaseModel):
     #: (:class:`policy.infer.EnsembleSource`)
     ensemble: tuple[str, ...] = ()
     velocity_feedforward: bool = True  # see policy.infer.PolicySource
-    #: push every joint target off by a seeded, slowly wandering perturbation of this std
-    #: (studio.teleop.perturbed; 0: none): how well the source steers back
-    noise_rad: float = Field(default=0.0, ge=0.0, le=MAX_NOISE_RAD)
-    noise_tau_s: float = Field(default=DEFAULT_NOISE_TAU_S, gt=0.0, le=MAX_NOISE_TAU_S)
+    # noise_rad, noise_tau_s (NoiseSettings): push every joint target off by a seeded, slowly
+    # wandering perturbation (0: none): how well the source steers back
 
 
 class TrialResult(BaseModel):
@@ -64,18 +62,11 @@ class HeightResult(BaseModel):
     lifting_success: int
 
 
-class CommandNoiseSpec(BaseModel):
-    """The push an evaluation ran under (see :class:`PolicySpec`)."""
-
-    noise_rad: float
-    noise_tau_s: float
-
-
 class EvalReport(BaseModel):
     policy: str
     results: list[HeightResult]
     #: set only when the trials were pushed off (``--noise-rad``); left out of the JSON otherwise
-    command_noise: CommandNoiseSpec | None = None
+    command_noise: NoiseSettings | None = None
 
 
 def trial_seed(seed: int, bed_height_cm: float, trial: int) -> int:
@@ -84,10 +75,7 @@ def trial_seed(seed: int, bed_height_cm: float, trial: int) -> int:
 
 def make_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
     """The source ``spec`` names for the trial seeded ``seed`` (pushed off if it asks for noise)."""
-    source = _unperturbed_source(spec, world, seed)
-    if spec.noise_rad > 0:
-        source = PerturbedSource(source, CommandNoise(spec.noise_rad, spec.noise_tau_s, seed))
-    return source
+    return spec.push(_unperturbed_source(spec, world, seed), seed)
 
 
 def _unperturbed_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
@@ -174,5 +162,4 @@ def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_
             lifting_success=sum(r.verdict.lifting_success for r in mine)))
     name = results[0].policy if results else spec.kind
     results.sort(key=lambda r: (r.bed_height_cm, r.trial))
-    noise = CommandNoiseSpec(noise_rad=spec.noise_rad, noise_tau_s=spec.noise_tau_s) if spec.noise_rad > 0 else None
-    return EvalReport(policy=name, results=rows, command_noise=noise), results
+    return EvalReport(policy=name, results=rows, command_noise=spec.push_settings()), results

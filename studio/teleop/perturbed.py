@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from pydantic import BaseModel, Field
 
 from studio.sim.types import N_JOINTS, Command, Observation
 from studio.sim.world import CONTROL_PERIOD_S
@@ -94,13 +95,40 @@ class PerturbedSource(CommandSource):
         return self.source.done(observation)
 
 
+class NoiseSettings(BaseModel):
+    """The push a run asks for, shared by ``studio eval``'s and ``studio dagger``'s settings.
+
+    Attributes:
+        noise_rad: σ of each joint's push (:class:`CommandNoise`; 0: none).
+        noise_tau_s: Its correlation time τ.
+    """
+
+    noise_rad: float = Field(default=0.0, ge=0.0, le=MAX_NOISE_RAD)
+    noise_tau_s: float = Field(default=DEFAULT_NOISE_TAU_S, gt=0.0, le=MAX_NOISE_TAU_S)
+
+    @property
+    def pushed(self) -> bool:
+        return self.noise_rad > 0
+
+    def push(self, source: CommandSource, seed: int) -> CommandSource:
+        """``source`` pushed as asked, the push seeded by ``seed`` (``source`` itself when no push is asked)."""
+        if not self.pushed:
+            return source
+        return PerturbedSource(source, CommandNoise(self.noise_rad, self.noise_tau_s, seed))
+
+    def push_settings(self) -> "NoiseSettings | None":
+        """The push alone (e.g. for a report), or None when none is asked."""
+        return NoiseSettings(noise_rad=self.noise_rad, noise_tau_s=self.noise_tau_s) if self.pushed else None
+
+
 def add_noise_arguments(parser: argparse.ArgumentParser, pushed: str, why: str) -> None:
     """``--noise-rad`` and ``--noise-tau-s`` for a command that pushes ``pushed`` (help text: what
     is pushed, e.g. "every trial", and ``why``)."""
-    parser.add_argument("--noise-rad", type=float, default=0.0, metavar="STD",
+    defaults = NoiseSettings()
+    parser.add_argument("--noise-rad", type=float, default=defaults.noise_rad, metavar="STD",
                         help=f"push every joint target of {pushed} off by a seeded, slowly wandering "
                              "perturbation of this std (an Ornstein-Uhlenbeck process per joint; default 0: none; "
                              f"at most {MAX_NOISE_RAD:g}){why}")
-    parser.add_argument("--noise-tau-s", type=float, default=DEFAULT_NOISE_TAU_S, metavar="TAU",
+    parser.add_argument("--noise-tau-s", type=float, default=defaults.noise_tau_s, metavar="TAU",
                         help=f"the perturbation's correlation time, s (with --noise-rad; default "
-                             f"{DEFAULT_NOISE_TAU_S:g}; at most {MAX_NOISE_TAU_S:g})")
+                             f"{defaults.noise_tau_s:g}; at most {MAX_NOISE_TAU_S:g})")
