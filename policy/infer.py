@@ -17,6 +17,7 @@ into the hard-mode command, the feed-forward does the same for the lag of a movi
 from __future__ import annotations
 
 import os
+from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -50,6 +51,8 @@ class PolicyStep:
         sk_a, sk_b: SKNet branch weights per modality ``{"angle": .., "torque": ..}``
             (a: 3×1 kernel, b: 5×1 kernel, a + b = 1); None for the baseline.
         predicted_image: ``[H, W, 3]`` uint8 predicted left image I_l(t+1), if asked for.
+        ahead_targets_rad: ``[H − 1, 14]`` the compensated angles predicted for steps t+2 … t+H
+            by a multi-step joint head (``joint_horizon`` H > 1), else None.
     """
 
     joint_targets_rad: np.ndarray
@@ -60,6 +63,7 @@ class PolicyStep:
     sk_a: dict[str, float] | None
     sk_b: dict[str, float] | None
     predicted_image: np.ndarray | None = None
+    ahead_targets_rad: np.ndarray | None = None
 
 
 class PolicyRunner:
@@ -138,6 +142,7 @@ class PolicyRunner:
         self._state, self._previous_joints = out.state, joints
         self.steps += 1
         angles, torques = self.bounds.denormalise(out.joints)
+        ahead = None if out.joints_ahead is None else self.bounds.denormalise(out.joints_ahead)[0]
         sk_a = sk_b = None
         if out.sk_a is not None and self.model.sknet is not None:
             sk_a = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_a).items()}
@@ -149,7 +154,7 @@ class PolicyRunner:
                           points_current_px=self._to_px(out.points_left),
                           points_predicted_px=self._to_px(out.points_predicted),
                           points_right_px=self._to_px(self._points_right), sk_a=sk_a, sk_b=sk_b,
-                          predicted_image=predicted)
+                          predicted_image=predicted, ahead_targets_rad=ahead)
 
 
 @lru_cache(maxsize=16)  # an ensemble's members, each read once per worker
@@ -169,37 +174,67 @@ class PolicySource(CommandSource):
     y(t) + (D/(K·Δt))·(y(t) − y(t−1)), which under the impedance law equals velocity
     feed-forward K(y − q) + D(ẏ − q̇); D/(K·Δt) is 0.5–1.15 for our hard-mode gains.
 
+    With a multi-step joint head (H > 1) each step also predicts J(t+2) … J(t+H), so H
+    predictions overlap on every step. ``temporal_ensemble`` = m averages them (temporal
+    ensembling, as in ACT, Zhao et al. 2023): the target for the next step is the mean of
+    the predictions made for it now and at the H − 1 steps before, the one made k steps ago
+    weighted exp(−m·k) (m = 0: equal weights; large m: the newest alone). The feed-forward
+    is then applied to the averaged targets.
+
     Args:
         runner: The policy.
         velocity_feedforward: Add the lead above (False: command y(t) as is).
+        temporal_ensemble: m ≥ 0 above, or None to command the newest prediction alone.
 
     Attributes:
         name: ``sknet`` or ``baseline`` (written into recordings and eval reports).
         last_step: The latest :class:`PolicyStep` (attention points, a/b) for the UI.
     """
 
-    def __init__(self, runner: PolicyRunner, velocity_feedforward: bool = True) -> None:
+    def __init__(self, runner: PolicyRunner, velocity_feedforward: bool = True,
+                 temporal_ensemble: float | None = None) -> None:
+        horizon = runner.metadata.model.joint_horizon
+        if temporal_ensemble is not None:
+            if not np.isfinite(temporal_ensemble) or temporal_ensemble < 0:
+                raise ValueError(f"temporal_ensemble must be a finite decay ≥ 0 per step, got {temporal_ensemble}")
+            if horizon < 2:
+                raise ValueError("temporal ensembling needs a multi-step joint head (joint_horizon > 1); "
+                                 "this policy predicts one step")
         self.runner = runner
         self.name = runner.kind
         self.last_step: PolicyStep | None = None
         k, d = joint_gains(ImpedanceMode.HARD)
         self.lead = d / (k * CONTROL_PERIOD_S) if velocity_feedforward else np.zeros_like(k)
+        self.temporal_ensemble = temporal_ensemble
         self._previous_targets: np.ndarray | None = None
+        # the latest H predicted chunks, newest first: chunk k (made k steps ago) row k is for the next step
+        self._chunks: deque[np.ndarray] = deque(maxlen=horizon)
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike, threads: int | None = 1,
-                        decode_images: bool = False, velocity_feedforward: bool = True) -> "PolicySource":
+    def from_checkpoint(cls, path: str | os.PathLike, threads: int | None = 1, decode_images: bool = False,
+                        velocity_feedforward: bool = True, temporal_ensemble: float | None = None) -> "PolicySource":
         """Load the checkpoint at ``path`` (cheap to call per trial: reads are cached per process)."""
-        return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images), velocity_feedforward)
+        return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images), velocity_feedforward,
+                   temporal_ensemble)
 
     def reset(self, observation: Observation) -> None:
         self.runner.reset(observation)
         self.last_step = None
         self._previous_targets = None
+        self._chunks.clear()
+
+    def _averaged(self, step: PolicyStep) -> np.ndarray:
+        """The next step's target: the overlapping chunks' predictions for it, newest weighted most."""
+        self._chunks.appendleft(np.vstack([step.joint_targets_rad[None], step.ahead_targets_rad]))
+        weights = np.exp(-self.temporal_ensemble * np.arange(len(self._chunks)))
+        estimates = np.stack([chunk[age] for age, chunk in enumerate(self._chunks)])
+        return weights @ estimates / weights.sum()
 
     def command(self, observation: Observation) -> Command:
         self.last_step = self.runner.step(observation)
         targets = self.last_step.joint_targets_rad
+        if self.temporal_ensemble is not None:
+            targets = self._averaged(self.last_step)
         command = targets
         if self._previous_targets is not None:
             command = targets + self.lead * (targets - self._previous_targets)

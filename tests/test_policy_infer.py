@@ -24,9 +24,10 @@ def episodes():
     return synthetic_episodes(2, STEPS, seed=4)
 
 
-def _checkpoint(tmp_path, episodes, kind="sknet", joint_output: float | None = None, joint_prediction="absolute"):
+def _checkpoint(tmp_path, episodes, kind="sknet", joint_output: float | None = None, joint_prediction="absolute",
+                joint_horizon: int = 1):
     dataset = SequenceDataset(episodes, sequence_steps=STEPS)
-    model = ModelConfig(kind=kind, joint_prediction=joint_prediction)
+    model = ModelConfig(kind=kind, joint_prediction=joint_prediction, joint_horizon=joint_horizon)
     trainer = Trainer(TrainConfig(model=model, sequence_steps=STEPS), dataset)
     if joint_output is not None:  # a head that always predicts the same normalised J
         with torch.no_grad():
@@ -175,6 +176,94 @@ def test_stepping_reproduces_the_training_forward_pass(tmp_path, episodes):
                            decode_images=False)
     angles, _ = dataset.bounds.denormalise(out.joints[0])
     np.testing.assert_allclose(stepped, angles, atol=1e-4)
+
+
+def test_a_multi_step_head_reports_the_steps_ahead_as_the_training_pass_predicts_them(tmp_path, episodes):
+    """PolicyStep.ahead_targets_rad holds J(t+2) … J(t+H) of the step's chunk, de-normalised."""
+    path, dataset = _checkpoint(tmp_path, episodes, joint_horizon=4)
+    runner = PolicyRunner.load(path)
+    ep = episodes[1]
+    runner.reset(_observation(ep, 0))
+    steps = [runner.step(_observation(ep, t)) for t in range(STEPS)]
+    with torch.no_grad():
+        out = runner.model(images_to_tensor(ep.images_left)[None], dataset.batch([1]).image_right0,
+                           dataset.joints[1:2], decode_images=False)
+    ahead, _ = dataset.bounds.denormalise(out.joints_ahead[0])  # [T, H − 1, 14]
+    assert steps[0].ahead_targets_rad.shape == (3, 14)
+    np.testing.assert_allclose(np.stack([s.ahead_targets_rad for s in steps]), ahead, atol=1e-4)
+    (tmp_path / "one").mkdir()
+    one_step, _ = _checkpoint(tmp_path / "one", episodes)
+    runner = PolicyRunner.load(one_step)
+    runner.reset(_observation(ep, 0))
+    assert runner.step(_observation(ep, 0)).ahead_targets_rad is None
+
+
+def test_temporal_ensembling_commands_the_decayed_mean_of_the_overlapping_predictions(tmp_path, episodes):
+    """With --temporal-ensemble m the target for the next step is Σ_k exp(−m·k)·(the chunk made k
+    steps ago, its row for that step) / Σ_k exp(−m·k) over the last H chunks; the feed-forward
+    leads the averaged targets; a reset forgets the chunks of the episode before."""
+    horizon, decay = 4, 0.5
+    path, _ = _checkpoint(tmp_path, episodes, joint_horizon=horizon)
+    plain = PolicySource.from_checkpoint(path, velocity_feedforward=False, temporal_ensemble=decay)
+    led = PolicySource.from_checkpoint(path, temporal_ensemble=decay)
+    for run in range(2):  # the second run after a reset must repeat the first
+        for source in (plain, led):
+            source.reset(_observation(episodes[0], 0))
+        chunks, previous, commands = [], None, []
+        for t in range(STEPS):
+            obs = _observation(episodes[0], t)
+            averaged = np.asarray(plain.command(obs).joint_targets_rad)
+            step = plain.last_step
+            chunks.append(np.vstack([step.joint_targets_rad[None], step.ahead_targets_rad]))
+            ages = range(min(t + 1, horizon))
+            weights = np.array([np.exp(-decay * k) for k in ages])
+            expected = sum(w * chunks[t - k][k] for w, k in zip(weights, ages)) / weights.sum()
+            np.testing.assert_allclose(averaged, expected, atol=1e-9)
+            lead_command = np.asarray(led.command(obs).joint_targets_rad)
+            np.testing.assert_allclose(lead_command, averaged if previous is None
+                                       else averaged + led.lead * (averaged - previous), atol=1e-6)
+            previous = averaged
+            commands.append(averaged)
+        assert not np.allclose(averaged, step.joint_targets_rad, atol=1e-5)  # the average is not the newest alone
+        if run == 0:
+            first_run = commands
+    np.testing.assert_allclose(commands, first_run, atol=1e-9)
+
+
+def test_temporal_ensembling_refuses_a_one_step_head_and_a_bad_decay(tmp_path, episodes):
+    one_step, _ = _checkpoint(tmp_path, episodes)
+    with pytest.raises(ValueError, match="multi-step joint head"):
+        PolicySource.from_checkpoint(one_step, temporal_ensemble=0.5)
+    (tmp_path / "h3").mkdir()
+    chunked, _ = _checkpoint(tmp_path / "h3", episodes, joint_horizon=3)
+    for decay in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="decay"):
+            PolicySource.from_checkpoint(chunked, temporal_ensemble=decay)
+
+
+def test_eval_cli_drives_with_temporal_ensembling_and_refuses_what_cannot_use_it(tmp_path, episodes, capsys):
+    import json
+
+    from studio.cli import main as studio_main
+
+    (tmp_path / "h3").mkdir()
+    chunked, _ = _checkpoint(tmp_path / "h3", episodes, joint_horizon=3)
+    one_step, _ = _checkpoint(tmp_path, episodes)
+    common = ["eval", "--checkpoint", str(chunked), "--trials", "1", "--bed-heights", "62", "--steps", "8",
+              "--workers", "1", "--json"]
+    heights = []
+    for extra, name in (([], "newest"), (["--temporal-ensemble", "0.5"], "averaged"),
+                        (["--temporal-ensemble", "0.5"], "again")):
+        assert studio_main([*common, *extra, "--trials-out", str(tmp_path / f"{name}.jsonl")]) == 0
+        heights.append(json.loads((tmp_path / f"{name}.jsonl").read_text())["left_hand_height_m"])
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["policy"] == "sknet"
+    assert heights[1] != heights[0] and heights[1] == heights[2]  # the option reaches the trials
+    for args, says in ((["--checkpoint", str(one_step), "--temporal-ensemble", "0.5"], "joint_horizon 1"),
+                       (["--checkpoint", str(chunked), "--temporal-ensemble", "-1"], "≥ 0"),
+                       (["--checkpoint", str(chunked), "--temporal-ensemble", "nan"], "≥ 0"),
+                       (["--policy", "scripted", "--temporal-ensemble", "0.5"], "needs --checkpoint")):
+        assert studio_main(["eval", *args, "--trials", "1", "--json"]) == 2
+        assert says in capsys.readouterr().err
 
 
 def test_the_image_decoder_runs_only_when_asked(tmp_path, episodes):

@@ -432,12 +432,12 @@ class SARNN(nn.Module):
         hidden = hidden.reshape(-1)
         points_predicted = self.point_head(hidden).reshape(k, 2)
         predicted = self.predict_image(image, points_predicted[None])[0] if decode_image else None
-        y_joints = self._joint_outputs(hidden, visual)[0]
+        y_joints, joints_ahead = self._joint_outputs(hidden, visual)
         prior = self.joint_prior(joints, joints if previous_joints is None else previous_joints)
         if prior is not None:
             y_joints = prior + self.joint_step_scale * y_joints
         return StepOutput(joints=y_joints, points_left=points_left, points_predicted=points_predicted,
-                          sk_a=sk_a, sk_b=sk_b, image=predicted, state=state)
+                          sk_a=sk_a, sk_b=sk_b, image=predicted, state=state, joints_ahead=joints_ahead)
 
 
 @dataclass
@@ -451,6 +451,8 @@ class StepOutput:
         sk_a, sk_b: ``[channels]`` SKNet branch weights (None for the baseline).
         image: ``[3, H, W]`` predicted next image, or None when not decoded.
         state: LSTM (h, c) to carry to the next step.
+        joints_ahead: ``[H − 1, 2·joints]`` predicted J(t+2) … J(t+H) (normalised, absolute, as
+            in training) when the model has a multi-step joint head, else None.
     """
 
     joints: torch.Tensor
@@ -460,6 +462,7 @@ class StepOutput:
     sk_b: torch.Tensor | None
     image: torch.Tensor | None
     state: LSTMState
+    joints_ahead: torch.Tensor | None = None
 
 
 def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,

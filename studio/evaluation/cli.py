@@ -39,6 +39,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
+    parser.add_argument("--temporal-ensemble", type=float, default=None, metavar="DECAY",
+                        help="average the overlapping predictions of a multi-step joint head (temporal "
+                             "ensembling): the one made k steps ago weighs exp(-DECAY*k); 0 = equal weights")
     add_noise_arguments(parser, "every trial", ": how well the source steers back")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
@@ -77,10 +80,15 @@ def run(args: argparse.Namespace) -> int:
                 raise CommandError(f"checkpoint not found: {path}")
         if args.ensemble:
             _check_ensemble(paths)
+        if args.temporal_ensemble is not None:
+            _check_temporal_ensemble(paths, args.temporal_ensemble)
         spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()),
                           ensemble=tuple(str(p.resolve()) for p in args.ensemble),
-                          velocity_feedforward=not args.no_feedforward, **noise)
+                          velocity_feedforward=not args.no_feedforward,
+                          temporal_ensemble=args.temporal_ensemble, **noise)
     else:
+        if args.temporal_ensemble is not None:
+            raise CommandError("--temporal-ensemble needs --checkpoint: the scripted demonstrator predicts no chunks")
         spec = PolicySpec(kind="scripted", **noise)
     total = args.trials * len(args.bed_heights)
     progress = bar(total, desc="eval", json_output=args.json, unit="trial")
@@ -116,6 +124,27 @@ def run(args: argparse.Namespace) -> int:
     for line in failures[:20]:
         print("  failed:", line)
     return 0
+
+
+def _check_temporal_ensemble(paths, decay: float) -> None:
+    """Refuse, before any trial, a decay that is no weight or a policy that predicts one step only."""
+    import math
+
+    from policy.checkpoint import load_checkpoint
+    from policy.exceptions import PolicyError
+    from studio.cli import CommandError
+    from studio.episodes.cli import one_line
+
+    if not math.isfinite(decay) or decay < 0:
+        raise CommandError(f"--temporal-ensemble: the decay must be a finite number ≥ 0, got {decay}")
+    for path in paths:
+        try:
+            horizon = load_checkpoint(path).metadata.model.joint_horizon
+        except PolicyError as exc:
+            raise CommandError(one_line(exc)) from exc
+        if horizon < 2:
+            raise CommandError(f"--temporal-ensemble: {path} predicts one step (joint_horizon 1); it needs a "
+                               "multi-step joint head (studio train --joint-horizon H, H > 1)")
 
 
 def _check_ensemble(paths) -> None:

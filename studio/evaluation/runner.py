@@ -14,7 +14,7 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
@@ -38,6 +38,9 @@ class PolicySpec(NoiseSettings):
     #: (:class:`policy.infer.EnsembleSource`)
     ensemble: tuple[str, ...] = ()
     velocity_feedforward: bool = True  # see policy.infer.PolicySource
+    #: average the multi-step head's overlapping predictions, the one made k steps ago weighted
+    #: exp(−m·k) (policy.infer.PolicySource); None: the newest prediction alone
+    temporal_ensemble: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
     # noise_rad, noise_tau_s (NoiseSettings): push every joint target off by a seeded, slowly
     # wandering perturbation (0: none): how well the source steers back
 
@@ -85,7 +88,8 @@ def _unperturbed_source(spec: PolicySpec, world: World, seed: int) -> CommandSou
         return ScriptedDemonstrator(world, seed=seed)
     from policy.infer import EnsembleSource, PolicySource
 
-    members = [PolicySource.from_checkpoint(path, velocity_feedforward=spec.velocity_feedforward)
+    members = [PolicySource.from_checkpoint(path, velocity_feedforward=spec.velocity_feedforward,
+                                            temporal_ensemble=spec.temporal_ensemble)
                for path in (spec.checkpoint, *spec.ensemble)]
     return EnsembleSource(members) if spec.ensemble else members[0]
 
