@@ -34,6 +34,7 @@ from pydantic import BaseModel, Field, model_validator
 
 from policy.checkpoint import checkpoint_hash
 from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
+from policy.drive import DriveSettings
 from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, trial_seed
 from studio.recording.demo import record_episode
 from studio.sim.types import Command, ImpedanceMode, Observation
@@ -55,7 +56,7 @@ def along_body_m(placement: MannequinPlacement, side: AlongSide) -> float:
     return {"either": abs(placement.dx_m), "head": -placement.dx_m, "feet": placement.dx_m}[side]
 
 
-class RolloutSettings(NoiseSettings):
+class RolloutSettings(NoiseSettings, DriveSettings):
     """What :func:`collect_rollouts` does.
 
     Attributes:
@@ -78,6 +79,9 @@ class RolloutSettings(NoiseSettings):
             0: none). The policy reads the states it leads to;
             the demonstrator's episode is recorded without it.
         noise_tau_s: The perturbation's correlation time: it wanders over about this long.
+        velocity_feedforward, temporal_ensemble, torque_feedforward: How the policy's
+            predictions become its commands (:class:`~policy.drive.DriveSettings`), as in
+            ``studio eval``.
     """
 
     bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)
@@ -119,6 +123,7 @@ class RelabelledRollout(BaseModel):
     beta: float
     noise_rad: float = 0.0
     noise_tau_s: float | None = None  # None: no noise
+    drive: DriveSettings = DriveSettings()  # how the policy's predictions became its commands
     rollout_reaching: bool
     rollout_lifting: bool
     demonstration_success: bool
@@ -159,7 +164,7 @@ def collect_rollouts(checkpoint: str | os.PathLike, library, settings: RolloutSe
     model_hash = checkpoint_hash(checkpoint)
     # loaded once, so every rollout is driven by the weights the hash names; a bad checkpoint
     # fails here, before anything is recorded (reset() starts each scene afresh)
-    policy = PolicySource.from_checkpoint(checkpoint)
+    policy = PolicySource.from_checkpoint(checkpoint, **settings.drive_options())
     own_world = world is None
     world = world or World(WorldConfig(bed_height_cm=settings.bed_heights_cm[0]))
     done: list[RelabelledRollout] = []
@@ -191,6 +196,7 @@ def _scene(world: World, library, policy: CommandSource, model_hash: str, height
     return RelabelledRollout(rollout_id=rollout.id, demonstration_id=demonstration.id, bed_height_cm=height, seed=seed,
                              beta=settings.beta, noise_rad=settings.noise_rad,
                              noise_tau_s=settings.noise_tau_s if settings.pushed else None,
+                             drive=DriveSettings(**settings.drive_options()),
                              rollout_reaching=rollout.reaching_success,
                              rollout_lifting=rollout.lifting_success,
                              demonstration_success=demonstration.reaching_success and demonstration.lifting_success)

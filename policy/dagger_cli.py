@@ -1,5 +1,6 @@
 """``studio dagger --checkpoint PATH [--data DIR] [--bed-heights 59,65,71] [--rollouts N] [--beta B]
-[--placement-cm CM] [--min-along-cm CM] [--along-side SIDE] [--noise-rad STD [--noise-tau-s TAU]]``.
+[--placement-cm CM] [--min-along-cm CM] [--along-side SIDE] [--noise-rad STD [--noise-tau-s TAU]]
+[--torque-feedforward none|right|both] [--temporal-ensemble DECAY] [--no-feedforward]``.
 
 Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
 scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
@@ -21,6 +22,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
+    from policy.drive import add_drive_arguments
     from studio.teleop.perturbed import add_noise_arguments
 
     defaults = RolloutSettings()
@@ -48,6 +50,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "foot end (feet) or either way (default); head/feet keep that side even at 0")
     add_noise_arguments(parser, "each rollout", "; DART-style noise injection, the demonstrator's episode "
                                                 "recorded without it")
+    add_drive_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     parser.set_defaults(func=run)
 
@@ -58,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
 
     from policy.checkpoint import load_checkpoint
     from policy.dagger import RolloutSettings, collect_rollouts, summarise
+    from policy.drive import check_drivable, drive_settings_from
     from policy.exceptions import PolicyError
     from studio.episodes import EpisodeLibraryError
     from studio.episodes.cli import one_line, open_library
@@ -70,8 +74,11 @@ def run(args: argparse.Namespace) -> int:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
                                    seed=args.seed, placement_xy_m=args.placement_cm / 100,
                                    min_along_body_m=args.min_along_cm / 100, along_side=args.along_side,
-                                   noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s)
-    except ValidationError as exc:
+                                   noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s,
+                                   **drive_settings_from(args).model_dump())
+    except ValueError as exc:
+        if not isinstance(exc, ValidationError):  # a bad drive option, named by drive_settings_from
+            raise CommandError(str(exc)) from exc
         first = exc.errors()[0]
         where = str(first["loc"][0]) if first["loc"] else "min_along_body_m"  # the model-level check
         option = {"rollouts_per_height": "--rollouts", "beta": "--beta", "placement_xy_m": "--placement-cm",
@@ -82,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"no checkpoint at {args.checkpoint}")
     try:
         load_checkpoint(args.checkpoint)  # refused before a data folder is made
-    except PolicyError as exc:
+        check_drivable(settings, [args.checkpoint])
+    except (PolicyError, ValueError) as exc:
         raise CommandError(one_line(exc)) from exc
     torch.set_num_threads(1)
     library = open_library(args.data, "dagger", create=True)

@@ -27,10 +27,11 @@ import torch
 
 from policy.checkpoint import Checkpoint, load_checkpoint
 from policy.data import NormalisationBounds
+from policy.drive import TorqueFeedforward
 from policy.model.layers import KERNEL_SIZE
 from policy.model.sarnn import SARNN, LSTMState, bf16_supported
-from studio.control.impedance import joint_gains
-from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.control.impedance import compensation_rad_per_nm, joint_gains
+from studio.sim.types import N_JOINTS, Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S
 from studio.teleop.base import CommandSource
 
@@ -163,6 +164,23 @@ def _cached_checkpoint(path: str, mtime_ns: int) -> Checkpoint:
     return load_checkpoint(path)
 
 
+def torque_lead_rad_per_nm(bounds: NormalisationBounds, arms: TorqueFeedforward) -> np.ndarray:
+    """Per joint, the hard-mode 1/K that turns a predicted torque into a command offset.
+
+    Where training compensated a joint (c > 0 in ``bounds``) its predicted angle already is
+    the command that exerts the load, so it gets no lead; ``right``: the right arm's joints,
+    ``both``: every joint training did not compensate; ``none``: zeros."""
+    lead = np.zeros(N_JOINTS)
+    if arms == "none":
+        return lead
+    compensated = np.asarray(bounds.compensation_rad_per_nm) > 0
+    first = N_JOINTS // 2 if arms == "right" else 0
+    for index in range(first, N_JOINTS):
+        if not compensated[index]:
+            lead[index] = compensation_rad_per_nm(index % (N_JOINTS // 2) + 1, ImpedanceMode.HARD)
+    return lead
+
+
 class PolicySource(CommandSource):
     """The learned policy as a command source: hard impedance throughout (paper §IV-C).
 
@@ -192,7 +210,7 @@ class PolicySource(CommandSource):
     """
 
     def __init__(self, runner: PolicyRunner, velocity_feedforward: bool = True,
-                 temporal_ensemble: float | None = None) -> None:
+                 temporal_ensemble: float | None = None, torque_feedforward: TorqueFeedforward = "none") -> None:
         horizon = runner.metadata.model.joint_horizon
         if temporal_ensemble is not None:
             if not np.isfinite(temporal_ensemble) or temporal_ensemble < 0:
@@ -206,16 +224,18 @@ class PolicySource(CommandSource):
         k, d = joint_gains(ImpedanceMode.HARD)
         self.lead = d / (k * CONTROL_PERIOD_S) if velocity_feedforward else np.zeros_like(k)
         self.temporal_ensemble = temporal_ensemble
+        self.torque_lead_rad_per_nm = torque_lead_rad_per_nm(runner.bounds, torque_feedforward)
         self._previous_targets: np.ndarray | None = None
         # the latest H predicted chunks, newest first: chunk k (made k steps ago) row k is for the next step
         self._chunks: deque[np.ndarray] = deque(maxlen=horizon)
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, threads: int | None = 1, decode_images: bool = False,
-                        velocity_feedforward: bool = True, temporal_ensemble: float | None = None) -> "PolicySource":
+                        velocity_feedforward: bool = True, temporal_ensemble: float | None = None,
+                        torque_feedforward: TorqueFeedforward = "none") -> "PolicySource":
         """Load the checkpoint at ``path`` (cheap to call per trial: reads are cached per process)."""
         return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images), velocity_feedforward,
-                   temporal_ensemble)
+                   temporal_ensemble, torque_feedforward)
 
     def reset(self, observation: Observation) -> None:
         self.runner.reset(observation)
@@ -235,6 +255,7 @@ class PolicySource(CommandSource):
         targets = self.last_step.joint_targets_rad
         if self.temporal_ensemble is not None:
             targets = self._averaged(self.last_step)
+        targets = targets + self.torque_lead_rad_per_nm * self.last_step.predicted_torques_nm
         command = targets
         if self._previous_targets is not None:
             command = targets + self.lead * (targets - self._previous_targets)

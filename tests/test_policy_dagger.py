@@ -154,6 +154,24 @@ def test_noise_pushes_the_rollout_off_and_leaves_the_demonstration_as_it_was(che
     assert built == [(0.05, 0.3, pushed.seed)]  # only the pushed scene, with its own seed
 
 
+def test_a_rollout_is_driven_with_the_drive_settings_it_reports(checkpoint, tmp_path):
+    """--torque-feedforward right reaches the rollout's policy: its right arm's commands differ
+    from the same scene driven without it (its left arm's first command does not), and the
+    report says so."""
+    runs = {}
+    for lead in ("none", "right"):
+        with EpisodeLibrary(tmp_path / lead) as library:
+            settings = RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=1, beta=0.0, seed=2,
+                                       torque_feedforward=lead)
+            (scene,) = collect_rollouts(checkpoint, library, settings, steps=30)
+            runs[lead] = (scene, library.read(scene.rollout_id).commanded_angles_rad)
+    (plain, plain_commands), (led, led_commands) = runs["none"], runs["right"]
+    assert plain.drive.torque_feedforward == "none" and led.drive.torque_feedforward == "right"
+    assert np.abs(led_commands[:, 7:] - plain_commands[:, 7:]).max() > 1e-4
+    # the first command's left arm is the same (later the policy reads the right arm's other state)
+    np.testing.assert_allclose(led_commands[0, :7], plain_commands[0, :7], atol=1e-9)
+
+
 def test_a_scene_records_the_demonstration_and_the_rollout_that_it_relabels(collected, checkpoint):
     data, [scene] = collected
     with EpisodeLibrary(data) as library:
@@ -352,6 +370,10 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
                         "--json"]) == 0
     (scene,) = json.loads(capsys.readouterr().out)["scenes"]
     assert (scene["noise_rad"], scene["noise_tau_s"]) == (0.03, 0.2)  # both options reach the settings
+    assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "led"), "--bed-heights",
+                        "59", "--rollouts", "1", "--beta", "1", "--torque-feedforward", "right", "--json"]) == 0
+    (scene,) = json.loads(capsys.readouterr().out)["scenes"]
+    assert scene["drive"] == {"velocity_feedforward": True, "temporal_ensemble": None, "torque_feedforward": "right"}
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
                           (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
                           (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm"),
@@ -360,7 +382,9 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
                           (["--placement-cm", "2", "--min-along-cm", "1.7"], "--min-along-cm"),
                           (["--noise-rad", "-0.01"], "--noise-rad"), (["--noise-rad", "0.5"], "--noise-rad"),
                           (["--noise-rad", "nan"], "--noise-rad"), (["--noise-tau-s", "0"], "--noise-tau-s"),
-                          (["--noise-tau-s", "nan"], "--noise-tau-s"), (["--noise-tau-s", "10"], "--noise-tau-s")):
+                          (["--noise-tau-s", "nan"], "--noise-tau-s"), (["--noise-tau-s", "10"], "--noise-tau-s"),
+                          (["--temporal-ensemble", "-1"], "--temporal-ensemble"),
+                          (["--temporal-ensemble", "nan"], "--temporal-ensemble")):
         assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "new"), *args]) == 2
         assert message in capsys.readouterr().err
     assert studio_main(["dagger", "--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tmp_path / "new")]) == 2

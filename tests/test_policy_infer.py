@@ -256,14 +256,75 @@ def test_eval_cli_drives_with_temporal_ensembling_and_refuses_what_cannot_use_it
                         (["--temporal-ensemble", "0.5"], "again")):
         assert studio_main([*common, *extra, "--trials-out", str(tmp_path / f"{name}.jsonl")]) == 0
         heights.append(json.loads((tmp_path / f"{name}.jsonl").read_text())["left_hand_height_m"])
-    assert json.loads(capsys.readouterr().out.splitlines()[-1])["policy"] == "sknet"
+    reports = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["policy"] for r in reports] == ["sknet"] * 3
+    assert "drive" not in reports[0]  # driven as by default: the JSON is the documented one
+    assert reports[1]["drive"] == {"velocity_feedforward": True, "temporal_ensemble": 0.5, "torque_feedforward": "none"}
     assert heights[1] != heights[0] and heights[1] == heights[2]  # the option reaches the trials
     for args, says in ((["--checkpoint", str(one_step), "--temporal-ensemble", "0.5"], "joint_horizon 1"),
                        (["--checkpoint", str(chunked), "--temporal-ensemble", "-1"], "≥ 0"),
                        (["--checkpoint", str(chunked), "--temporal-ensemble", "nan"], "≥ 0"),
-                       (["--policy", "scripted", "--temporal-ensemble", "0.5"], "needs --checkpoint")):
+                       (["--policy", "scripted", "--temporal-ensemble", "0.5"], "need --checkpoint")):
         assert studio_main(["eval", *args, "--trials", "1", "--json"]) == 2
         assert says in capsys.readouterr().err
+
+
+def test_the_torque_lead_is_the_hard_stiffness_inverse_where_training_did_not_compensate(tmp_path, episodes):
+    from policy.infer import torque_lead_rad_per_nm
+    from studio.control.impedance import joint_gains
+
+    _, dataset = _checkpoint(tmp_path, episodes)
+    bounds = dataset.bounds  # the paper's scheme: left j1, j4, j6 compensated
+    k, _ = joint_gains(ImpedanceMode.HARD)
+    inverse = 1.0 / k  # left j1..j7, right j1..j7
+    np.testing.assert_array_equal(torque_lead_rad_per_nm(bounds, "none"), np.zeros(14))
+    right = torque_lead_rad_per_nm(bounds, "right")
+    np.testing.assert_array_equal(right[:7], np.zeros(7))
+    np.testing.assert_allclose(right[7:], inverse[7:])
+    both = torque_lead_rad_per_nm(bounds, "both")
+    compensated = [0, 3, 5]  # left j1, j4, j6 carry their load in the trained angle already
+    np.testing.assert_array_equal(both[compensated], np.zeros(3))
+    others = [i for i in range(14) if i not in compensated]
+    np.testing.assert_allclose(both[others], inverse[others])
+
+
+def test_torque_feedforward_commands_the_predicted_angle_plus_the_predicted_torque_over_k(tmp_path, episodes):
+    """The right arm was trained on its measured angles, which stop at the knee: commanding
+    q̂ + τ̂/K_hard makes the hard-mode arm exert the torque it predicts (the compensation of the
+    left arm's joints, applied to the prediction); the arm training compensated is left as is."""
+    from policy.infer import torque_lead_rad_per_nm
+
+    path, dataset = _checkpoint(tmp_path, episodes)
+    plain = PolicySource.from_checkpoint(path, velocity_feedforward=False)
+    pushed = PolicySource.from_checkpoint(path, velocity_feedforward=False, torque_feedforward="right")
+    lead = torque_lead_rad_per_nm(dataset.bounds, "right")
+    for source in (plain, pushed):
+        source.reset(_observation(episodes[0], 0))
+    for t in range(4):
+        obs = _observation(episodes[0], 2 * t)
+        as_is = np.asarray(plain.command(obs).joint_targets_rad)
+        command = np.asarray(pushed.command(obs).joint_targets_rad)
+        np.testing.assert_allclose(command, as_is + lead * pushed.last_step.predicted_torques_nm, atol=1e-9)
+        np.testing.assert_array_equal(command[:7], as_is[:7])
+    assert np.abs(command[7:] - as_is[7:]).max() > 1e-4  # the right arm is led by its predicted torque
+
+
+def test_eval_cli_passes_the_torque_feedforward_to_the_trials(tmp_path, episodes, capsys, monkeypatch):
+    import studio.evaluation.runner as runner_module
+    from studio.cli import main as studio_main
+
+    path, _ = _checkpoint(tmp_path, episodes)
+    specs = []
+    real = runner_module.evaluate
+    monkeypatch.setattr(runner_module, "evaluate", lambda spec, *a, **k: (specs.append(spec), real(spec, *a, **k))[1])
+    assert studio_main(["eval", "--checkpoint", str(path), "--torque-feedforward", "right", "--trials", "1",
+                        "--bed-heights", "62", "--steps", "4", "--workers", "1", "--json"]) == 0
+    assert [s.torque_feedforward for s in specs] == ["right"]
+    source = runner_module.make_source(specs[0], None, 0)
+    assert source.torque_lead_rad_per_nm[7:].min() > 0  # the trials' source leads the right arm
+    capsys.readouterr()
+    assert studio_main(["eval", "--policy", "scripted", "--torque-feedforward", "right", "--trials", "1"]) == 2
+    assert "need --checkpoint" in capsys.readouterr().err
 
 
 def test_the_image_decoder_runs_only_when_asked(tmp_path, episodes):

@@ -28,6 +28,7 @@ def _heights(text: str) -> tuple[float, ...]:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    from policy.drive import add_drive_arguments
     from studio.teleop.perturbed import add_noise_arguments
 
     src = parser.add_mutually_exclusive_group(required=True)
@@ -36,12 +37,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ensemble", type=Path, nargs="+", default=[], metavar="CHECKPOINT",
                         help="more checkpoints (of the same kind) that drive with --checkpoint: each trial "
                              "commands the mean of their commands")
-    parser.add_argument("--no-feedforward", action="store_true",
-                        help="command the predicted angles as they are, without the velocity feed-forward "
-                             "that keeps a moving joint from lagging its target")
-    parser.add_argument("--temporal-ensemble", type=float, default=None, metavar="DECAY",
-                        help="average the overlapping predictions of a multi-step joint head (temporal "
-                             "ensembling): the one made k steps ago weighs exp(-DECAY*k); 0 = equal weights")
+    add_drive_arguments(parser)
     add_noise_arguments(parser, "every trial", ": how well the source steers back")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
@@ -60,6 +56,9 @@ def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from studio.cli import CommandError
+    from policy.drive import check_drivable, drive_settings_from
+    from policy.exceptions import PolicyError
+    from studio.episodes.cli import one_line
     from studio.evaluation.runner import PolicySpec, evaluate
     from studio.teleop.perturbed import NoiseSettings
 
@@ -71,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
         first = exc.errors()[0]
         option = "--" + str(first["loc"][0]).replace("_", "-")
         raise CommandError(f"{option}: {first['msg']} (got {first['input']})") from exc
+    try:
+        drive = drive_settings_from(args)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from exc
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
@@ -80,15 +83,16 @@ def run(args: argparse.Namespace) -> int:
                 raise CommandError(f"checkpoint not found: {path}")
         if args.ensemble:
             _check_ensemble(paths)
-        if args.temporal_ensemble is not None:
-            _check_temporal_ensemble(paths, args.temporal_ensemble)
+        try:
+            check_drivable(drive, paths)
+        except (ValueError, PolicyError) as exc:
+            raise CommandError(one_line(exc)) from exc
         spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()),
-                          ensemble=tuple(str(p.resolve()) for p in args.ensemble),
-                          velocity_feedforward=not args.no_feedforward,
-                          temporal_ensemble=args.temporal_ensemble, **noise)
+                          ensemble=tuple(str(p.resolve()) for p in args.ensemble), **drive.model_dump(), **noise)
     else:
-        if args.temporal_ensemble is not None:
-            raise CommandError("--temporal-ensemble needs --checkpoint: the scripted demonstrator predicts no chunks")
+        if drive.shaped:
+            raise CommandError("--temporal-ensemble, --torque-feedforward and --no-feedforward need --checkpoint: "
+                               "they shape a policy's predictions, the scripted demonstrator has none")
         spec = PolicySpec(kind="scripted", **noise)
     total = args.trials * len(args.bed_heights)
     progress = bar(total, desc="eval", json_output=args.json, unit="trial")
@@ -124,27 +128,6 @@ def run(args: argparse.Namespace) -> int:
     for line in failures[:20]:
         print("  failed:", line)
     return 0
-
-
-def _check_temporal_ensemble(paths, decay: float) -> None:
-    """Refuse, before any trial, a decay that is no weight or a policy that predicts one step only."""
-    import math
-
-    from policy.checkpoint import load_checkpoint
-    from policy.exceptions import PolicyError
-    from studio.cli import CommandError
-    from studio.episodes.cli import one_line
-
-    if not math.isfinite(decay) or decay < 0:
-        raise CommandError(f"--temporal-ensemble: the decay must be a finite number ≥ 0, got {decay}")
-    for path in paths:
-        try:
-            horizon = load_checkpoint(path).metadata.model.joint_horizon
-        except PolicyError as exc:
-            raise CommandError(one_line(exc)) from exc
-        if horizon < 2:
-            raise CommandError(f"--temporal-ensemble: {path} predicts one step (joint_horizon 1); it needs a "
-                               "multi-step joint head (studio train --joint-horizon H, H > 1)")
 
 
 def _check_ensemble(paths) -> None:

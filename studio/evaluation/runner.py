@@ -14,8 +14,9 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel
 
+from policy.drive import DriveSettings
 from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
 from studio.sim.types import Observation
@@ -29,18 +30,17 @@ DEFAULT_EVAL_HEIGHTS_CM = (56.0, 59.0, 62.0, 65.0, 68.0, 71.0)
 EPISODE_STEPS = 260
 
 
-class PolicySpec(NoiseSettings):
-    """Which source drives the trials: the scripted demonstrator or a trained checkpoint."""
+class PolicySpec(NoiseSettings, DriveSettings):
+    """Which source drives the trials: the scripted demonstrator or a trained checkpoint.
+
+    A checkpoint is driven as :class:`~policy.drive.DriveSettings` say (velocity feed-forward on
+    by default, temporal ensembling and torque feed-forward off); the scripted source ignores them."""
 
     kind: Literal["scripted", "checkpoint"]
     checkpoint: str | None = None
     #: more checkpoints driving with ``checkpoint``: the command is the mean of theirs
     #: (:class:`policy.infer.EnsembleSource`)
     ensemble: tuple[str, ...] = ()
-    velocity_feedforward: bool = True  # see policy.infer.PolicySource
-    #: average the multi-step head's overlapping predictions, the one made k steps ago weighted
-    #: exp(−m·k) (policy.infer.PolicySource); None: the newest prediction alone
-    temporal_ensemble: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
     # noise_rad, noise_tau_s (NoiseSettings): push every joint target off by a seeded, slowly
     # wandering perturbation (0: none): how well the source steers back
 
@@ -70,6 +70,9 @@ class EvalReport(BaseModel):
     results: list[HeightResult]
     #: set only when the trials were pushed off (``--noise-rad``); left out of the JSON otherwise
     command_noise: NoiseSettings | None = None
+    #: set only when a checkpoint was driven other than by default (``--temporal-ensemble``,
+    #: ``--torque-feedforward``, ``--no-feedforward``); left out of the JSON otherwise
+    drive: DriveSettings | None = None
 
 
 def trial_seed(seed: int, bed_height_cm: float, trial: int) -> int:
@@ -88,8 +91,7 @@ def _unperturbed_source(spec: PolicySpec, world: World, seed: int) -> CommandSou
         return ScriptedDemonstrator(world, seed=seed)
     from policy.infer import EnsembleSource, PolicySource
 
-    members = [PolicySource.from_checkpoint(path, velocity_feedforward=spec.velocity_feedforward,
-                                            temporal_ensemble=spec.temporal_ensemble)
+    members = [PolicySource.from_checkpoint(path, **spec.drive_options())
                for path in (spec.checkpoint, *spec.ensemble)]
     return EnsembleSource(members) if spec.ensemble else members[0]
 
@@ -166,4 +168,5 @@ def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_
             lifting_success=sum(r.verdict.lifting_success for r in mine)))
     name = results[0].policy if results else spec.kind
     results.sort(key=lambda r: (r.bed_height_cm, r.trial))
-    return EvalReport(policy=name, results=rows, command_noise=spec.push_settings()), results
+    drive = DriveSettings(**spec.drive_options()) if spec.kind == "checkpoint" and spec.shaped else None
+    return EvalReport(policy=name, results=rows, command_noise=spec.push_settings(), drive=drive), results

@@ -1,0 +1,88 @@
+"""How a checkpoint's predictions become commands: one settings model for every caller.
+
+`studio eval` (:class:`studio.evaluation.runner.PolicySpec`) and `studio dagger`
+(:class:`policy.dagger.RolloutSettings`) both inherit :class:`DriveSettings` and add its
+options with :func:`add_drive_arguments`, so a policy is driven the same way wherever it
+drives; :class:`policy.infer.PolicySource` does the work. Light on purpose (no torch): a
+scripted evaluation imports it without loading the model code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Iterable
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+#: which joints get the predicted torque / hard-mode stiffness added to their command
+TorqueFeedforward = Literal["none", "right", "both"]
+
+
+class DriveSettings(BaseModel):
+    """Run-time shaping of a policy's predicted angles into joint targets.
+
+    Attributes:
+        velocity_feedforward: Lead each target by D/(K·Δt) × its change, so a moving joint
+            does not settle D·v/K behind it (on by default; see :class:`policy.infer.PolicySource`).
+        temporal_ensemble: Average a multi-step joint head's overlapping predictions, the one
+            made k steps ago weighted exp(−m·k) (temporal ensembling); None: the newest alone.
+        torque_feedforward: Add the predicted torque / K_hard at the joints training did not
+            compensate: the right arm's (``right``), every arm's (``both``) or none.
+    """
+
+    velocity_feedforward: bool = True
+    temporal_ensemble: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    torque_feedforward: TorqueFeedforward = "none"
+
+    def drive_options(self) -> dict[str, Any]:
+        """These settings as :meth:`policy.infer.PolicySource.from_checkpoint` keywords."""
+        return {name: getattr(self, name) for name in DriveSettings.model_fields}
+
+    @property
+    def shaped(self) -> bool:
+        """Whether anything beyond the default (velocity feed-forward only) is switched on."""
+        return self.temporal_ensemble is not None or self.torque_feedforward != "none" or not self.velocity_feedforward
+
+
+def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--no-feedforward``, ``--temporal-ensemble DECAY`` and ``--torque-feedforward ARMS``."""
+    parser.add_argument("--no-feedforward", action="store_true",
+                        help="command the predicted angles as they are, without the velocity feed-forward "
+                             "that keeps a moving joint from lagging its target")
+    parser.add_argument("--temporal-ensemble", type=float, default=None, metavar="DECAY",
+                        help="average the overlapping predictions of a multi-step joint head (temporal "
+                             "ensembling): the one made k steps ago weighs exp(-DECAY*k); 0 = equal weights")
+    parser.add_argument("--torque-feedforward", choices=("none", "right", "both"), default="none",
+                        help="add the predicted torque / hard-mode stiffness to the command at the joints "
+                             "training did not compensate: the right arm's (right) or both arms' (both); "
+                             "default none")
+
+
+def drive_settings_from(args: argparse.Namespace) -> DriveSettings:
+    """The parsed options as settings (:class:`ValueError` naming the option for a bad value)."""
+    decay = args.temporal_ensemble
+    if decay is not None and (not math.isfinite(decay) or decay < 0):
+        raise ValueError(f"--temporal-ensemble: the decay must be a finite number ≥ 0, got {decay}")
+    return DriveSettings(velocity_feedforward=not args.no_feedforward, temporal_ensemble=decay,
+                         torque_feedforward=args.torque_feedforward)
+
+
+def check_drivable(settings: DriveSettings, checkpoints: Iterable[str | os.PathLike]) -> None:
+    """Refuse, before anything runs, settings a checkpoint cannot be driven with.
+
+    Raises:
+        ValueError: temporal ensembling asked of a policy that predicts one step.
+        CheckpointError: A checkpoint cannot be read.
+    """
+    if settings.temporal_ensemble is None:
+        return
+    from policy.checkpoint import load_checkpoint
+
+    for path in checkpoints:
+        horizon = load_checkpoint(path).metadata.model.joint_horizon
+        if horizon < 2:
+            raise ValueError(f"--temporal-ensemble: {path} predicts one step (joint_horizon 1); it needs a "
+                             "multi-step joint head (studio train --joint-horizon H, H > 1)")
