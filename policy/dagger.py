@@ -196,7 +196,7 @@ def _scene(world: World, library, policy: CommandSource, model_hash: str, height
     return RelabelledRollout(rollout_id=rollout.id, demonstration_id=demonstration.id, bed_height_cm=height, seed=seed,
                              beta=settings.beta, noise_rad=settings.noise_rad,
                              noise_tau_s=settings.noise_tau_s if settings.pushed else None,
-                             drive=DriveSettings(**settings.drive_options()),
+                             drive=settings.drive_settings(),
                              rollout_reaching=rollout.reaching_success,
                              rollout_lifting=rollout.lifting_success,
                              demonstration_success=demonstration.reaching_success and demonstration.lifting_success)

@@ -28,18 +28,23 @@ class DriveSettings(BaseModel):
         velocity_feedforward: Lead each target by D/(K·Δt) × its change, so a moving joint
             does not settle D·v/K behind it (on by default; see :class:`policy.infer.PolicySource`).
         temporal_ensemble: Average a multi-step joint head's overlapping predictions, the one
-            made k steps ago weighted exp(−m·k) (temporal ensembling); None: the newest alone.
+            made k steps ago weighted exp(−m·k) (temporal ensembling: m > 0 the newest most,
+            m < 0 the oldest most, as ACT does); None: the newest alone.
         torque_feedforward: Add the predicted torque / K_hard at the joints training did not
             compensate: the right arm's (``right``), every arm's (``both``) or none.
     """
 
     velocity_feedforward: bool = True
-    temporal_ensemble: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    temporal_ensemble: float | None = Field(default=None, allow_inf_nan=False)
     torque_feedforward: TorqueFeedforward = "none"
 
     def drive_options(self) -> dict[str, Any]:
         """These settings as :meth:`policy.infer.PolicySource.from_checkpoint` keywords."""
         return {name: getattr(self, name) for name in DriveSettings.model_fields}
+
+    def drive_settings(self) -> "DriveSettings":
+        """These settings alone (of a model that inherits them), for a report."""
+        return DriveSettings(**self.drive_options())
 
     @property
     def shaped(self) -> bool:
@@ -54,7 +59,8 @@ def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
                              "that keeps a moving joint from lagging its target")
     parser.add_argument("--temporal-ensemble", type=float, default=None, metavar="DECAY",
                         help="average the overlapping predictions of a multi-step joint head (temporal "
-                             "ensembling): the one made k steps ago weighs exp(-DECAY*k); 0 = equal weights")
+                             "ensembling): the one made k steps ago weighs exp(-DECAY*k); 0 = equal weights, "
+                             "negative = the oldest most (as ACT)")
     parser.add_argument("--torque-feedforward", choices=("none", "right", "both"), default="none",
                         help="add the predicted torque / hard-mode stiffness to the command at the joints "
                              "training did not compensate: the right arm's (right) or both arms' (both); "
@@ -64,8 +70,8 @@ def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
 def drive_settings_from(args: argparse.Namespace) -> DriveSettings:
     """The parsed options as settings (:class:`ValueError` naming the option for a bad value)."""
     decay = args.temporal_ensemble
-    if decay is not None and (not math.isfinite(decay) or decay < 0):
-        raise ValueError(f"--temporal-ensemble: the decay must be a finite number ≥ 0, got {decay}")
+    if decay is not None and not math.isfinite(decay):
+        raise ValueError(f"--temporal-ensemble: the decay must be a finite number, got {decay}")
     return DriveSettings(velocity_feedforward=not args.no_feedforward, temporal_ensemble=decay,
                          torque_feedforward=args.torque_feedforward)
 

@@ -30,7 +30,7 @@ from policy.data import NormalisationBounds
 from policy.drive import TorqueFeedforward
 from policy.model.layers import KERNEL_SIZE
 from policy.model.sarnn import SARNN, LSTMState, bf16_supported
-from studio.control.impedance import compensation_rad_per_nm, joint_gains
+from studio.control.impedance import joint_gains
 from studio.sim.types import N_JOINTS, Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S
 from studio.teleop.base import CommandSource
@@ -170,15 +170,13 @@ def torque_lead_rad_per_nm(bounds: NormalisationBounds, arms: TorqueFeedforward)
     Where training compensated a joint (c > 0 in ``bounds``) its predicted angle already is
     the command that exerts the load, so it gets no lead; ``right``: the right arm's joints,
     ``both``: every joint training did not compensate; ``none``: zeros."""
-    lead = np.zeros(N_JOINTS)
+    stiffness, _ = joint_gains(ImpedanceMode.HARD)
+    led = np.asarray(bounds.compensation_rad_per_nm) == 0
     if arms == "none":
-        return lead
-    compensated = np.asarray(bounds.compensation_rad_per_nm) > 0
-    first = N_JOINTS // 2 if arms == "right" else 0
-    for index in range(first, N_JOINTS):
-        if not compensated[index]:
-            lead[index] = compensation_rad_per_nm(index % (N_JOINTS // 2) + 1, ImpedanceMode.HARD)
-    return lead
+        led[:] = False
+    elif arms == "right":
+        led[:N_JOINTS // 2] = False
+    return np.where(led, 1.0 / stiffness, 0.0)
 
 
 class PolicySource(CommandSource):
@@ -194,15 +192,22 @@ class PolicySource(CommandSource):
 
     With a multi-step joint head (H > 1) each step also predicts J(t+2) … J(t+H), so H
     predictions overlap on every step. ``temporal_ensemble`` = m averages them (temporal
-    ensembling, as in ACT, Zhao et al. 2023): the target for the next step is the mean of
-    the predictions made for it now and at the H − 1 steps before, the one made k steps ago
-    weighted exp(−m·k) (m = 0: equal weights; large m: the newest alone). The feed-forward
-    is then applied to the averaged targets.
+    ensembling, Zhao et al. 2023): the target for the next step is the mean of the
+    predictions made for it now and at the H − 1 steps before, the one made k steps ago
+    weighted exp(−m·k) — m > 0 weighs the newest most (large m: it alone), m = 0 all alike,
+    m < 0 the oldest most (ACT's own choice).
+
+    ``torque_feedforward`` adds the predicted torque τ̂ / K_hard to the angle of each joint
+    training did not compensate (:func:`torque_lead_rad_per_nm`): the command a compensated
+    joint's prediction already is. In order: the (averaged) angles, plus the newest step's
+    torque lead, then the velocity feed-forward on the sum.
 
     Args:
         runner: The policy.
         velocity_feedforward: Add the lead above (False: command y(t) as is).
-        temporal_ensemble: m ≥ 0 above, or None to command the newest prediction alone.
+        temporal_ensemble: m above (finite), or None to command the newest prediction alone.
+        torque_feedforward: ``none``, ``right`` (the right arm's joints) or ``both`` (every
+            uncompensated joint).
 
     Attributes:
         name: ``sknet`` or ``baseline`` (written into recordings and eval reports).
@@ -213,8 +218,8 @@ class PolicySource(CommandSource):
                  temporal_ensemble: float | None = None, torque_feedforward: TorqueFeedforward = "none") -> None:
         horizon = runner.metadata.model.joint_horizon
         if temporal_ensemble is not None:
-            if not np.isfinite(temporal_ensemble) or temporal_ensemble < 0:
-                raise ValueError(f"temporal_ensemble must be a finite decay ≥ 0 per step, got {temporal_ensemble}")
+            if not np.isfinite(temporal_ensemble):
+                raise ValueError(f"temporal_ensemble must be a finite decay per step, got {temporal_ensemble}")
             if horizon < 2:
                 raise ValueError("temporal ensembling needs a multi-step joint head (joint_horizon > 1); "
                                  "this policy predicts one step")
@@ -244,7 +249,7 @@ class PolicySource(CommandSource):
         self._chunks.clear()
 
     def _averaged(self, step: PolicyStep) -> np.ndarray:
-        """The next step's target: the overlapping chunks' predictions for it, newest weighted most."""
+        """The next step's target: the overlapping chunks' predictions for it, weighted by age."""
         self._chunks.appendleft(np.vstack([step.joint_targets_rad[None], step.ahead_targets_rad]))
         weights = np.exp(-self.temporal_ensemble * np.arange(len(self._chunks)))
         estimates = np.stack([chunk[age] for age, chunk in enumerate(self._chunks)])

@@ -383,7 +383,7 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
                           (["--noise-rad", "-0.01"], "--noise-rad"), (["--noise-rad", "0.5"], "--noise-rad"),
                           (["--noise-rad", "nan"], "--noise-rad"), (["--noise-tau-s", "0"], "--noise-tau-s"),
                           (["--noise-tau-s", "nan"], "--noise-tau-s"), (["--noise-tau-s", "10"], "--noise-tau-s"),
-                          (["--temporal-ensemble", "-1"], "--temporal-ensemble"),
+                          (["--temporal-ensemble", "inf"], "--temporal-ensemble"),
                           (["--temporal-ensemble", "nan"], "--temporal-ensemble")):
         assert studio_main(["dagger", "--checkpoint", str(checkpoint), "--data", str(tmp_path / "new"), *args]) == 2
         assert message in capsys.readouterr().err

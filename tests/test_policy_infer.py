@@ -198,11 +198,12 @@ def test_a_multi_step_head_reports_the_steps_ahead_as_the_training_pass_predicts
     assert runner.step(_observation(ep, 0)).ahead_targets_rad is None
 
 
-def test_temporal_ensembling_commands_the_decayed_mean_of_the_overlapping_predictions(tmp_path, episodes):
+@pytest.mark.parametrize("decay", [0.5, -0.5])  # the newest weighted most; the oldest (ACT's way)
+def test_temporal_ensembling_commands_the_decayed_mean_of_the_overlapping_predictions(tmp_path, episodes, decay):
     """With --temporal-ensemble m the target for the next step is Σ_k exp(−m·k)·(the chunk made k
     steps ago, its row for that step) / Σ_k exp(−m·k) over the last H chunks; the feed-forward
     leads the averaged targets; a reset forgets the chunks of the episode before."""
-    horizon, decay = 4, 0.5
+    horizon = 4
     path, _ = _checkpoint(tmp_path, episodes, joint_horizon=horizon)
     plain = PolicySource.from_checkpoint(path, velocity_feedforward=False, temporal_ensemble=decay)
     led = PolicySource.from_checkpoint(path, temporal_ensemble=decay)
@@ -236,7 +237,7 @@ def test_temporal_ensembling_refuses_a_one_step_head_and_a_bad_decay(tmp_path, e
         PolicySource.from_checkpoint(one_step, temporal_ensemble=0.5)
     (tmp_path / "h3").mkdir()
     chunked, _ = _checkpoint(tmp_path / "h3", episodes, joint_horizon=3)
-    for decay in (-0.1, float("nan"), float("inf")):
+    for decay in (float("nan"), float("inf")):
         with pytest.raises(ValueError, match="decay"):
             PolicySource.from_checkpoint(chunked, temporal_ensemble=decay)
 
@@ -262,8 +263,8 @@ def test_eval_cli_drives_with_temporal_ensembling_and_refuses_what_cannot_use_it
     assert reports[1]["drive"] == {"velocity_feedforward": True, "temporal_ensemble": 0.5, "torque_feedforward": "none"}
     assert heights[1] != heights[0] and heights[1] == heights[2]  # the option reaches the trials
     for args, says in ((["--checkpoint", str(one_step), "--temporal-ensemble", "0.5"], "joint_horizon 1"),
-                       (["--checkpoint", str(chunked), "--temporal-ensemble", "-1"], "≥ 0"),
-                       (["--checkpoint", str(chunked), "--temporal-ensemble", "nan"], "≥ 0"),
+                       (["--checkpoint", str(chunked), "--temporal-ensemble", "nan"], "finite"),
+                       (["--checkpoint", str(chunked), "--temporal-ensemble", "inf"], "finite"),
                        (["--policy", "scripted", "--temporal-ensemble", "0.5"], "need --checkpoint")):
         assert studio_main(["eval", *args, "--trials", "1", "--json"]) == 2
         assert says in capsys.readouterr().err
@@ -297,19 +298,28 @@ def test_torque_feedforward_commands_the_predicted_angle_plus_the_predicted_torq
     path, dataset = _checkpoint(tmp_path, episodes)
     plain = PolicySource.from_checkpoint(path, velocity_feedforward=False)
     pushed = PolicySource.from_checkpoint(path, velocity_feedforward=False, torque_feedforward="right")
+    both_leads = PolicySource.from_checkpoint(path, torque_feedforward="right")  # and the velocity feed-forward
     lead = torque_lead_rad_per_nm(dataset.bounds, "right")
-    for source in (plain, pushed):
+    for source in (plain, pushed, both_leads):
         source.reset(_observation(episodes[0], 0))
+    previous = None
     for t in range(4):
         obs = _observation(episodes[0], 2 * t)
         as_is = np.asarray(plain.command(obs).joint_targets_rad)
         command = np.asarray(pushed.command(obs).joint_targets_rad)
-        np.testing.assert_allclose(command, as_is + lead * pushed.last_step.predicted_torques_nm, atol=1e-9)
+        targets = as_is + lead * pushed.last_step.predicted_torques_nm
+        np.testing.assert_allclose(command, targets, atol=1e-9)
         np.testing.assert_array_equal(command[:7], as_is[:7])
+        # the velocity feed-forward leads the torque-led targets, not the bare angles
+        expected = targets if previous is None else targets + both_leads.lead * (targets - previous)
+        np.testing.assert_allclose(np.asarray(both_leads.command(obs).joint_targets_rad), expected, atol=1e-6)
+        previous = targets
     assert np.abs(command[7:] - as_is[7:]).max() > 1e-4  # the right arm is led by its predicted torque
 
 
 def test_eval_cli_passes_the_torque_feedforward_to_the_trials(tmp_path, episodes, capsys, monkeypatch):
+    import json
+
     import studio.evaluation.runner as runner_module
     from studio.cli import main as studio_main
 
@@ -322,7 +332,8 @@ def test_eval_cli_passes_the_torque_feedforward_to_the_trials(tmp_path, episodes
     assert [s.torque_feedforward for s in specs] == ["right"]
     source = runner_module.make_source(specs[0], None, 0)
     assert source.torque_lead_rad_per_nm[7:].min() > 0  # the trials' source leads the right arm
-    capsys.readouterr()
+    report = json.loads(capsys.readouterr().out)
+    assert report["drive"] == {"velocity_feedforward": True, "temporal_ensemble": None, "torque_feedforward": "right"}
     assert studio_main(["eval", "--policy", "scripted", "--torque-feedforward", "right", "--trials", "1"]) == 2
     assert "need --checkpoint" in capsys.readouterr().err
 

@@ -111,10 +111,17 @@ def run(args: argparse.Namespace) -> int:
             for t in trials:
                 fh.write(t.model_dump_json() + "\n")
     if args.json:
-        print(json.dumps(report.model_dump(exclude_none=True)))
+        out = report.model_dump(exclude_none=True)
+        if report.drive is not None:  # in full, as a dagger scene reports it
+            out["drive"] = report.drive.model_dump()
+        print(json.dumps(out))
         return 0
     pushed = f" (pushed: {args.noise_rad:g} rad over {args.noise_tau_s:g} s)" if args.noise_rad > 0 else ""
-    print(f"policy: {report.policy}{pushed}")
+    drive = ""
+    if report.drive is not None:
+        drive = (f" (driven: torque feed-forward {report.drive.torque_feedforward}, temporal ensemble "
+                 f"{report.drive.temporal_ensemble}, velocity feed-forward {report.drive.velocity_feedforward})")
+    print(f"policy: {report.policy}{pushed}{drive}")
     print(f"{'bed cm':>7} {'known':>6} {'reaching':>9} {'lifting':>8}")
     for row in report.results:
         print(f"{row.bed_height_cm:7g} {'yes' if row.known else 'no':>6} "

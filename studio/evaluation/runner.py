@@ -168,5 +168,5 @@ def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_
             lifting_success=sum(r.verdict.lifting_success for r in mine)))
     name = results[0].policy if results else spec.kind
     results.sort(key=lambda r: (r.bed_height_cm, r.trial))
-    drive = DriveSettings(**spec.drive_options()) if spec.kind == "checkpoint" and spec.shaped else None
+    drive = spec.drive_settings() if spec.kind == "checkpoint" and spec.shaped else None
     return EvalReport(policy=name, results=rows, command_noise=spec.push_settings(), drive=drive), results
