@@ -30,3 +30,35 @@ def test_the_shipped_policy_reaches_and_lifts_at_a_known_and_an_unknown_height()
     assert [(r["bed_height_cm"], r["known"]) for r in out["results"]] == [(62, False), (65, True)]
     for row in out["results"]:
         assert row["reaching_success"] == 2 and row["lifting_success"] == 2, row
+
+
+def test_the_torque_lead_puts_the_shipped_policys_right_hand_on_the_knee_it_hovers_over():
+    """Eval seed 10, 65 cm, trial 28: driven by default the right palm hovers over the knee (it
+    touched only after the lift began: the trial failed on the knee, measured here); with the right
+    arm's command led by its predicted torque (--torque-feedforward right) the palm sits lower on
+    the knee before the lift and the trial reaches and lifts."""
+    import numpy as np
+
+    from studio.evaluation.runner import PolicySpec, drive, make_source, trial_seed
+    from studio.evaluation.success import judge
+    from studio.sim.world import MannequinPlacement, World, WorldConfig
+
+    world = World(WorldConfig())
+    seed = trial_seed(10, 65.0, 28)
+    over_knee_cm, verdicts = {}, {}
+    for lead in ("none", "right"):
+        observation = world.reset(bed_height_cm=65.0, placement=MannequinPlacement.sample(seed))
+        source = make_source(PolicySpec(kind="checkpoint", checkpoint=str(PRETRAINED_SKNET), torque_feedforward=lead),
+                             world, seed)
+        heights = []
+
+        def palm_over_knee(t, _read):
+            if 100 <= t < 130:  # the right hand at the knee, before the lift
+                truth = world.truth()
+                heights.append(100 * (truth.right_palm_pos_m[2] - truth.knee_near_pos_m[2]))
+
+        verdicts[lead] = judge(drive(world, source, observation, 260, on_step=palm_over_knee))
+        over_knee_cm[lead] = float(np.mean(heights))
+    world.close()
+    assert over_knee_cm["right"] < over_knee_cm["none"] - 0.3, over_knee_cm  # pressed down onto the knee
+    assert verdicts["right"].reaching_success and verdicts["right"].lifting_success, verdicts["right"].reasons
