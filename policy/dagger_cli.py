@@ -20,9 +20,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     from typing import get_args
 
     from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
+    from policy.drive import add_drive_arguments
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.sim.world import MAX_PLACEMENT_XY_M
-    from policy.drive import add_drive_arguments
     from studio.teleop.perturbed import add_noise_arguments
 
     defaults = RolloutSettings()

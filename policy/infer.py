@@ -251,7 +251,8 @@ class PolicySource(CommandSource):
     def _averaged(self, step: PolicyStep) -> np.ndarray:
         """The next step's target: the overlapping chunks' predictions for it, weighted by age."""
         self._chunks.appendleft(np.vstack([step.joint_targets_rad[None], step.ahead_targets_rad]))
-        weights = np.exp(-self.temporal_ensemble * np.arange(len(self._chunks)))
+        log_weights = -self.temporal_ensemble * np.arange(len(self._chunks))
+        weights = np.exp(log_weights - log_weights.max())  # the same ratios, no overflow at any decay
         estimates = np.stack([chunk[age] for age, chunk in enumerate(self._chunks)])
         return weights @ estimates / weights.sum()
 

@@ -231,6 +231,24 @@ def test_temporal_ensembling_commands_the_decayed_mean_of_the_overlapping_predic
     np.testing.assert_allclose(commands, first_run, atol=1e-9)
 
 
+def test_an_extreme_decay_commands_the_newest_or_the_oldest_prediction_not_nan(tmp_path, episodes):
+    horizon = 3
+    path, _ = _checkpoint(tmp_path, episodes, joint_horizon=horizon)
+    newest = PolicySource.from_checkpoint(path, velocity_feedforward=False, temporal_ensemble=1000.0)
+    oldest = PolicySource.from_checkpoint(path, velocity_feedforward=False, temporal_ensemble=-1000.0)
+    for source in (newest, oldest):
+        source.reset(_observation(episodes[0], 0))
+    chunks = []
+    for t in range(5):
+        obs = _observation(episodes[0], t)
+        commanded = np.asarray(newest.command(obs).joint_targets_rad)
+        step = newest.last_step
+        chunks.append(np.vstack([step.joint_targets_rad[None], step.ahead_targets_rad]))
+        np.testing.assert_allclose(commanded, step.joint_targets_rad, atol=1e-9)
+        age = min(t, horizon - 1)  # the oldest chunk still overlapping the next step
+        np.testing.assert_allclose(np.asarray(oldest.command(obs).joint_targets_rad), chunks[t - age][age], atol=1e-9)
+
+
 def test_temporal_ensembling_refuses_a_one_step_head_and_a_bad_decay(tmp_path, episodes):
     one_step, _ = _checkpoint(tmp_path, episodes)
     with pytest.raises(ValueError, match="multi-step joint head"):
