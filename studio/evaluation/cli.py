@@ -55,9 +55,9 @@ def register(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from studio.cli import CommandError
     from policy.drive import check_drivable, drive_settings_from
     from policy.exceptions import PolicyError
+    from studio.cli import CommandError
     from studio.episodes.cli import one_line
     from studio.evaluation.runner import PolicySpec, evaluate
     from studio.teleop.perturbed import NoiseSettings
