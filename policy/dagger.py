@@ -27,53 +27,35 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, Field
 
 from policy.checkpoint import checkpoint_hash
 from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
 from policy.drive import DriveSettings
-from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, trial_seed
+from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM
+from studio.evaluation.scenes import SceneDraw
 from studio.recording.demo import record_episode
 from studio.sim.types import Command, ImpedanceMode, Observation
-from studio.sim.world import MAX_PLACEMENT_XY_M, PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
+from studio.sim.world import MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
 from studio.teleop.perturbed import NoiseSettings
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 ROLLOUT_SOURCE = "dagger"
 ROLLOUT_TAG = "dagger"
-#: the farthest ``min_along_body_m`` may ask, as a share of ``placement_xy_m``
-MAX_ALONG_SHARE = 0.8
-#: which way along the body: toward the bed's head end (dx < 0: the head lies at −x), its foot end, or either
-AlongSide = Literal["either", "head", "feet"]
-
-
-def along_body_m(placement: MannequinPlacement, side: AlongSide) -> float:
-    """How far the mannequin lies along the body off nominal, toward ``side`` (negative: the other way)."""
-    return {"either": abs(placement.dx_m), "head": -placement.dx_m, "feet": placement.dx_m}[side]
-
-
-class RolloutSettings(NoiseSettings, DriveSettings):
+class RolloutSettings(NoiseSettings, DriveSettings, SceneDraw):
     """What :func:`collect_rollouts` does.
 
     Attributes:
         bed_heights_cm: Scenes' bed heights (the training heights by default).
         rollouts_per_height: Scenes per height.
         beta: Share of the demonstrator in the executed command (0: the policy alone).
-        seed: Seeds the scenes (placement and demonstrator, as ``studio eval`` does per trial).
-        placement_xy_m: Largest displacement of the mannequin along and across the bed (uniform in
-            ±this; ``studio eval`` draws ±3 cm). Wider scenes give the policy more of what the
-            mannequin's placement changes to learn from.
-        min_along_body_m: Keep only scenes with the mannequin at least this far along the body
-            off nominal (|dx|, or dx toward ``along_side``): each height's scenes are the first of
-            its seeded draws that are (0: every draw). At most ``MAX_ALONG_SHARE`` of
-            ``placement_xy_m``, so at least a fifth of the draws pass (a tenth on one side).
-        along_side: Which way along the body those scenes lie: ``"head"`` (the mannequin shifted
-            toward the bed's head end, dx ≤ 0), ``"feet"`` (dx ≥ 0) or ``"either"``; one side keeps
-            its sign even with ``min_along_body_m`` 0.
+        seed, placement_xy_m, min_along_body_m, along_side: How the scenes are drawn
+            (:class:`~studio.evaluation.scenes.SceneDraw`, as ``studio eval`` draws its trials).
+            Wider scenes give the policy more of what the mannequin's placement changes to
+            learn from.
         noise_rad: Std of the perturbation added to every joint's executed target in the
             rollout (:class:`~studio.teleop.perturbed.CommandNoise`, seeded by the scene;
             0: none). The policy reads the states it leads to;
@@ -87,30 +69,10 @@ class RolloutSettings(NoiseSettings, DriveSettings):
     bed_heights_cm: tuple[float, ...] = Field(default=KNOWN_BED_HEIGHTS_CM, min_length=1)
     rollouts_per_height: int = Field(default=4, ge=1)
     beta: float = Field(default=0.5, ge=0.0, le=1.0)
-    seed: int = 0
-    placement_xy_m: float = Field(default=PLACEMENT_XY_M, ge=0.0, le=MAX_PLACEMENT_XY_M)
-    min_along_body_m: float = Field(default=0.0, ge=0.0)
-    along_side: AlongSide = "either"
-
-    @model_validator(mode="after")
-    def _some_draws_pass(self) -> "RolloutSettings":
-        limit_m = MAX_ALONG_SHARE * self.placement_xy_m
-        # the limit itself passes, whatever cm -> m rounded; with no placement range no draw lies off nominal
-        if self.min_along_body_m > limit_m + 1e-9 or (self.min_along_body_m > 0 and limit_m == 0):
-            raise ValueError(f"{self.min_along_body_m * 100:g} cm along the body asked: at most "
-                             f"{MAX_ALONG_SHARE:g} of the placement range ({limit_m * 100:g} cm)")
-        return self
 
     def scene_seeds(self, height: float) -> list[int]:
         """The seeds of one height's scenes: its draws k = 0, 1, .. that lie far enough along, on the side asked."""
-        seeds, k = [], 0
-        while len(seeds) < self.rollouts_per_height:
-            seed = trial_seed(self.seed, height, k)
-            placement = MannequinPlacement.sample(seed, xy_m=self.placement_xy_m)
-            if along_body_m(placement, self.along_side) >= self.min_along_body_m:
-                seeds.append(seed)
-            k += 1
-        return seeds
+        return self.draw_seeds(height, self.rollouts_per_height)
 
 
 class RelabelledRollout(BaseModel):

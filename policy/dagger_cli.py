@@ -17,12 +17,10 @@ from studio.cli import CommandError
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from typing import get_args
-
-    from policy.dagger import MAX_ALONG_SHARE, AlongSide, RolloutSettings
+    from policy.dagger import RolloutSettings
     from policy.drive import add_drive_arguments
     from studio.episodes.library import DEFAULT_DATA_DIR
-    from studio.sim.world import MAX_PLACEMENT_XY_M
+    from studio.evaluation.scenes import add_scene_arguments
     from studio.teleop.perturbed import add_noise_arguments
 
     defaults = RolloutSettings()
@@ -37,17 +35,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="share of the demonstrator in the executed command, 0..1 "
                              f"(default {defaults.beta:g}; 0: the policy alone)")
     parser.add_argument("--seed", type=int, default=defaults.seed, help="seeds the scenes")
-    parser.add_argument("--placement-cm", type=float, default=defaults.placement_xy_m * 100, metavar="CM",
-                        help="the mannequin lies displaced up to ±CM along and across the bed "
-                             f"(default {defaults.placement_xy_m * 100:g}, as studio eval; at most "
-                             f"{MAX_PLACEMENT_XY_M * 100:g})")
-    parser.add_argument("--min-along-cm", type=float, default=0.0, metavar="CM",
-                        help="only scenes with the mannequin at least CM along the body off nominal: each "
-                             f"height's first draws that are (default 0: every draw; at most {MAX_ALONG_SHARE:g} of "
-                             "--placement-cm)")
-    parser.add_argument("--along-side", choices=get_args(AlongSide), default=defaults.along_side,
-                        help="the scenes lie --min-along-cm or more toward the bed's head end (head), toward its "
-                             "foot end (feet) or either way (default); head/feet keep that side even at 0")
+    add_scene_arguments(parser, "scenes")
     add_noise_arguments(parser, "each rollout", "; DART-style noise injection, the demonstrator's episode "
                                                 "recorded without it")
     add_drive_arguments(parser)
@@ -62,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from policy.checkpoint import load_checkpoint
     from policy.dagger import RolloutSettings, collect_rollouts, summarise
     from policy.drive import check_drivable, drive_settings_from
+    from studio.evaluation.scenes import SCENE_OPTION_NAMES, scene_options
     from policy.exceptions import PolicyError
     from studio.episodes import EpisodeLibraryError
     from studio.episodes.cli import one_line, open_library
@@ -72,18 +61,15 @@ def run(args: argparse.Namespace) -> int:
     heights = parse_bed_heights(args.bed_heights)
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
-                                   seed=args.seed, placement_xy_m=args.placement_cm / 100,
-                                   min_along_body_m=args.min_along_cm / 100, along_side=args.along_side,
-                                   noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s,
+                                   seed=args.seed, **scene_options(args), noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s,
                                    **drive_settings_from(args).model_dump())
     except ValueError as exc:
         if not isinstance(exc, ValidationError):  # a bad drive option, named by drive_settings_from
             raise CommandError(str(exc)) from exc
         first = exc.errors()[0]
         where = str(first["loc"][0]) if first["loc"] else "min_along_body_m"  # the model-level check
-        option = {"rollouts_per_height": "--rollouts", "beta": "--beta", "placement_xy_m": "--placement-cm",
-                  "min_along_body_m": "--min-along-cm", "noise_rad": "--noise-rad",
-                  "noise_tau_s": "--noise-tau-s"}.get(where, "a setting")
+        option = {"rollouts_per_height": "--rollouts", "beta": "--beta", **SCENE_OPTION_NAMES,
+                  "noise_rad": "--noise-rad", "noise_tau_s": "--noise-tau-s"}.get(where, "a setting")
         raise CommandError(f"{option}: {first['msg'].removeprefix('Value error, ')}") from exc
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")

@@ -40,7 +40,8 @@ from pydantic import BaseModel  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from placement_tracking import DESCENT_HEIGHT_M, landing_step  # noqa: E402
 from placement_tracking import MAX_STEPS as LANDING_STEPS  # noqa: E402
-from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, drive, make_source, trial_seed  # noqa: E402
+from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, drive, make_source  # noqa: E402
+from studio.evaluation.scenes import trial_seed  # noqa: E402
 from studio.sim.types import Observation  # noqa: E402
 
 DEFAULT_STEPS = (20, 40)

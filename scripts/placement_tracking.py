@@ -22,7 +22,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, PolicySpec, drive, make_source, trial_seed  # noqa: E402
+from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM, PolicySpec, drive, make_source  # noqa: E402
+from studio.evaluation.scenes import trial_seed  # noqa: E402
 from studio.sim import World, WorldConfig  # noqa: E402
 from studio.sim.world import MannequinPlacement  # noqa: E402
 

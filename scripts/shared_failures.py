@@ -24,8 +24,8 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from policy.dagger import along_body_m
 from studio.evaluation.runner import TrialResult
+from studio.evaluation.scenes import along_body_m
 from studio.sim.world import MannequinPlacement
 
 Scene = tuple[float, int]  # (bed height cm, trial seed)

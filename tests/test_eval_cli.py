@@ -40,6 +40,34 @@ def test_eval_bad_arguments_fail_in_one_line(args, message):
     assert proc.stdout == ""
 
 
+def test_eval_draws_only_the_scenes_asked_for_and_every_draw_by_default(tmp_path):
+    """--min-along-cm 2 --along-side head: each trial is the next draw with the mannequin ≥ 2 cm
+    toward the bed's head end (the JSON says so); without them the trials are draws 0, 1, .. as
+    before; a request no draw can meet is refused."""
+    from studio.evaluation.scenes import SceneDraw, trial_seed
+    from studio.sim.world import MannequinPlacement
+
+    seeds = {}
+    for name, extra in (("every", []), ("head", ["--min-along-cm", "2", "--along-side", "head"])):
+        out = tmp_path / f"{name}.jsonl"
+        proc = _studio("eval", "--policy", "scripted", "--trials", "3", "--bed-heights", "59", "--steps", "5",
+                       "--workers", "1", "--json", "--trials-out", str(out), *extra)
+        assert proc.returncode == 0, proc.stderr
+        report = json.loads(proc.stdout)
+        seeds[name] = [json.loads(line)["seed"] for line in out.read_text().splitlines()]
+        if name == "every":
+            assert "scenes" not in report
+        else:
+            assert report["scenes"] == {"seed": 0, "placement_xy_m": 0.03, "min_along_body_m": 0.02, "along_side": "head"}
+    assert seeds["every"] == [trial_seed(0, 59.0, k) for k in range(3)]
+    assert seeds["head"] == SceneDraw(min_along_body_m=0.02, along_side="head").draw_seeds(59.0, 3)
+    assert all(MannequinPlacement.sample(s).dx_m <= -0.02 for s in seeds["head"])
+    for args, message in ((["--min-along-cm", "2.5"], "at most 0.8"), (["--placement-cm", "6"], "--placement-cm"),
+                          (["--min-along-cm", "-1"], "--min-along-cm")):
+        refused = _studio("eval", "--policy", "scripted", "--trials", "1", *args, "--json")
+        assert refused.returncode == 2 and message in refused.stderr and refused.stdout == "", args
+
+
 def test_eval_missing_checkpoint_is_a_clear_error(tmp_path):
     proc = _studio("eval", "--checkpoint", str(tmp_path / "nope.pt"), "--json")
     assert proc.returncode == 2

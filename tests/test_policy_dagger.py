@@ -285,7 +285,7 @@ def test_an_interrupted_rollout_is_kept_marked_failed_and_not_linked(collected, 
 
 def test_wider_scenes_lay_the_mannequin_as_far_off_as_asked_and_record_where(checkpoint, tmp_path):
     """--placement-cm scales each scene's seeded displacement; the episodes' metadata says where it lay."""
-    from studio.evaluation.runner import trial_seed
+    from studio.evaluation.scenes import trial_seed
 
     with EpisodeLibrary(tmp_path / "wide") as library:
         scenes = collect_rollouts(checkpoint, library, RolloutSettings(bed_heights_cm=(65.0,), rollouts_per_height=2,
@@ -302,7 +302,7 @@ def test_wider_scenes_lay_the_mannequin_as_far_off_as_asked_and_record_where(che
 def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(checkpoint, tmp_path):
     """--min-along-cm skips the seeded draws with the mannequin nearer nominal along the body
     than asked and takes the next; the episodes lie where those draws put them."""
-    from studio.evaluation.runner import trial_seed
+    from studio.evaluation.scenes import trial_seed
 
     draws = [trial_seed(5, 65.0, k) for k in range(40)]
     far = [seed for seed in draws if abs(MannequinPlacement.sample(seed, xy_m=0.04).dx_m) >= 0.025][:2]
@@ -324,7 +324,7 @@ def test_along_body_scenes_are_each_heights_first_draws_that_lie_that_far_off(ch
 def test_one_sided_along_body_scenes_lie_toward_the_side_asked(checkpoint, tmp_path):
     """--along-side head keeps only the far draws with the mannequin toward the bed's head end (dx < 0),
     feet only those toward its foot end; each is the first such draws, in order."""
-    from studio.evaluation.runner import trial_seed
+    from studio.evaluation.scenes import trial_seed
 
     dx_m = {seed: MannequinPlacement.sample(seed).dx_m for seed in (trial_seed(6, 59.0, k) for k in range(80))}
     toward_head = [seed for seed, dx in dx_m.items() if dx <= -0.02][:2]

@@ -39,7 +39,8 @@ def test_the_torque_lead_puts_the_shipped_policys_right_hand_on_the_knee_it_hove
     the knee before the lift and the trial reaches and lifts."""
     import numpy as np
 
-    from studio.evaluation.runner import PolicySpec, drive, make_source, trial_seed
+    from studio.evaluation.runner import PolicySpec, drive, make_source
+    from studio.evaluation.scenes import trial_seed
     from studio.evaluation.success import judge
     from studio.sim.world import MannequinPlacement, World, WorldConfig
 

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from studio.evaluation.runner import TrialResult, trial_seed
+from studio.evaluation.runner import TrialResult
+from studio.evaluation.scenes import trial_seed
 from studio.evaluation.success import TrialVerdict
 from studio.sim.world import MannequinPlacement
 

@@ -29,6 +29,7 @@ def _heights(text: str) -> tuple[float, ...]:
 
 def register(parser: argparse.ArgumentParser) -> None:
     from policy.drive import add_drive_arguments
+    from studio.evaluation.scenes import add_scene_arguments
     from studio.teleop.perturbed import add_noise_arguments
 
     src = parser.add_mutually_exclusive_group(required=True)
@@ -38,6 +39,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="more checkpoints (of the same kind) that drive with --checkpoint: each trial "
                              "commands the mean of their commands")
     add_drive_arguments(parser)
+    add_scene_arguments(parser, "trials")
     add_noise_arguments(parser, "every trial", ": how well the source steers back")
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
@@ -60,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     from studio.cli import CommandError
     from studio.episodes.cli import one_line
     from studio.evaluation.runner import PolicySpec, evaluate
+    from studio.evaluation.scenes import SCENE_OPTION_NAMES, SceneDraw, scene_options
     from studio.teleop.perturbed import NoiseSettings
 
     if args.trials < 1:
@@ -74,6 +77,12 @@ def run(args: argparse.Namespace) -> int:
         drive = drive_settings_from(args)
     except ValueError as exc:
         raise CommandError(str(exc)) from exc
+    try:
+        scenes = SceneDraw(seed=args.seed, **scene_options(args))
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        option = SCENE_OPTION_NAMES.get(str(first["loc"][0]) if first["loc"] else "min_along_body_m", "a setting")
+        raise CommandError(f"{option}: {first['msg'].removeprefix('Value error, ')}") from exc
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
@@ -104,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
             failures.append(f"{result.bed_height_cm:g} cm trial {result.trial}: " + "; ".join(result.verdict.reasons))
 
     report, trials = evaluate(spec, args.bed_heights, args.trials, seed=args.seed,
-                              workers=args.workers or os.cpu_count(), steps=args.steps, on_trial=on_trial)
+                              workers=args.workers or os.cpu_count(), steps=args.steps, on_trial=on_trial,
+                              scenes=scenes)
     progress.close()
     if args.trials_out is not None:
         with open(args.trials_out, "w") as fh:
@@ -121,7 +131,12 @@ def run(args: argparse.Namespace) -> int:
     if report.drive is not None:
         drive = (f" (driven: torque feed-forward {report.drive.torque_feedforward}, temporal ensemble "
                  f"{report.drive.temporal_ensemble}, velocity feed-forward {report.drive.velocity_feedforward})")
-    print(f"policy: {report.policy}{pushed}{drive}")
+    scenes_note = ""
+    if report.scenes is not None:
+        s = report.scenes
+        scenes_note = (f" (scenes: ±{s.placement_xy_m * 100:g} cm, ≥ {s.min_along_body_m * 100:g} cm along the body "
+                       f"toward {s.along_side})")
+    print(f"policy: {report.policy}{pushed}{drive}{scenes_note}")
     print(f"{'bed cm':>7} {'known':>6} {'reaching':>9} {'lifting':>8}")
     for row in report.results:
         print(f"{row.bed_height_cm:7g} {'yes' if row.known else 'no':>6} "

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-import zlib
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Literal
@@ -18,6 +17,7 @@ from pydantic import BaseModel
 
 from policy.drive import DriveSettings
 from studio.control.loop import ControlLoop
+from studio.evaluation.scenes import SceneDraw
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
 from studio.sim.types import Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
@@ -73,10 +73,9 @@ class EvalReport(BaseModel):
     #: set only when a checkpoint was driven other than by default (``--temporal-ensemble``,
     #: ``--torque-feedforward``, ``--no-feedforward``); left out of the JSON otherwise
     drive: DriveSettings | None = None
-
-
-def trial_seed(seed: int, bed_height_cm: float, trial: int) -> int:
-    return zlib.crc32(f"{seed}:{bed_height_cm:.2f}:{trial}".encode()) & 0x7FFFFFFF
+    #: set only when the trials' scenes were not every draw at ±3 cm (``--min-along-cm``,
+    #: ``--along-side``, ``--placement-cm``); left out of the JSON otherwise
+    scenes: SceneDraw | None = None
 
 
 def make_source(spec: PolicySpec, world: World, seed: int) -> CommandSource:
@@ -125,11 +124,13 @@ def drive(world: World, source: CommandSource, observation: Observation, steps: 
 
 
 def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, steps: int = EPISODE_STEPS,
-              world: World | None = None) -> TrialResult:
-    """Run and judge one trial."""
+              world: World | None = None, scenes: SceneDraw | None = None) -> TrialResult:
+    """Run and judge one trial: the ``trial``-th scene at the height that ``scenes`` keeps
+    (default: every draw, ±3 cm), in a run seeded ``seed``."""
     world = world or _worker_world()
-    s = trial_seed(seed, bed_height_cm, trial)
-    obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s))
+    draw = (scenes or SceneDraw()).model_copy(update={"seed": seed})
+    s = draw.draw_seeds(bed_height_cm, trial + 1)[-1]
+    obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s, xy_m=draw.placement_xy_m))
     source = make_source(spec, world, s)
     traj = drive(world, source, obs, steps)
     verdict = judge(traj)
@@ -143,9 +144,12 @@ def _run_trial_job(args: tuple) -> TrialResult:
 
 def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_HEIGHTS_CM, trials: int = 30,
              seed: int = 0, workers: int | None = None, steps: int = EPISODE_STEPS,
-             on_trial: Callable[[TrialResult], None] | None = None) -> tuple[EvalReport, list[TrialResult]]:
-    """Run ``trials`` per bed height (in ``workers`` processes) and tally the success table."""
-    jobs = [(spec, float(h), k, seed, steps) for h in bed_heights_cm for k in range(trials)]
+             on_trial: Callable[[TrialResult], None] | None = None,
+             scenes: SceneDraw | None = None) -> tuple[EvalReport, list[TrialResult]]:
+    """Run ``trials`` per bed height (in ``workers`` processes) and tally the success table;
+    ``scenes`` picks the trials' scenes (default: every draw, ±3 cm; its seed is ``seed``)."""
+    draw = (scenes or SceneDraw()).model_copy(update={"seed": seed})
+    jobs = [(spec, float(h), k, seed, steps, None, draw) for h in bed_heights_cm for k in range(trials)]
     workers = max(1, min(workers or os.cpu_count() or 1, len(jobs)))
     results: list[TrialResult] = []
     if workers == 1:
@@ -169,4 +173,6 @@ def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_
     name = results[0].policy if results else spec.kind
     results.sort(key=lambda r: (r.bed_height_cm, r.trial))
     drive = spec.drive_settings() if spec.kind == "checkpoint" and spec.shaped else None
-    return EvalReport(policy=name, results=rows, command_noise=spec.push_settings(), drive=drive), results
+    scenes_report = draw if draw.restricted or draw.placement_xy_m != SceneDraw().placement_xy_m else None
+    return EvalReport(policy=name, results=rows, command_noise=spec.push_settings(), drive=drive,
+                      scenes=scenes_report), results
