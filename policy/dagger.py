@@ -45,6 +45,8 @@ from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 ROLLOUT_SOURCE = "dagger"
 ROLLOUT_TAG = "dagger"
+
+
 class RolloutSettings(NoiseSettings, DriveSettings, SceneDraw):
     """What :func:`collect_rollouts` does.
 

@@ -50,10 +50,10 @@ def run(args: argparse.Namespace) -> int:
     from policy.checkpoint import load_checkpoint
     from policy.dagger import RolloutSettings, collect_rollouts, summarise
     from policy.drive import check_drivable, drive_settings_from
-    from studio.evaluation.scenes import SCENE_OPTION_NAMES, scene_options
     from policy.exceptions import PolicyError
     from studio.episodes import EpisodeLibraryError
     from studio.episodes.cli import one_line, open_library
+    from studio.evaluation.scenes import SCENE_OPTION_NAMES, scene_options
     from studio.progress import bar
     from studio.recording.cli import parse_bed_heights
     from studio.recording.exceptions import RecordingError
@@ -61,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
     heights = parse_bed_heights(args.bed_heights)
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
-                                   seed=args.seed, **scene_options(args), noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s,
-                                   **drive_settings_from(args).model_dump())
+                                   seed=args.seed, **scene_options(args), noise_rad=args.noise_rad,
+                                   noise_tau_s=args.noise_tau_s, **drive_settings_from(args).model_dump())
     except ValueError as exc:
         if not isinstance(exc, ValidationError):  # a bad drive option, named by drive_settings_from
             raise CommandError(str(exc)) from exc

@@ -75,11 +75,11 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
     times_failed = Counter(s for fails in failures.values() for s in fails)
     shared = [s for s in scenes if times_failed[s] >= min_policies]
     shared_set = set(shared)
-    # where studio eval laid the mannequin: its trial's seed, drawn in the default ±3 cm (eval has no other range)
-    placement = {s: MannequinPlacement.sample(s[1]) for s in scenes}
+    first = next(iter(policies.values()))
+    # where studio eval laid the mannequin: its trial's seed, drawn in the trial's range (±3 cm unless --placement-cm)
+    placement = {s: MannequinPlacement.sample(s[1], xy_m=first[s].placement_xy_m) for s in scenes}
     where = {s: side(placement[s], far_m) for s in scenes}
     scenes_on = Counter(where.values())
-    first = next(iter(policies.values()))
     return {
         "scenes": len(scenes),
         "failed_by_n_policies": {str(n): k for n, k in sorted(Counter(times_failed.values()).items())},

@@ -68,6 +68,29 @@ def test_eval_draws_only_the_scenes_asked_for_and_every_draw_by_default(tmp_path
         assert refused.returncode == 2 and message in refused.stderr and refused.stdout == "", args
 
 
+def test_the_placement_range_reaches_the_trials_world_and_their_record():
+    """--placement-cm scales the mannequin's offset (the same draw: dx, dy ∝ the range, yaw alike),
+    and each trial records the range it was drawn in (scripts/shared_failures.py reads it)."""
+    import numpy as np
+
+    from studio.evaluation.runner import PolicySpec, run_trial
+    from studio.evaluation.scenes import SceneDraw
+    from studio.sim.world import World, WorldConfig
+
+    world = World(WorldConfig(render=False))
+    necks, records = {}, {}
+    for xy_m in (0.0, 0.03, 0.05):
+        records[xy_m] = run_trial(PolicySpec(kind="scripted"), 59.0, 1, 4, steps=1, world=world,
+                                  scenes=SceneDraw(placement_xy_m=xy_m))
+        necks[xy_m] = world.truth().neck_pos_m[:2].copy()
+    world.close()
+    offset_3, offset_5 = necks[0.03] - necks[0.0], necks[0.05] - necks[0.0]
+    assert np.linalg.norm(offset_3) > 0.005
+    np.testing.assert_allclose(offset_5, offset_3 * 5 / 3, atol=0.002)
+    assert [records[x].placement_xy_m for x in (0.0, 0.03, 0.05)] == [0.0, 0.03, 0.05]
+    assert len({records[x].seed for x in records}) == 1  # the same draw, scaled
+
+
 def test_eval_missing_checkpoint_is_a_clear_error(tmp_path):
     proc = _studio("eval", "--checkpoint", str(tmp_path / "nope.pt"), "--json")
     assert proc.returncode == 2

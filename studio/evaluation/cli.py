@@ -134,8 +134,10 @@ def run(args: argparse.Namespace) -> int:
     scenes_note = ""
     if report.scenes is not None:
         s = report.scenes
-        scenes_note = (f" (scenes: ±{s.placement_xy_m * 100:g} cm, ≥ {s.min_along_body_m * 100:g} cm along the body "
-                       f"toward {s.along_side})")
+        scenes_note = f" (scenes: placement ±{s.placement_xy_m * 100:g} cm"
+        if s.restricted:
+            scenes_note += f", ≥ {s.min_along_body_m * 100:g} cm along the body toward {s.along_side}"
+        scenes_note += ")"
     print(f"policy: {report.policy}{pushed}{drive}{scenes_note}")
     print(f"{'bed cm':>7} {'known':>6} {'reaching':>9} {'lifting':>8}")
     for row in report.results:

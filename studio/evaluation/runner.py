@@ -17,10 +17,10 @@ from pydantic import BaseModel
 
 from policy.drive import DriveSettings
 from studio.control.loop import ControlLoop
-from studio.evaluation.scenes import SceneDraw
+from studio.evaluation.scenes import SceneDraw, trial_seed
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
 from studio.sim.types import Observation
-from studio.sim.world import MannequinPlacement, World, WorldConfig
+from studio.sim.world import PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
 from studio.teleop.base import CommandSource
 from studio.teleop.perturbed import NoiseSettings
 
@@ -50,6 +50,8 @@ class TrialResult(BaseModel):
     bed_height_cm: float
     trial: int
     seed: int
+    #: the range the mannequin's placement was drawn in (``--placement-cm``; files without it: 3 cm)
+    placement_xy_m: float = PLACEMENT_XY_M
     verdict: TrialVerdict
     left_hand_height_m: list[float]
     wrist_torque_nm: list[float]
@@ -129,12 +131,13 @@ def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, ste
     (default: every draw, ±3 cm), in a run seeded ``seed``."""
     world = world or _worker_world()
     draw = (scenes or SceneDraw()).model_copy(update={"seed": seed})
-    s = draw.draw_seeds(bed_height_cm, trial + 1)[-1]
+    s = draw.draw_seeds(bed_height_cm, trial + 1)[-1] if draw.restricted else trial_seed(seed, bed_height_cm, trial)
     obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s, xy_m=draw.placement_xy_m))
     source = make_source(spec, world, s)
     traj = drive(world, source, obs, steps)
     verdict = judge(traj)
-    return TrialResult(policy=source.name, bed_height_cm=bed_height_cm, trial=trial, seed=s, verdict=verdict,
+    return TrialResult(policy=source.name, bed_height_cm=bed_height_cm, trial=trial, seed=s,
+                       placement_xy_m=draw.placement_xy_m, verdict=verdict,
                        left_hand_height_m=traj.left_hand_height_m, wrist_torque_nm=traj.wrist_torque_nm)
 
 
@@ -173,6 +176,6 @@ def evaluate(spec: PolicySpec, bed_heights_cm: tuple[float, ...] = DEFAULT_EVAL_
     name = results[0].policy if results else spec.kind
     results.sort(key=lambda r: (r.bed_height_cm, r.trial))
     drive = spec.drive_settings() if spec.kind == "checkpoint" and spec.shaped else None
-    scenes_report = draw if draw.restricted or draw.placement_xy_m != SceneDraw().placement_xy_m else None
+    scenes_report = draw.draw_settings() if draw.restricted or draw.placement_xy_m != PLACEMENT_XY_M else None
     return EvalReport(policy=name, results=rows, command_noise=spec.push_settings(), drive=drive,
                       scenes=scenes_report), results
