@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.cli import CommandError
+from studio.cli import CommandError, option_error
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -66,11 +66,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         if not isinstance(exc, ValidationError):  # a bad drive option, named by drive_settings_from
             raise CommandError(str(exc)) from exc
-        first = exc.errors()[0]
-        where = str(first["loc"][0]) if first["loc"] else "min_along_body_m"  # the model-level check
-        option = {"rollouts_per_height": "--rollouts", "beta": "--beta", **SCENE_OPTION_NAMES,
-                  "noise_rad": "--noise-rad", "noise_tau_s": "--noise-tau-s"}.get(where, "a setting")
-        raise CommandError(f"{option}: {first['msg'].removeprefix('Value error, ')}") from exc
+        options = {"rollouts_per_height": "--rollouts", "beta": "--beta", **SCENE_OPTION_NAMES,
+                   "noise_rad": "--noise-rad", "noise_tau_s": "--noise-tau-s"}
+        raise option_error(exc, options, model_level="min_along_body_m") from exc  # the draw's own check
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")
     try:

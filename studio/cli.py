@@ -29,6 +29,15 @@ class CommandError(Exception):
     """A user-facing error: printed as one line, exit code 2."""
 
 
+def option_error(exc, options: dict[str, str], model_level: str) -> CommandError:
+    """A settings model's first pydantic validation error as "OPTION: message": ``options`` maps
+    field names to the command-line options they come from, ``model_level`` names the field a
+    model-wide check (no field in its location) is about."""
+    first = exc.errors()[0]
+    field = str(first["loc"][0]) if first["loc"] else model_level
+    return CommandError(f"{options.get(field, 'a setting')}: {first['msg'].removeprefix('Value error, ')}")
+
+
 def comma_separated(convert, what: str):
     """An argparse ``type`` for ``A,B,C``: a tuple of ``convert(item)`` (blank items skipped);
     anything ``convert`` rejects is a usage error naming ``what`` was expected."""

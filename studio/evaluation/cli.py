@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     from policy.drive import check_drivable, drive_settings_from
     from policy.exceptions import PolicyError
-    from studio.cli import CommandError
+    from studio.cli import CommandError, option_error
     from studio.episodes.cli import one_line
     from studio.evaluation.runner import PolicySpec, evaluate
     from studio.evaluation.scenes import SCENE_OPTION_NAMES, SceneDraw, scene_options
@@ -80,9 +80,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         scenes = SceneDraw(seed=args.seed, **scene_options(args))
     except ValidationError as exc:
-        first = exc.errors()[0]
-        option = SCENE_OPTION_NAMES.get(str(first["loc"][0]) if first["loc"] else "min_along_body_m", "a setting")
-        raise CommandError(f"{option}: {first['msg'].removeprefix('Value error, ')}") from exc
+        raise option_error(exc, SCENE_OPTION_NAMES, model_level="min_along_body_m") from exc
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
