@@ -17,7 +17,7 @@ from pydantic import BaseModel
 
 from policy.drive import DriveSettings
 from studio.control.loop import ControlLoop
-from studio.evaluation.scenes import SceneDraw, trial_seed
+from studio.evaluation.scenes import SceneDraw
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
 from studio.sim.types import Observation
 from studio.sim.world import PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
@@ -131,7 +131,7 @@ def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, ste
     (default: every draw, ±3 cm), in a run seeded ``seed``."""
     world = world or _worker_world()
     draw = (scenes or SceneDraw()).model_copy(update={"seed": seed})
-    s = draw.draw_seeds(bed_height_cm, trial + 1)[-1] if draw.restricted else trial_seed(seed, bed_height_cm, trial)
+    s = draw.scene_seed(bed_height_cm, trial)
     obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s, xy_m=draw.placement_xy_m))
     source = make_source(spec, world, s)
     traj = drive(world, source, obs, steps)

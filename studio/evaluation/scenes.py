@@ -80,6 +80,10 @@ class SceneDraw(BaseModel):
             k += 1
         return seeds
 
+    def scene_seed(self, height: float, k: int) -> int:
+        """The seed of scene ``k`` at ``height``: draw ``k`` itself when every draw is kept."""
+        return self.draw_seeds(height, k + 1)[-1] if self.restricted else trial_seed(self.seed, height, k)
+
     def draw_settings(self) -> "SceneDraw":
         """These settings alone (of a model that inherits them), for a report."""
         return SceneDraw(**{name: getattr(self, name) for name in SceneDraw.model_fields})
