@@ -111,6 +111,10 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--init", metavar="CHECKPOINT", default=None,
                         help="start from this checkpoint's weights and normalisation bounds, e.g. to fine-tune on "
                              "relabelled rollouts (studio dagger); its architecture replaces the model options")
+    parser.add_argument("--anchor-weight", type=float, default=0.0, metavar="W",
+                        help="with --init: add W × Σ(θ − θ_init)² to the training loss, holding the weights near "
+                             "the start checkpoint's (L2-SP) so a fine-tune on new data keeps what it learnt "
+                             "elsewhere (default 0: no pull)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -139,7 +143,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, lr_schedule=args.lr_schedule,
             joint_input_mix=args.joint_input_mix, relabel_correction_gain=args.relabel_gain,
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
-            threads=args.threads, init_checkpoint=args.init,
+            threads=args.threads, init_checkpoint=args.init, anchor_weight=args.anchor_weight,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,

@@ -77,6 +77,10 @@ class TrainConfig(BaseModel):
             CPUs); the recurrent part stays float32.
         init_checkpoint: Start from this checkpoint's weights and normalisation bounds (its
             architecture replaces ``model``): fine-tuning, e.g. on relabelled rollouts.
+        anchor_weight: W of an L2 pull toward the start checkpoint's weights (L2-SP, Li et al.
+            2018): the training loss gains W × Σ (θ − θ_init)² over the model's parameters, so
+            a fine-tune on new data alone can keep what the start checkpoint learnt elsewhere.
+            Needs ``init_checkpoint``; 0: no pull. Validation losses leave it out.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -103,9 +107,13 @@ class TrainConfig(BaseModel):
     threads: int | None = Field(default=None, ge=1, le=256)
     bf16_convolutions: bool = True
     init_checkpoint: str | None = None
+    anchor_weight: float = Field(default=0.0, ge=0.0, le=1e6, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _mixing_needs_the_absolute_head(self) -> "TrainConfig":
+        if self.anchor_weight > 0.0 and self.init_checkpoint is None:
+            raise ValueError("anchor_weight > 0 (--anchor-weight) pulls toward a start checkpoint: "
+                             "give one with --init")
         if self.joint_input_mix < 1.0 and self.model.joint_prediction != "absolute":
             raise ValueError("joint_input_mix < 1 (--joint-input-mix) needs the absolute joint head "
                              f"(--joint-head absolute), not {self.model.joint_prediction!r}")
@@ -185,6 +193,8 @@ class EpochLogRow(BaseModel):
             displacement, cm²) when the run weighs it (``--palm-loss``), else None.
         train_placement_loss_cm2, validation_placement_loss_cm2: The placement readout's
             squared error (cm², dyaw in degrees) when the run weighs it (``--placement-loss``).
+        anchor_drift_sq: Σ (θ − θ_init)² over the model's parameters at the epoch's end, when
+            the run pulls toward its start checkpoint (``--anchor-weight``), else None.
         best: This epoch's checkpoint became ``best.pt``.
         epoch_s: Wall time of the epoch (training + validation).
         elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.
@@ -210,6 +220,7 @@ class EpochLogRow(BaseModel):
     validation_palm_loss_cm2: float | None = None
     train_placement_loss_cm2: float | None = None
     validation_placement_loss_cm2: float | None = None
+    anchor_drift_sq: float | None = None
     best: bool = False
     epoch_s: float
     elapsed_s: float

@@ -183,9 +183,28 @@ class Trainer:
             for dataset in (train_set, validation_set):
                 if dataset is not None:
                     dataset.compute_palm_sensitivity()
+        #: (parameter, its start value) pairs the loss pulls toward (``anchor_weight``; see ``set_anchor``)
+        self.anchor: list[tuple[torch.nn.Parameter, torch.Tensor]] = []
         self.epoch = 0
         self.best_validation = math.inf
         self.best_epoch = 0
+
+    def set_anchor(self, state_dict: dict) -> None:
+        """Pull the model's parameters toward ``state_dict``'s values (the start checkpoint's)."""
+        self.anchor = [(p, state_dict[name].detach().clone().to(p.dtype))
+                       for name, p in self.model.named_parameters()]
+
+    def _anchor_drift(self) -> torch.Tensor:
+        """Σ (θ − θ_anchor)² over the anchored parameters, differentiable (0 with no anchor)."""
+        drift = torch.zeros(())
+        for p, start in self.anchor:
+            drift = drift + (p - start).pow(2).sum()
+        return drift
+
+    def anchor_drift_sq(self) -> float:
+        """How far the weights are from the anchor now: Σ (θ − θ_anchor)²."""
+        with torch.no_grad():
+            return float(self._anchor_drift())
 
     def _parameters(self) -> list[torch.nn.Parameter]:
         """What the optimiser steps: the model's weights (and the placement readout's)."""
@@ -223,8 +242,11 @@ class Trainer:
             output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints,
                                 joint_input_mix=cfg.joint_input_mix)
             loss = self._loss(output, batch)
+            total = loss.total
+            if cfg.anchor_weight > 0.0:
+                total = total + cfg.anchor_weight * self._anchor_drift()
             self.optimizer.zero_grad(set_to_none=True)
-            loss.total.backward()
+            total.backward()
             if cfg.grad_clip_norm is not None:
                 torch.nn.utils.clip_grad_norm_(self._parameters(), cfg.grad_clip_norm)
             self.optimizer.step()
@@ -383,6 +405,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if init is not None:
         trainer.model.load_state_dict(init.state_dict)
         trainer._fit_right_point_norm()  # on this data, as every epoch will
+    if config.anchor_weight > 0.0:  # toward the start checkpoint, on a resumed run too
+        trainer.set_anchor((init or load_checkpoint(config.init_checkpoint)).state_dict)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
     run_epochs(trainer, run_dir, elapsed, on_epoch)
@@ -431,6 +455,7 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
                 train_placement_loss_cm2=losses.placement if cfg.loss_weights.placement > 0.0 else None,
                 validation_placement_loss_cm2=(validation.placement
                                                if validation and cfg.loss_weights.placement > 0.0 else None),
+                anchor_drift_sq=trainer.anchor_drift_sq() if trainer.anchor else None,
                 best=best,
                 epoch_s=epoch_s, elapsed_s=elapsed_s, eta_s=(cfg.epochs - trainer.epoch) * sum(recent) / len(recent),
                 threads=threads.current)

@@ -394,3 +394,80 @@ def test_the_thread_chooser_settles_on_the_faster_setting_and_re_probes():
     assert used[:3] == [2, 2, 1]  # warm-up, then one counted epoch of each
     assert used.count(1) == 8 and 2 in used[4:]  # mostly the faster one, the other re-tried now and then
     assert ThreadChooser(fixed=3).candidates == [3]
+
+
+def _drift_sq(state: dict, start: dict, model) -> float:
+    """Σ (θ − θ_start)² over ``model``'s parameters (not its buffers), from two state dicts."""
+    return sum(float((state[name] - start[name]).pow(2).sum()) for name, _ in model.named_parameters())
+
+
+def test_an_anchored_fine_tune_stays_nearer_its_start_weights_than_a_free_one(data_dir):
+    """The L2-SP pull (--anchor-weight): from the same start, seed and data, the anchored run's
+    weights end far nearer the start's; with the prediction terms off, the pull alone walks
+    weights that were moved away back toward the start."""
+    from policy.model.sarnn import LossWeights
+
+    dataset = _short_dataset(data_dir)
+    small = ModelConfig(conv_channels=(4, 8))
+    start = Trainer(TrainConfig(sequence_steps=24, model=small), dataset).model.state_dict()
+
+    def drift_after_training(weight: float) -> float:
+        config = TrainConfig(sequence_steps=24, model=small, learning_rate=3e-3, init_checkpoint="start.pt",
+                             anchor_weight=weight)
+        trainer = Trainer(config, dataset)
+        trainer.model.load_state_dict(start)
+        trainer.set_anchor(start)
+        assert trainer.anchor_drift_sq() == 0.0
+        for _ in range(3):
+            trainer.train_epoch()
+        drift = trainer.anchor_drift_sq()
+        assert drift == pytest.approx(_drift_sq(trainer.model.state_dict(), start, trainer.model), rel=1e-5)
+        return drift
+
+    free, anchored = drift_after_training(0.0), drift_after_training(10.0)
+    assert free > 0 and anchored < 0.2 * free
+
+    pull_only = TrainConfig(sequence_steps=24, model=small, learning_rate=3e-3, init_checkpoint="start.pt",
+                            anchor_weight=1.0, loss_weights=LossWeights(image=0.0, angle=0.0, torque=0.0,
+                                                                        attention=0.0))
+    trainer = Trainer(pull_only, dataset)
+    moved = {name: value + 0.05 if value.is_floating_point() else value for name, value in start.items()}
+    trainer.model.load_state_dict(moved)
+    trainer.set_anchor(start)
+    drifts = [trainer.anchor_drift_sq()]
+    for _ in range(2):
+        trainer.train_epoch()
+        drifts.append(trainer.anchor_drift_sq())
+    assert drifts[2] < drifts[1] < drifts[0]
+
+
+def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_on_resume(trained, data_dir, tmp_path,
+                                                                                        capsys):
+    """`studio train --init CK --anchor-weight W` records W, logs each epoch's squared distance from
+    CK's weights (and only CK's: a resumed run measures from CK, not from where it resumed); without
+    --init the option is refused in one line before any folder is made."""
+    init = trained / "best.pt"
+    run_dir = tmp_path / "anchored"
+    args = ["train", "--init", str(init), "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
+            "--anchor-weight", "0.5"]
+    assert studio_main([*args, "--epochs", "1"]) == 0
+    config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
+    assert config.anchor_weight == 0.5 and config.init_checkpoint == str(init)
+    start = load_checkpoint(init)
+    model = start.build_model()
+    assert studio_main(["train", "--resume", "--epochs", "2", "--out", str(run_dir)]) == 0
+    rows = read_log(run_dir)
+    assert [r.epoch for r in rows] == [1, 2]
+    last = load_checkpoint(run_dir / "last.pt").state_dict
+    assert rows[-1].anchor_drift_sq > 0
+    assert rows[-1].anchor_drift_sq == pytest.approx(_drift_sq(last, start.state_dict, model), rel=1e-4)
+    assert read_log(trained)[-1].anchor_drift_sq is None  # a run without the pull logs none
+    capsys.readouterr()
+    assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"),
+                        "--anchor-weight", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "--anchor-weight" in err and "--init" in err and len(err.strip().splitlines()) == 1
+    for bad in ("-1", "nan"):
+        assert studio_main([*args[:-2], "--out", str(tmp_path / "bad"), "--anchor-weight", bad]) == 2
+        assert "anchor_weight" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
