@@ -80,7 +80,8 @@ class TrainConfig(BaseModel):
         anchor_weight: W of an L2 pull toward the start checkpoint's weights (L2-SP, Li et al.
             2018): the training loss gains W × Σ (θ − θ_init)² over the model's parameters, so
             a fine-tune on new data alone can keep what the start checkpoint learnt elsewhere.
-            Needs ``init_checkpoint``; 0: no pull. Validation losses leave it out.
+            Needs ``init_checkpoint``; 0: no pull. The logged losses leave it out (the log's
+            ``anchor_drift_sq`` is the sum itself).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

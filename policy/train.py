@@ -244,6 +244,8 @@ class Trainer:
             loss = self._loss(output, batch)
             total = loss.total
             if cfg.anchor_weight > 0.0:
+                if not self.anchor:
+                    raise ValueError("anchor_weight > 0 needs the weights to pull toward: call set_anchor first")
                 total = total + cfg.anchor_weight * self._anchor_drift()
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
@@ -374,6 +376,13 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if previous is None and config.init_checkpoint is not None:
         init = load_checkpoint(config.init_checkpoint)
         config = _initialised_config(config, init.metadata)
+    anchor = None  # what --anchor-weight pulls toward: the start checkpoint, on a resumed run too
+    if config.anchor_weight > 0.0:
+        try:
+            anchor = init or load_checkpoint(config.init_checkpoint)
+        except CheckpointError as exc:
+            raise RunDirError(f"cannot resume {run_dir}: its --anchor-weight pulls toward its start checkpoint, "
+                              f"and {exc}") from None
     own_library = library is None
     if own_library:
         from studio.episodes import EpisodeLibrary
@@ -405,8 +414,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if init is not None:
         trainer.model.load_state_dict(init.state_dict)
         trainer._fit_right_point_norm()  # on this data, as every epoch will
-    if config.anchor_weight > 0.0:  # toward the start checkpoint, on a resumed run too
-        trainer.set_anchor((init or load_checkpoint(config.init_checkpoint)).state_dict)
+    if anchor is not None:
+        trainer.set_anchor(anchor.state_dict)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
     run_epochs(trainer, run_dir, elapsed, on_epoch)

@@ -426,6 +426,9 @@ def test_an_anchored_fine_tune_stays_nearer_its_start_weights_than_a_free_one(da
 
     free, anchored = drift_after_training(0.0), drift_after_training(10.0)
     assert free > 0 and anchored < 0.2 * free
+    unset = Trainer(TrainConfig(sequence_steps=24, model=small, init_checkpoint="start.pt", anchor_weight=1.0), dataset)
+    with pytest.raises(ValueError, match="set_anchor"):  # a pull with nothing to pull toward is not silently 0
+        unset.train_epoch()
 
     pull_only = TrainConfig(sequence_steps=24, model=small, learning_rate=3e-3, init_checkpoint="start.pt",
                             anchor_weight=1.0, loss_weights=LossWeights(image=0.0, angle=0.0, torque=0.0,
@@ -444,9 +447,13 @@ def test_an_anchored_fine_tune_stays_nearer_its_start_weights_than_a_free_one(da
 def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_on_resume(trained, data_dir, tmp_path,
                                                                                         capsys):
     """`studio train --init CK --anchor-weight W` records W, logs each epoch's squared distance from
-    CK's weights (and only CK's: a resumed run measures from CK, not from where it resumed); without
-    --init the option is refused in one line before any folder is made."""
-    init = trained / "best.pt"
+    CK's weights (and only CK's: a resumed run measures from CK, not from where it resumed); with CK
+    gone a resume is refused in one line; without --init the option is refused in one line before
+    any folder is made."""
+    import shutil
+
+    init = tmp_path / "start.pt"
+    shutil.copy(trained / "best.pt", init)
     run_dir = tmp_path / "anchored"
     args = ["train", "--init", str(init), "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
             "--anchor-weight", "0.5"]
@@ -462,7 +469,12 @@ def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_o
     assert rows[-1].anchor_drift_sq > 0
     assert rows[-1].anchor_drift_sq == pytest.approx(_drift_sq(last, start.state_dict, model), rel=1e-4)
     assert read_log(trained)[-1].anchor_drift_sq is None  # a run without the pull logs none
+    init.rename(tmp_path / "moved.pt")
     capsys.readouterr()
+    assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot resume" in err and "--anchor-weight" in err and str(init) in err
+    assert len(err.strip().splitlines()) == 1 and len(read_log(run_dir)) == 2  # nothing trained
     assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"),
                         "--anchor-weight", "0.5"]) == 2
     err = capsys.readouterr().err
