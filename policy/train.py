@@ -232,6 +232,8 @@ class Trainer:
         """One pass over the training sequences in shuffled batches."""
         self.model.train()
         cfg = self.config
+        if cfg.anchor_weight > 0.0 and not self.anchor:
+            raise ValueError("anchor_weight > 0 needs the weights to pull toward: call set_anchor first")
         for group in self.optimizer.param_groups:
             group["lr"] = self.learning_rate(self.epoch) * group.get("lr_factor", 1.0)
         order = torch.randperm(len(self.train_set), generator=self.generator).tolist()
@@ -244,8 +246,6 @@ class Trainer:
             loss = self._loss(output, batch)
             total = loss.total
             if cfg.anchor_weight > 0.0:
-                if not self.anchor:
-                    raise ValueError("anchor_weight > 0 needs the weights to pull toward: call set_anchor first")
                 total = total + cfg.anchor_weight * self._anchor_drift()
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
