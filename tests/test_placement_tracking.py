@@ -1,0 +1,66 @@
+"""scripts/placement_tracking.py: how far a policy's left palm follows where the neck lies."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "placement_tracking.py"
+spec = importlib.util.spec_from_file_location("placement_tracking", SCRIPT)
+placement_tracking = importlib.util.module_from_spec(spec)
+sys.modules[spec.name] = placement_tracking
+spec.loader.exec_module(placement_tracking)
+
+SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
+
+
+def test_the_landing_is_the_first_step_after_the_start_with_the_palm_low_enough():
+    bed_m = 0.6
+    heights = np.full(200, bed_m + 0.3)
+    heights[10] = bed_m + 0.05          # low before the palm counts: ignored
+    heights[70:] = bed_m + 0.1          # within 12 cm from step 70 on
+    palm = [np.array([0.0, 0.0, z]) for z in heights]
+    assert placement_tracking.landing_step(palm, bed_m) == 70
+    assert placement_tracking.landing_step(palm[:70], bed_m) is None
+
+
+def test_the_demonstrator_lands_where_the_neck_is():
+    # it knows the neck: palm minus neck is the same in every scene, so the slope is ~1 and the
+    # offset's spread a few millimetres, along the body and across it; along the body it comes
+    # down about at the neck (across it, beside the body, ~28 cm off)
+    out = placement_tracking.measure("scripted", trials=2, seed=2000)
+    assert out["trials"] == 6 and out["missed"] == 0 and "drive" not in out
+    for axis in ("along_body_x", "across_y"):
+        assert out[axis]["slope"] == pytest.approx(1.0, abs=0.15)
+        assert out[axis]["palm_minus_neck_spread_cm"] < 0.5
+    assert abs(out["along_body_x"]["palm_minus_neck_mean_cm"]) < 2.0
+    assert out["across_y"]["palm_minus_neck_mean_cm"] < -20.0
+
+
+def test_a_checkpoint_is_driven_with_the_drive_options_given(monkeypatch, capsys):
+    seen = []
+    real_make_source = placement_tracking.make_source
+
+    def recording_make_source(policy_spec, world, seed):
+        seen.append(policy_spec)
+        # the demonstrator stands in for the checkpoint: only the spec handed over is checked
+        return real_make_source(placement_tracking.PolicySpec(kind="scripted"), world, seed)
+
+    monkeypatch.setattr(placement_tracking, "make_source", recording_make_source)
+    placement_tracking.main([str(SHIPPED), "--trials", "1", "--torque-feedforward", "right"])
+    out = json.loads(capsys.readouterr().out)
+    assert len(seen) == 3
+    assert all(s.kind == "checkpoint" and s.checkpoint == str(SHIPPED) and s.torque_feedforward == "right"
+               for s in seen)
+    assert out["drive"]["torque_feedforward"] == "right"
+
+
+def test_drive_options_are_refused_for_the_demonstrator_and_a_bad_decay_is_refused():
+    with pytest.raises(SystemExit, match="scripted demonstrator has none"):
+        placement_tracking.main(["scripted", "--torque-feedforward", "right"])
+    with pytest.raises(SystemExit, match="finite"):
+        placement_tracking.main([str(SHIPPED), "--temporal-ensemble", "nan"])
