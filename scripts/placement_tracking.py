@@ -55,9 +55,13 @@ def measure(policy: str, trials: int, seed: int, settings: DriveSettings | None 
     if policy == "scripted" and settings.shaped:
         raise SystemExit("drive options shape a checkpoint's predictions; the scripted demonstrator has none")
     if policy != "scripted":
+        from policy.exceptions import PolicyError
+
+        if not os.path.isfile(policy):
+            raise SystemExit(f"checkpoint not found: {policy}")
         try:
             check_drivable(settings, [policy])
-        except ValueError as e:
+        except (ValueError, PolicyError) as e:  # as studio eval refuses them
             raise SystemExit(str(e)) from None
     torch.set_num_threads(1)
     spec = (PolicySpec(kind="scripted") if policy == "scripted"

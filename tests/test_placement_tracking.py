@@ -59,8 +59,10 @@ def test_a_checkpoint_is_driven_with_the_drive_options_given(monkeypatch, capsys
     assert out["drive"]["torque_feedforward"] == "right"
 
 
-def test_drive_options_are_refused_for_the_demonstrator_and_a_bad_decay_is_refused():
+def test_drive_options_are_refused_for_the_demonstrator_and_a_bad_decay_or_checkpoint_is_refused(tmp_path):
     with pytest.raises(SystemExit, match="scripted demonstrator has none"):
         placement_tracking.main(["scripted", "--torque-feedforward", "right"])
     with pytest.raises(SystemExit, match="finite"):
         placement_tracking.main([str(SHIPPED), "--temporal-ensemble", "nan"])
+    with pytest.raises(SystemExit, match="checkpoint not found"):
+        placement_tracking.main([str(tmp_path / "missing.pt")])
