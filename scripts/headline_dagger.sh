@@ -61,8 +61,13 @@ label_validation() {
 step demos studio demo --episodes 9 --data "$DATA"                 # 3 per height 59/65/71
 step validation_demos studio demo --episodes 3 --seed 100 --data "$DATA"
 step validation_labels label_validation
-step it0 studio train --model sknet --data "$DATA" --out "$OUT/it0" --epochs 100 \
-    --attention-temperature 0.05 --joint-horizon 10 --threads "$THREADS"
+# the start policy from the demonstrations alone (an interrupted one starts over, as train's do)
+start_policy() {
+    rm -rf "${OUT:?}/it0"
+    studio train --model sknet --data "$DATA" --out "$OUT/it0" --epochs 100 \
+        --attention-temperature 0.05 --joint-horizon 10 --threads "$THREADS"
+}
+step it0 start_policy
 
 prev=$OUT/it0/best.pt
 # iterations 1-4 at the three training heights: number, betas, scenes per height, epochs
