@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -95,6 +96,9 @@ class PolicyRunner:
         self._points_right: torch.Tensor | None = None
         self._previous_joints: torch.Tensor | None = None
         self.steps = 0
+        #: a probe's edit of I_r(0)'s attention points ``[K, 2]`` before the LSTM sees them
+        #: (``scripts/placement_tracking.py --right-dx-gain``); None, as in every drive
+        self.right_points_transform: Callable[[torch.Tensor], torch.Tensor] | None = None
 
     @classmethod
     def load(cls, path: str | os.PathLike, threads: int | None = 1, decode_images: bool = False) -> "PolicyRunner":
@@ -112,6 +116,13 @@ class PolicyRunner:
         Read-only use, for probes of what the state carries (``scripts/placement_decoding.py``)."""
         return self._state
 
+    @property
+    def right_points(self) -> torch.Tensor | None:
+        """I_r(0)'s attention points ``[K, 2]`` (0–1) as the LSTM gets them (None before :meth:`reset`).
+
+        Read-only use, for probes (``scripts/placement_tracking.py``)."""
+        return self._points_right
+
     def _image(self, image: np.ndarray | None, which: str) -> torch.Tensor:
         size = self.metadata.model.image_size_px
         if image is None or np.shape(image) != (size, size, 3):
@@ -124,6 +135,8 @@ class PolicyRunner:
         """Start an episode: capture I_r(0) and clear the LSTM state."""
         right = self._image(first_observation.right_image, "right")[None]
         self._points_right = self.model.attention_points(right, right=True)[0]
+        if self.right_points_transform is not None:
+            self._points_right = self.right_points_transform(self._points_right)
         self._state = None
         self._previous_joints = None
         self.steps = 0

@@ -66,3 +66,61 @@ def test_drive_options_are_refused_for_the_demonstrator_and_a_bad_decay_or_check
         placement_tracking.main([str(SHIPPED), "--temporal-ensemble", "nan"])
     with pytest.raises(SystemExit, match="checkpoint not found"):
         placement_tracking.main([str(tmp_path / "missing.pt")])
+
+
+def _linear_right_view(rng, n=120, coords=10):
+    """Points that move linearly with the placement: mean + Z @ A (dx, dy, yaw, height)."""
+    z = np.c_[rng.uniform(-0.03, 0.03, (n, 2)), rng.uniform(-0.05, 0.05, n), rng.choice([0.56, 0.65, 0.71], n)]
+    a = rng.normal(0.0, 2.0, (4, coords))
+    return z, 0.5 + (z - z.mean(axis=0)) @ a, a
+
+
+def test_the_calibration_reads_dx_from_the_points_and_the_gain_scales_only_the_along_body_part():
+    z, points, a = _linear_right_view(np.random.default_rng(0))
+    cal = placement_tracking.RightViewCalibration.fit(points, z)
+    assert cal.readout_rms_cm < 1e-6  # exact on noise-free linear points, held out too
+    np.testing.assert_allclose(cal.dx_direction, a[0], atol=1e-8)
+    read = lambda p: cal.readout[0] + cal.readout[1:] @ p  # noqa: E731
+    p = points[7]
+    np.testing.assert_allclose(cal.dx_gain(1.0)(p), p)
+    for gain in (0.0, 2.0):
+        edited = cal.dx_gain(gain)(p)
+        # the edited points read `gain` times as far along the body from the mean ...
+        assert read(edited) - cal.mean_dx_m == pytest.approx(gain * (z[7, 0] - cal.mean_dx_m), abs=1e-9)
+        # ... and moved only along u: dy, yaw and the height read from them as before
+        np.testing.assert_allclose(edited - p, (gain - 1.0) * (z[7, 0] - cal.mean_dx_m) * a[0], atol=1e-9)
+    np.testing.assert_allclose(cal.frozen()(p), points.mean(axis=0))
+
+
+def test_too_few_calibration_scenes_or_a_bad_gain_are_refused():
+    z, points, _ = _linear_right_view(np.random.default_rng(1), n=12)
+    with pytest.raises(ValueError, match="too few"):
+        placement_tracking.RightViewCalibration.fit(points, z)
+    for argv, message in (([str(SHIPPED), "--right-dx-gain", "-1"], ">= 0"),
+                          ([str(SHIPPED), "--right-dx-gain", "nan"], ">= 0"),
+                          ([str(SHIPPED), "--freeze-right-points", "--calibration-scenes", "2"], "at least 4"),
+                          (["scripted", "--right-dx-gain", "2"], "scripted demonstrator has none")):
+        with pytest.raises(SystemExit, match=message):
+            placement_tracking.main(argv)
+    with pytest.raises(SystemExit):  # one edit at a time
+        placement_tracking.main([str(SHIPPED), "--right-dx-gain", "2", "--freeze-right-points"])
+
+
+def test_frozen_right_points_reach_the_policy_in_every_trial(monkeypatch, capsys):
+    runners = []
+    real_make_source = placement_tracking.make_source
+
+    def recording_make_source(policy_spec, world, seed):
+        source = real_make_source(policy_spec, world, seed)
+        runners.append(source.runner)
+        return source
+
+    monkeypatch.setattr(placement_tracking, "make_source", recording_make_source)
+    placement_tracking.main([str(SHIPPED), "--trials", "1", "--freeze-right-points", "--calibration-scenes", "4"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["right_points"]["edit"] == "frozen" and out["right_points"]["calibration_scenes"] == 24
+    assert len(runners) == 3
+    # three scenes at three heights, one I_r(0) as the LSTM got it: the calibration's mean
+    torch = pytest.importorskip("torch")
+    first = runners[0].right_points
+    assert all(torch.equal(r.right_points, first) for r in runners[1:])

@@ -163,6 +163,21 @@ def test_reset_captures_the_first_right_image(tmp_path, episodes):
     assert not np.allclose(runner.step(_observation(ep, 0)).points_right_px, first)
 
 
+def test_a_probes_right_point_transform_edits_what_the_lstm_gets_at_reset(tmp_path, episodes):
+    path, _ = _checkpoint(tmp_path, episodes)
+    runner = PolicyRunner.load(path)
+    ep = episodes[0]
+    runner.reset(_observation(ep, 0))
+    raw = runner.right_points.clone()
+    plain = runner.step(_observation(ep, 0))
+    runner.right_points_transform = lambda points: points + 0.1
+    runner.reset(_observation(ep, 0))
+    torch.testing.assert_close(runner.right_points, raw + 0.1)
+    edited = runner.step(_observation(ep, 0))
+    np.testing.assert_allclose(edited.points_right_px, plain.points_right_px + 0.1 * runner._px_scale, atol=1e-4)
+    assert not np.allclose(edited.joint_targets_rad, plain.joint_targets_rad)  # the LSTM read the edit
+
+
 def test_stepping_reproduces_the_training_forward_pass(tmp_path, episodes):
     """Closed loop and training share one path: step-by-step predictions equal the batched ones."""
     path, dataset = _checkpoint(tmp_path, episodes)
