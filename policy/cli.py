@@ -115,6 +115,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="with --init: add W × Σ(θ − θ_init)² to the training loss, holding the weights near "
                              "the start checkpoint's (L2-SP) so a fine-tune on new data keeps what it learnt "
                              "elsewhere (default 0: no pull)")
+    parser.add_argument("--right-dx-noise-cm", type=float, default=0.0, metavar="CM",
+                        help="shift the initial right image's attention points per sequence as a mannequin displaced "
+                             "N(0, CM) cm along the body would move them, targets unchanged, so the policy reads the "
+                             "placement from the left image (default 0: off)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -145,7 +149,8 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
             threads=args.threads, init_checkpoint=args.init, anchor_weight=args.anchor_weight,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,
-            augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift),
+            augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift,
+                                      right_dx_noise_cm=args.right_dx_noise_cm),
             loss_weights=LossWeights(image=args.image_loss, angle=args.angle_loss, torque=args.torque_loss,
                                      attention=args.attention_loss,
                                      angle_channels=args.angle_channel_weights, palm=args.palm_loss,

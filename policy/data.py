@@ -182,6 +182,12 @@ class Augmentation(BaseModel):
             targets stay on the path, so the model learns to steer back (DART-style noise
             injection, Laskey et al. 2017). 0 turns it off.
         angle_drift_steps: Correlation time of that offset, in steps.
+        right_dx_noise_cm: Shift I_r(0)'s attention points, per sequence, as far as a mannequin
+            displaced by a Gaussian this many centimetres along the body would move them (the
+            direction fitted on the training episodes' recorded placements, see
+            :class:`policy.train.Trainer`), while the targets keep the true placement: the one view
+            the policy reads the placement from becomes unreliable along the body, so it has to
+            read it from the left image it sees all the way down. 0 turns it off.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -193,6 +199,7 @@ class Augmentation(BaseModel):
     joint_noise_std: float = Field(default=0.01, ge=0.0, le=1.0)
     angle_drift_std: float = Field(default=0.0, ge=0.0, le=1.0)
     angle_drift_steps: float = Field(default=20.0, gt=0.0)
+    right_dx_noise_cm: float = Field(default=0.0, ge=0.0, le=100.0, allow_inf_nan=False)
 
     @classmethod
     def none(cls) -> "Augmentation":

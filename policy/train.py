@@ -40,7 +40,7 @@ from policy.config import (
     snapshot_name,
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
-from policy.exceptions import CheckpointError, RunDirError
+from policy.exceptions import CheckpointError, MismatchedEpisodes, RunDirError
 from policy.model.sarnn import (
     PLACEMENT_READOUT_LR_FACTOR,
     POINT_SKIP_LR_FACTOR,
@@ -178,7 +178,10 @@ class Trainer:
         self.optimizer = torch.optim.Adam(groups, lr=config.learning_rate)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
-        self._fit_right_point_norm()
+        #: ``[2K]`` how I_r(0)'s points move per cm of the mannequin along the body (for
+        #: ``augmentation.right_dx_noise_cm``; refitted after every epoch, as the points move)
+        self.right_dx_direction: torch.Tensor | None = None
+        self._refit_right_view()
         if config.loss_weights.palm > 0.0:
             for dataset in (train_set, validation_set):
                 if dataset is not None:
@@ -241,8 +244,10 @@ class Trainer:
         for start in range(0, len(order), cfg.batch_size):
             chunk = order[start:start + cfg.batch_size]
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
-            output = self.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints,
-                                joint_input_mix=cfg.joint_input_mix)
+            points_right = self._shifted_right_points(batch.image_right0)
+            output = self.model(batch.images_left, batch.image_right0 if points_right is None else None, batch.joints,
+                                prior_joints=batch.prior_joints, joint_input_mix=cfg.joint_input_mix,
+                                points_right=points_right)
             loss = self._loss(output, batch)
             total = loss.total
             if cfg.anchor_weight > 0.0:
@@ -253,14 +258,30 @@ class Trainer:
                 torch.nn.utils.clip_grad_norm_(self._parameters(), cfg.grad_clip_norm)
             self.optimizer.step()
             terms.append((_detached(loss), len(chunk)))
-        self._fit_right_point_norm()
+        self._refit_right_view()
         self.epoch += 1
         return EpochLosses.mean(terms)
 
-    def _fit_right_point_norm(self) -> None:
-        """Refit the right-point standardisation (if the model has it) to the clean I_r(0)."""
+    def _refit_right_view(self) -> None:
+        """Refit the right-point standardisation (if the model has it) to the clean I_r(0), and
+        the along-body direction of the right points (if ``right_dx_noise_cm`` asks for it)."""
         if self.config.model.right_point_norm:
             self.model.fit_right_point_norm(images_to_tensor(self.train_set.images_right0))
+        if self.config.augmentation.right_dx_noise_cm > 0.0:
+            with torch.no_grad():
+                points = self.model.attention_points(images_to_tensor(self.train_set.images_right0), right=True)
+            self.right_dx_direction = fit_dx_direction(points.reshape(len(points), -1).float(),
+                                                       self.train_set.placement_cm)
+
+    def _shifted_right_points(self, image_right0: torch.Tensor) -> torch.Tensor | None:
+        """I_r(0)'s points, each sequence's shifted along :attr:`right_dx_direction` by a Gaussian
+        ``right_dx_noise_cm`` (None without that augmentation: the model computes them itself)."""
+        sigma_cm = self.config.augmentation.right_dx_noise_cm
+        if sigma_cm <= 0.0 or self.right_dx_direction is None:
+            return None
+        points = self.model.attention_points(image_right0, right=True)  # [B, K, 2], the gradient flows
+        shift_cm = sigma_cm * torch.randn(len(points), generator=self.generator)
+        return points + (shift_cm[:, None] * self.right_dx_direction).reshape(points.shape).to(points.dtype)
 
     @torch.no_grad()
     def evaluate(self, dataset: SequenceDataset) -> EpochLosses:
@@ -310,6 +331,24 @@ class Trainer:
         self.best_validation = float(resume["best_validation"])
         self.best_epoch = int(resume["best_epoch"])
         return float(resume.get("elapsed_s", 0.0))
+
+
+def fit_dx_direction(points: torch.Tensor, placement_cm: torch.Tensor) -> torch.Tensor:
+    """Per cm of the mannequin along the body, how far the points move: ``points`` ``[N, P]``
+    fitted by least squares on ``[1, dx, dy, dyaw]`` (``placement_cm`` ``[N, 3]``: cm, cm, °);
+    the dx column, ``[P]``.
+
+    Raises:
+        MismatchedEpisodes: Too few episodes, or their placement along the body does not vary
+            (no recorded placement), so there is no direction to fit.
+    """
+    n = len(points)
+    if n < 5 or float(placement_cm[:, 0].std()) < 1e-3:
+        raise MismatchedEpisodes(f"right_dx_noise_cm (--right-dx-noise-cm) needs episodes whose mannequin lay at different "
+                         f"places along the body (their metadata's placement_dx_m); {n} episode(s), dx spread "
+                         f"{float(placement_cm[:, 0].std()) if n > 1 else 0.0:.3g} cm")
+    design = torch.cat([torch.ones(n, 1), placement_cm.float()], dim=1).double()
+    return torch.linalg.lstsq(design, points.double()).solution[1].float()
 
 
 def _detached(loss: LossTerms) -> LossTerms:
@@ -413,7 +452,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     elapsed = trainer.restore(previous.state_dict, previous.resume) if previous is not None else 0.0
     if init is not None:
         trainer.model.load_state_dict(init.state_dict)
-        trainer._fit_right_point_norm()  # on this data, as every epoch will
+    if init is not None or previous is not None:
+        trainer._refit_right_view()  # to the weights loaded, on this data, as every epoch will
     if anchor is not None:
         trainer.set_anchor(anchor.state_dict)
     run_dir.mkdir(parents=True, exist_ok=True)

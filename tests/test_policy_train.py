@@ -13,7 +13,7 @@ import torch
 from policy.checkpoint import load_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset, load_dataset
-from policy.exceptions import CheckpointError
+from policy.exceptions import CheckpointError, MismatchedEpisodes
 from policy.model.config import ModelConfig
 from policy.train import Trainer, read_log
 from studio import __version__
@@ -165,6 +165,16 @@ def test_train_errors_are_one_line(tmp_path, capsys):
     assert "nothing to resume" in capsys.readouterr().err
     assert studio_main(["train", "--epochs", "0", "--out", str(tmp_path / "run")]) == 2
     assert "epochs" in capsys.readouterr().err
+    assert studio_main(["train", "--right-dx-noise-cm", "-1", "--out", str(tmp_path / "run")]) == 2
+    assert "right_dx_noise_cm" in capsys.readouterr().err
+
+
+def test_right_dx_noise_on_too_few_scenes_is_refused_in_one_line(data_dir, tmp_path, capsys):
+    # two demonstrations: too few placements to fit how the right points move along the body
+    assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "run"), "--epochs", "1",
+                        "--threads", "1", "--right-dx-noise-cm", "2"]) == 2
+    err = capsys.readouterr().err
+    assert "different places along the body" in err and "Traceback" not in err
 
 
 def test_a_file_that_is_not_a_checkpoint_is_a_clear_error(tmp_path):
@@ -483,3 +493,52 @@ def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_o
         assert studio_main([*args[:-2], "--out", str(tmp_path / "bad"), "--anchor-weight", bad]) == 2
         assert "anchor_weight" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_along_body_direction_is_the_points_motion_per_cm_and_flat_placements_are_refused():
+    from policy.train import fit_dx_direction
+
+    g = torch.Generator().manual_seed(0)
+    placement_cm = 6.0 * torch.rand(40, 3, generator=g) - 3.0
+    motion = torch.randn(3, 10, generator=g)  # how 10 point coordinates move per cm (dx, dy) and per degree
+    points = 0.5 + 0.01 * placement_cm @ motion
+    torch.testing.assert_close(fit_dx_direction(points, placement_cm), 0.01 * motion[0], atol=1e-5, rtol=1e-4)
+    with pytest.raises(MismatchedEpisodes, match="different places along the body"):
+        fit_dx_direction(points, torch.zeros(40, 3))
+    with pytest.raises(MismatchedEpisodes, match="different places along the body"):
+        fit_dx_direction(points[:3], placement_cm[:3])
+
+
+def test_right_dx_noise_shifts_each_sequences_right_points_along_that_direction_and_reaches_the_model():
+    from policy.bench import synthetic_episodes
+    from policy.data import Augmentation
+
+    dataset = SequenceDataset(synthetic_episodes(8, 12, seed=5), sequence_steps=12)
+    dataset.placement_cm = 6.0 * torch.rand(8, 3, generator=torch.Generator().manual_seed(1)) - 3.0
+    sigma_cm = 2.0
+    config = TrainConfig(batch_size=4, sequence_steps=12, model=ModelConfig(conv_channels=(4, 8)),
+                         augmentation=Augmentation.none().model_copy(update={"right_dx_noise_cm": sigma_cm}))
+    trainer = Trainer(config, dataset)
+    u = trainer.right_dx_direction
+    assert u is not None and u.shape == (10,) and float(u.abs().max()) > 0
+    images = dataset.batch(list(range(8))).image_right0
+    with torch.no_grad():
+        clean = trainer.model.attention_points(images, right=True).reshape(8, -1)
+        shifts = [trainer._shifted_right_points(images).reshape(8, -1) - clean for _ in range(50)]
+    scale_cm = torch.stack([(s @ u) / (u @ u) for s in shifts])  # [50, 8] cm each sequence was moved
+    for s, cm in zip(shifts, scale_cm):
+        torch.testing.assert_close(s, cm[:, None] * u, atol=1e-5, rtol=1e-3)  # only along u
+    assert float(scale_cm.std()) == pytest.approx(sigma_cm, rel=0.15)
+    seen = []
+    forward = trainer.model.forward
+
+    def spy(*args, **kwargs):
+        seen.append((args[1], kwargs.get("points_right")))
+        return forward(*args, **kwargs)
+
+    trainer.model.forward = spy
+    trainer.train_epoch()
+    assert seen and all(image is None and points is not None for image, points in seen)
+    # without the option the model computes the clean points itself, as before
+    plain = Trainer(config.model_copy(update={"augmentation": Augmentation.none()}), dataset)
+    assert plain.right_dx_direction is None and plain._shifted_right_points(images) is None
