@@ -343,10 +343,11 @@ def fit_dx_direction(points: torch.Tensor, placement_cm: torch.Tensor) -> torch.
             (no recorded placement), so there is no direction to fit.
     """
     n = len(points)
-    if n < 5 or float(placement_cm[:, 0].std()) < 1e-3:
-        raise MismatchedEpisodes(f"right_dx_noise_cm (--right-dx-noise-cm) needs episodes whose mannequin lay at different "
-                         f"places along the body (their metadata's placement_dx_m); {n} episode(s), dx spread "
-                         f"{float(placement_cm[:, 0].std()) if n > 1 else 0.0:.3g} cm")
+    spread_cm = float(placement_cm[:, 0].std()) if n > 1 else 0.0
+    if n < 5 or spread_cm < 1e-3:
+        raise MismatchedEpisodes("right_dx_noise_cm (--right-dx-noise-cm) needs episodes whose mannequin lay at "
+                                 "different places along the body (their metadata's placement_dx_m); "
+                                 f"{n} episode(s), dx spread {spread_cm:.3g} cm")
     design = torch.cat([torch.ones(n, 1), placement_cm.float()], dim=1).double()
     return torch.linalg.lstsq(design, points.double()).solution[1].float()
 
