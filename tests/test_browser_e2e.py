@@ -40,7 +40,9 @@ def _open_page(browser, server, width=1000, height=640, canvas_state="visible"):
     page = browser.new_context(viewport={"width": width, "height": height}).new_page()
     page.goto(server.page_url())
     page.wait_for_function("document.getElementById('mode-badge').dataset.mode !== undefined", timeout=20_000)
-    page.frame_locator("#viser-frame").locator("canvas").first.wait_for(state=canvas_state, timeout=60_000)
+    # a readiness wait, not a speed check: the first software-WebGL canvas of a cold clean-clone run once
+    # took over 60 s on the 2-core machine
+    page.frame_locator("#viser-frame").locator("canvas").first.wait_for(state=canvas_state, timeout=150_000)
     return page
 
 
