@@ -12,8 +12,9 @@
 # THREADS (default 2) sets each training's torch threads (docs/headline_run.md's fourth-draw iterations 12
 # and 13xs, and the shipped policy, were trained with THREADS=1). Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
-# cut off (an interrupted training starts that training over; a cut-off rollout collection
-# keeps what it recorded and records its scenes again). About 155 minutes on 2 cores.
+# cut off (an interrupted training goes on from its last finished epoch, `studio train --resume`,
+# or starts over where its episodes changed since; a cut-off rollout collection keeps what it
+# recorded and records its scenes again). About 155 minutes on 2 cores.
 # Runs only the steps that led to the best policy: docs/headline_run.md's iteration 5 (even split),
 # 8 (training), 9 unweighted and 10 with the milder weights are side branches and left out;
 # iteration 8's rollouts are recorded, since the later iterations train on them.
@@ -32,9 +33,19 @@ step() {
     "$@"
     touch "$OUT/.steps/$name"
 }
+# resumed NAME EPOCHS: go on with the training cut off in OUT/NAME (false where there is none,
+# or it cannot resume: its episodes changed since)
+resumed() {
+    [ -e "$OUT/$1/last.pt" ] || return 1
+    log "$1: resuming from $OUT/$1/last.pt"
+    studio train --resume --out "$OUT/$1" --epochs "$2" && return 0
+    log "$1: cannot resume; starting it over"
+    return 1
+}
 # train NAME INIT EPOCHS [extra options]: fine-tune INIT on everything recorded so far
 train() {
     local name=$1 init=$2 epochs=$3; shift 3
+    resumed "$name" "$epochs" && return
     rm -rf "${OUT:?}/$name"
     studio train --init "$init" --data "$DATA" --out "$OUT/$name" --epochs "$epochs" --lr 0.0005 \
         --threads "$THREADS" "$@"
@@ -61,8 +72,9 @@ label_validation() {
 step demos studio demo --episodes 9 --data "$DATA"                 # 3 per height 59/65/71
 step validation_demos studio demo --episodes 3 --seed 100 --data "$DATA"
 step validation_labels label_validation
-# the start policy from the demonstrations alone (an interrupted one starts over, as train's do)
+# the start policy from the demonstrations alone (an interrupted one resumes, as train's do)
 start_policy() {
+    resumed it0 100 && return
     rm -rf "${OUT:?}/it0"
     studio train --model sknet --data "$DATA" --out "$OUT/it0" --epochs 100 \
         --attention-temperature 0.05 --joint-horizon 10 --threads "$THREADS"

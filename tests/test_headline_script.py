@@ -1,0 +1,102 @@
+"""`scripts/headline_dagger.sh` goes on after an interruption: finished steps are skipped, a
+training cut off resumes from its `last.pt`, and one that cannot resume starts over.
+
+The script's steps run against a stand-in `studio` on PATH that logs each call (the real
+commands are tested on their own); what is checked here is which calls the script makes.
+"""
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "headline_dagger.sh"
+
+# A stand-in for the CLI: logs its arguments; `train` leaves last.pt/best.pt in --out and
+# fails after that for the run named in FAKE_CUT (an interrupted training); `train --resume`
+# exits FAKE_RESUME_RC (0: resumed; otherwise refused, as for changed episodes).
+FAKE_STUDIO = r"""#!/usr/bin/env bash
+echo "$*" >> "$FAKE_LOG"
+out=; resume=0; prev=
+for a in "$@"; do
+    [ "$prev" = --out ] && out=$a
+    [ "$a" = --resume ] && resume=1
+    prev=$a
+done
+case "$1" in
+    train)
+        [ "$resume" = 1 ] && exit "${FAKE_RESUME_RC:-0}"
+        mkdir -p "$out" && touch "$out/last.pt" "$out/best.pt"
+        [ "$out" = "${FAKE_CUT:-}" ] && exit 1
+        exit 0 ;;
+    average) touch "$out" ;;
+    episodes) [ "$2" = list ] && echo '{"episodes": []}' ;;
+esac
+exit 0
+"""
+
+
+@pytest.fixture
+def chain(tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "studio"
+    fake.write_text(FAKE_STUDIO)
+    fake.chmod(0o755)
+    out = tmp_path / "hd"
+    log = tmp_path / "calls.log"
+
+    def run(**env):
+        log.write_text("")
+        full_env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "FAKE_LOG": str(log), **env}
+        done = subprocess.run(["bash", str(SCRIPT), str(out)], env=full_env, capture_output=True, text=True,
+                              timeout=60)
+        return done, log.read_text().splitlines()
+
+    return out, run
+
+
+def trainings(calls):
+    return [c for c in calls if c.startswith("train ")]
+
+
+def test_a_cut_off_training_resumes_from_its_last_epoch_and_finished_steps_are_skipped(chain):
+    out, run = chain
+    first, calls = run(FAKE_CUT=str(out / "it7"))
+    assert first.returncode != 0, "the stand-in's cut-off training should stop the chain"
+    assert any(f"--out {out}/it7 " in c for c in trainings(calls))
+    assert not (out / ".steps" / "it7").exists() and (out / ".steps" / "it6").exists()
+
+    second, calls = run()
+    assert second.returncode == 0, second.stderr
+    train_calls = trainings(calls)
+    assert train_calls[0] == f"train --resume --out {out}/it7 --epochs 15"
+    assert not any(f"--out {out}/it7" in c for c in train_calls[1:]), "it7 trained again after resuming"
+    assert not any(f"--out {out}/it{n} " in c for c in train_calls for n in range(7)), "finished steps rerun"
+    assert (out / ".steps" / "it7").exists() and (out / ".steps" / "it13xs").exists()
+    assert "it6: done before, skipped" in second.stderr
+
+
+def test_a_training_that_cannot_resume_starts_over_from_its_start_checkpoint(chain):
+    out, run = chain
+    run(FAKE_CUT=str(out / "it7"))
+    leftover = out / "it7" / "epoch_0003.pt"
+    leftover.touch()
+
+    again, calls = run(FAKE_RESUME_RC="2")
+    assert again.returncode == 0, again.stderr
+    train_calls = trainings(calls)
+    assert train_calls[0] == f"train --resume --out {out}/it7 --epochs 15"
+    assert train_calls[1].startswith(f"train --init {out}/it6/last.pt --data {out}/data --out {out}/it7 --epochs 15")
+    assert "it7: cannot resume; starting it over" in again.stderr
+    assert not leftover.exists(), "the run that could not resume was not cleared before starting over"
+
+
+def test_an_interrupted_start_policy_resumes_too(chain):
+    out, run = chain
+    run(FAKE_CUT=str(out / "it0"))
+    again, calls = run()
+    assert again.returncode == 0, again.stderr
+    assert trainings(calls)[0] == f"train --resume --out {out}/it0 --epochs 100"
+    assert not any(f"--out {out}/it0" in c for c in trainings(calls)[1:])
