@@ -10,7 +10,10 @@ trial that did not both reach and lift. The report says how many scenes fail for
 policies, lists those failed by at least --min-policies (default: all but one) with the
 mannequin's placement and each failing policy's first reason, and splits each policy's failure
 rate by where the mannequin lay along the body: at least --far-cm toward the bed's head end
-(dx ≤ −far), as far toward its foot end, or between.
+(dx ≤ −far), as far toward its foot end, or between. A failure whose reach pressed (the left
+wrist over 1 N·m) also says where: the first step over the limit and the left palm's height
+over the mattress then — on the way down (the palm ≥ 8 cm up) or low (the slide under the neck
+runs ~2 cm up) — and each policy's pressed reaches are counted both ways.
 Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
 """
 from __future__ import annotations
@@ -22,13 +25,19 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 from pydantic import ValidationError
 
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import along_body_m
+from studio.evaluation.success import WRIST_TORQUE_THRESHOLD_NM, reach_end_step
 from studio.sim.world import MannequinPlacement
 
 Scene = tuple[float, int]  # (bed height cm, trial seed)
+# a reach pressed "on the way down" where the palm was at least this high over the mattress when
+# the wrist first went over the limit: the demonstrator's descent rounds its corner ~8 cm up (the
+# slide height 3.75 cm + the hover 4.5 cm) and slides in under the neck ~2 cm up
+DOWN_FROM_CM = 8.0
 
 
 def read_trials(paths: list[Path]) -> dict[Scene, TrialResult]:
@@ -59,6 +68,22 @@ def failed(trial: TrialResult) -> bool:
     return not (trial.verdict.reaching_success and trial.verdict.lifting_success)
 
 
+def first_press(trial: TrialResult) -> dict | None:
+    """Where the reach first pressed: the first reaching step with the left wrist torque at or
+    over the limit and the left palm's height over the mattress then (cm); None where it never did
+    (or the file has no per-step readings)."""
+    tau = np.abs(np.asarray(trial.wrist_torque_nm, dtype=float))
+    v = trial.verdict
+    end = min(reach_end_step(v.insertion_step, v.lift_onset_step, len(tau)), len(tau), len(trial.left_hand_height_m))
+    over = np.flatnonzero(tau[:end] >= WRIST_TORQUE_THRESHOLD_NM)
+    if over.size == 0:
+        return None
+    step = int(over[0])
+    palm_cm = 100 * trial.left_hand_height_m[step] - trial.bed_height_cm
+    return {"step": step, "palm_over_mattress_cm": round(palm_cm, 1),
+            "where": "down" if palm_cm >= DOWN_FROM_CM else "low"}
+
+
 def side(placement: MannequinPlacement, far_m: float) -> str:
     for toward in ("head", "feet"):
         if along_body_m(placement, toward) >= far_m:
@@ -79,16 +104,20 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
     # where studio eval laid the mannequin: its trial's seed, drawn in the trial's range (±3 cm unless --placement-cm)
     placement = {s: MannequinPlacement.sample(s[1], xy_m=first[s].placement_xy_m) for s in scenes}
     where = {s: side(placement[s], far_m) for s in scenes}
+    press = {name: {s: first_press(policies[name][s]) for s in fails} for name, fails in failures.items()}
     scenes_on = Counter(where.values())
     return {
         "scenes": len(scenes),
         "failed_by_n_policies": {str(n): k for n, k in sorted(Counter(times_failed.values()).items())},
         "shared": [{"bed_height_cm": s[0], "trial": first[s].trial, "seed": s[1], "policies_failed": times_failed[s],
                     "dx_cm": round(100 * placement[s].dx_m, 2), "dy_cm": round(100 * placement[s].dy_m, 2),
-                    "reasons": {n: (policies[n][s].verdict.reasons or ["-"])[0] for n in policies if s in failures[n]}}
+                    "reasons": {n: (policies[n][s].verdict.reasons or ["-"])[0] for n in policies if s in failures[n]},
+                    "pressed": {n: press[n][s] for n in policies if s in failures[n] and press[n][s] is not None}}
                    for s in shared],
         "policies": {name: {"scenes_read": len(policies[name]), "failures": len(fails),
                             "on_shared_scenes": len(fails & shared_set),
+                            "pressed": {k: sum(p is not None and p["where"] == k for p in press[name].values())
+                                        for k in ("down", "low")},
                             "failure_rate_by_side": {k: round(sum(where[s] == k for s in fails) / scenes_on[k], 4)
                                                      for k in ("head", "between", "feet") if scenes_on[k]}}
                      for name, fails in failures.items()},
@@ -130,12 +159,19 @@ def main(argv: list[str] | None = None) -> int:
               f"dy {s['dy_cm']:+.1f} cm, failed by {s['policies_failed']}")
         for reason, who in _grouped(s["reasons"]).items():
             print(f"      {', '.join(who)}: {reason}")
+        for name, p in s["pressed"].items():
+            print(f"      {name} first over {WRIST_TORQUE_THRESHOLD_NM:g} N·m at step {p['step']}, "
+                  f"palm {p['palm_over_mattress_cm']:.1f} cm over the mattress ({_WHERE[p['where']]})")
     print(f"scenes by side (far = {args.far_cm:g} cm): {report['scenes_by_side']}")
     for name, p in report["policies"].items():
         rates = ", ".join(f"{k} {100 * v:.1f} %" for k, v in p["failure_rate_by_side"].items())
         print(f"{name}: {p['failures']} failures in {report['scenes']} scenes compared (of {p['scenes_read']} read), "
-              f"{p['on_shared_scenes']} on those listed; failure rate {rates}")
+              f"{p['on_shared_scenes']} on those listed; failure rate {rates}; pressed in the reach "
+              f"{p['pressed']['down']} on the way down, {p['pressed']['low']} low")
     return 0
+
+
+_WHERE = {"down": "on the way down", "low": "low, below the descent's corner"}
 
 
 def _grouped(reasons: dict[str, str]) -> dict[str, list[str]]:

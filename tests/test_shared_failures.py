@@ -95,3 +95,39 @@ def test_bad_input_is_refused_with_the_file_and_line(tmp_path, capsys):
         with pytest.raises(SystemExit):
             shared_failures.main([f"a={good}", f"b={good}", *option])
         assert message in capsys.readouterr().err
+
+
+def _pressing_trial(trial: int, torque_nm: list[float], palm_over_mattress_cm: list[float], lift_onset_step: int | None,
+                    insertion_step: int | None = 2, height_cm: float = 65.0) -> TrialResult:
+    verdict = TrialVerdict(reaching_success=False, lifting_success=False, insertion_step=insertion_step,
+                           lift_onset_step=lift_onset_step, max_reach_wrist_torque_nm=max(torque_nm),
+                           max_torso_pitch_deg=30.0, reasons=["left wrist torque during reaching"])
+    return TrialResult(policy="sknet", bed_height_cm=height_cm, trial=trial, seed=trial_seed(0, height_cm, trial),
+                       verdict=verdict, left_hand_height_m=[(height_cm + h) / 100 for h in palm_over_mattress_cm],
+                       wrist_torque_nm=torque_nm)
+
+
+def test_a_pressed_reach_says_at_which_step_and_how_high_over_the_mattress_it_first_pressed(tmp_path, capsys):
+    palm_cm = [20.0, 15.0, 13.0, 9.0, 4.0, 2.0, 2.0, 2.0]
+    trials = [
+        _pressing_trial(0, [0.2, 0.4, 1.3, 0.5, 0.3, 0.2, 2.0, 2.5], palm_cm, lift_onset_step=6),  # down, step 2
+        _pressing_trial(1, [0.2, 0.4, 0.5, 0.5, 0.3, -1.1, 2.0, 2.5], palm_cm, lift_onset_step=6),  # low, step 5
+        # over the limit only from the lift onset on: the reach did not press
+        _pressing_trial(2, [0.2, 0.4, 0.5, 0.5, 0.3, 0.2, 2.0, 2.5], palm_cm, lift_onset_step=6),
+        # no lift: reaching ends the step after the insertion (step 4), so step 6's 2.0 N·m is not the reach's
+        _pressing_trial(3, [0.2, 0.4, 0.5, 0.5, 0.3, 0.2, 2.0, 2.5], palm_cm, lift_onset_step=None, insertion_step=4),
+    ]
+    path = tmp_path / "a.jsonl"
+    path.write_text("".join(t.model_dump_json() + "\n" for t in trials))
+    assert shared_failures.main([f"a={path}", "--min-policies", "1", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    pressed = {s["trial"]: s["pressed"].get("a") for s in report["shared"]}
+    assert pressed[0] == {"step": 2, "palm_over_mattress_cm": 13.0, "where": "down"}
+    assert pressed[1] == {"step": 5, "palm_over_mattress_cm": 2.0, "where": "low"}
+    assert pressed[2] is None and pressed[3] is None
+    assert report["policies"]["a"]["pressed"] == {"down": 1, "low": 1}
+
+    assert shared_failures.main([f"a={path}", "--min-policies", "1"]) == 0
+    text = capsys.readouterr().out
+    assert "a first over 1 N·m at step 2, palm 13.0 cm over the mattress (on the way down)" in text
+    assert "pressed in the reach 1 on the way down, 1 low" in text

@@ -77,6 +77,14 @@ def _inserted(palm: np.ndarray, neck: np.ndarray) -> bool:
     return abs(dx) < INSERT_X_M and INSERT_Y_M[0] <= dy <= INSERT_Y_M[1] and palm[2] < neck[2]
 
 
+def reach_end_step(insertion_step: int | None, lift_onset_step: int | None, steps: int) -> int:
+    """The step reaching ends before: the lift onset; with no lift, the step after the insertion;
+    with no insertion either, the trajectory's end."""
+    if lift_onset_step is not None:
+        return lift_onset_step
+    return insertion_step + 1 if insertion_step is not None else steps
+
+
 def judge(trajectory: Trajectory) -> TrialVerdict:
     """Apply the reaching and lifting criteria to one trajectory."""
     n = len(trajectory)
@@ -90,7 +98,7 @@ def judge(trajectory: Trajectory) -> TrialVerdict:
     t_lift = None
     if t_insert is not None:
         t_lift = next((t for t in range(t_insert, n) if tau[t] > WRIST_TORQUE_THRESHOLD_NM), None)
-    reach_end = t_lift if t_lift is not None else (t_insert + 1 if t_insert is not None else n)
+    reach_end = reach_end_step(t_insert, t_lift, n)
     max_reach_tau = float(tau[:reach_end].max()) if reach_end > 0 else 0.0
     window_end = min(n, (t_lift if t_lift is not None else n) + GRACE_STEPS)
 
