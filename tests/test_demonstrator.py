@@ -146,6 +146,36 @@ def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_nec
         assert closest["head in the lift"] >= 0.02, (height_cm, closest)
 
 
+def test_on_the_way_down_the_left_hand_passes_the_upper_back_with_3_cm_to_spare(headless_world):
+    """Policies that failed with the mannequin toward the bed's head end brushed the upper back
+    on the way down (the palm 9-16 cm over the mattress, the wrist over 1 N·m): there the
+    demonstrator now comes down 2.5 cm toward the head from the neck and rounds its corner 1 cm
+    further toward the head than the slide starts, so the hand keeps ≥ 3 cm from the back (with
+    the descent over the neck, as before: 2.0-3.6 cm over these five scenes) while the head
+    stays 12 cm off."""
+    import mujoco
+
+    from studio.sim.world import MannequinPlacement
+
+    w = headless_world
+    m, d = w.model, w.data
+    hand = [m.geom(n).id for n in ("left_palm", "left_fingers")]
+    torso, head = m.geom("torso").id, m.geom("head").id
+    for height_cm, seed in ((56.0, 11), (59.0, 14), (65.0, 12), (68.0, 15), (71.0, 13)):
+        obs = w.reset(bed_height_cm=height_cm, placement=MannequinPlacement.sample(seed))
+        demo = ScriptedDemonstrator(w, seed=seed)
+        demo.reset(obs)
+        closest = {"torso": 1.0, "head": 1.0}
+        for step in range(int(demo.plan.t_lift_start / 0.05)):
+            obs = w.step(demo.command(obs))
+            if step > 20 and 100 * w.truth().left_palm_pos_m[2] - height_cm >= 8.0:  # on the way down
+                for name, other in (("torso", torso), ("head", head)):
+                    gap = min(mujoco.mj_geomDistance(m, d, g, other, 0.2, None) for g in hand)
+                    closest[name] = min(closest[name], gap)
+        assert closest["torso"] >= 0.03, (height_cm, closest)
+        assert closest["head"] >= 0.10, (height_cm, closest)
+
+
 @pytest.mark.parametrize("height_cm", [56.0, 59.0, 71.0])
 def test_a_right_hand_aimed_3_cm_too_high_still_steadies_the_knee(headless_world, monkeypatch, height_cm):
     """Below the trained beds, policies stopped their right hand 0.2-1.7 cm above the knee

@@ -1,5 +1,6 @@
 """`scripts/headline_dagger.sh` goes on after an interruption: finished steps are skipped, a
-training cut off resumes from its `last.pt`, and one that cannot resume starts over.
+training cut off resumes from its `last.pt`, and one that cannot resume starts over; and
+`scripts/headline_finetune.sh` records and trains what its header says.
 
 The script's steps run against a stand-in `studio` on PATH that logs each call (the real
 commands are tested on their own); what is checked here is which calls the script makes.
@@ -11,7 +12,8 @@ from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "headline_dagger.sh"
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+SCRIPT = SCRIPTS / "headline_dagger.sh"
 
 # A stand-in for the CLI: logs its arguments; `train` leaves last.pt/best.pt in --out and
 # fails after that for the run named in FAKE_CUT (an interrupted training); `train --resume`
@@ -47,10 +49,10 @@ def chain(tmp_path):
     out = tmp_path / "hd"
     log = tmp_path / "calls.log"
 
-    def run(**env):
+    def run(script=SCRIPT, **env):
         log.write_text("")
         full_env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "FAKE_LOG": str(log), **env}
-        done = subprocess.run(["bash", str(SCRIPT), str(out)], env=full_env, capture_output=True, text=True,
+        done = subprocess.run(["bash", str(script), str(out)], env=full_env, capture_output=True, text=True,
                               timeout=60)
         return done, log.read_text().splitlines()
 
@@ -100,3 +102,28 @@ def test_an_interrupted_start_policy_resumes_too(chain):
     assert again.returncode == 0, again.stderr
     assert trainings(calls)[0] == f"train --resume --out {out}/it0 --epochs 100"
     assert not any(f"--out {out}/it0" in c for c in trainings(calls)[1:])
+
+
+def test_the_fine_tune_drives_13xs_with_the_lead_over_its_scenes_then_trains_six_anchored_epochs(chain):
+    out, run = chain
+    done, calls = run(script=SCRIPTS / "headline_finetune.sh")
+    assert done.returncode == 0, done.stderr
+    start = "policy/pretrained/sknet_13xs.pt"
+    data = f"{out}/data"
+    lead = "--torque-feedforward right --beta 0"
+    assert [c for c in calls if c.startswith("dagger ")] == [
+        f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 60 --seed 30 {lead}",
+        f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 30 --seed 31 "
+        f"--min-along-cm 1.5 --along-side head {lead}",
+        f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 30 --seed 32 "
+        f"--min-along-cm 1.5 --along-side feet {lead}",
+    ]
+    assert [c for c in calls if c.startswith("demo ")] == [f"demo --episodes 9 --data {data}",
+                                                          f"demo --episodes 3 --seed 100 --data {data}"]
+    (train,) = trainings(calls)
+    assert train.startswith(f"train --init {start} --data {data} --out {out}/ft --epochs 6 --lr 0.0005 ")
+    assert train.endswith("--anchor-weight 0.05")
+    assert (out / ".steps" / "ft").exists()
+
+    again, calls = run(script=SCRIPTS / "headline_finetune.sh")  # finished: every step skipped
+    assert again.returncode == 0 and calls == []

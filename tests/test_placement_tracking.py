@@ -31,13 +31,17 @@ def test_the_landing_is_the_first_step_after_the_start_with_the_palm_low_enough(
 def test_the_demonstrator_lands_where_the_neck_is():
     # it knows the neck: palm minus neck is the same in every scene, so the slope is ~1 and the
     # offset's spread a few millimetres, along the body and across it; along the body it comes
-    # down about at the neck (across it, beside the body, ~28 cm off)
+    # down where its descent is aimed, toward the head from the neck (across it, beside the body,
+    # ~28 cm off)
+    from studio.teleop.scripted import HOVER_X_OFFSET_M, SLIDE_X_OFFSET_M
+
     out = placement_tracking.measure("scripted", trials=2, seed=2000)
     assert out["trials"] == 6 and out["missed"] == 0 and "drive" not in out
     for axis in ("along_body_x", "across_y"):
         assert out[axis]["slope"] == pytest.approx(1.0, abs=0.15)
         assert out[axis]["palm_minus_neck_spread_cm"] < 0.5
-    assert abs(out["along_body_x"]["palm_minus_neck_mean_cm"]) < 2.0
+    aimed_cm = 100 * (SLIDE_X_OFFSET_M + HOVER_X_OFFSET_M)
+    assert out["along_body_x"]["palm_minus_neck_mean_cm"] == pytest.approx(aimed_cm, abs=0.6)
     assert out["across_y"]["palm_minus_neck_mean_cm"] < -20.0
 
 

@@ -1,7 +1,9 @@
-"""The policy that ships in policy/pretrained/ loads and still does the task closed loop.
+"""The policies that ship in policy/pretrained/ load and still do the task closed loop.
 
-It is iteration 13xs of `scripts/headline_dagger.sh`; this guards it against a change to the world,
-the command path or the inference that would leave it unable to reach and lift.
+The default is iteration 13xs of `scripts/headline_dagger.sh` fine-tuned by
+`scripts/headline_finetune.sh`; its start, 13xs, ships beside it (the fine-tune's START). This
+guards them against a change to the world, the command path or the inference that would leave
+them unable to reach and lift.
 """
 
 import json
@@ -9,14 +11,24 @@ import subprocess
 import sys
 
 from policy.checkpoint import load_checkpoint
-from policy.pretrained import PRETRAINED_SKNET
+import pytest
+
+from policy.pretrained import PRETRAINED_13XS, PRETRAINED_SKNET
 
 
-def test_the_shipped_policy_loads_as_a_weights_only_sknet_checkpoint():
-    checkpoint = load_checkpoint(PRETRAINED_SKNET)
+@pytest.mark.parametrize("path", [PRETRAINED_SKNET, PRETRAINED_13XS], ids=["default", "13xs"])
+def test_the_shipped_policies_load_as_weights_only_sknet_checkpoints(path):
+    checkpoint = load_checkpoint(path)
     assert checkpoint.metadata.model.kind == "sknet"
     assert checkpoint.resume == {}  # no optimiser state shipped
     checkpoint.build_model()
+
+
+def test_the_default_policy_names_the_shipped_13xs_as_the_checkpoint_it_was_fine_tuned_from():
+    """So `studio train --init` provenance in the shipped metadata leads to a file that exists."""
+    start = load_checkpoint(PRETRAINED_SKNET).metadata.train_config.init_checkpoint
+    assert start == "policy/pretrained/sknet_13xs.pt"
+    assert (PRETRAINED_SKNET.parents[2] / start).is_file()
 
 
 def test_the_shipped_policy_reaches_and_lifts_at_a_known_and_an_unknown_height():
@@ -32,8 +44,8 @@ def test_the_shipped_policy_reaches_and_lifts_at_a_known_and_an_unknown_height()
         assert row["reaching_success"] == 2 and row["lifting_success"] == 2, row
 
 
-def test_the_torque_lead_puts_the_shipped_policys_right_hand_on_the_knee_it_hovers_over():
-    """Eval seed 10, 65 cm, trial 28: driven by default the right palm hovers over the knee (it
+def test_the_torque_lead_puts_the_shipped_13xs_right_hand_on_the_knee_it_hovers_over():
+    """13xs at eval seed 10, 65 cm, trial 28: driven by default the right palm hovers over the knee (it
     touched only after the lift began: the trial failed on the knee, measured here); with the right
     arm's command led by its predicted torque (--torque-feedforward right) the palm sits lower on
     the knee before the lift and the trial reaches and lifts."""
@@ -49,7 +61,7 @@ def test_the_torque_lead_puts_the_shipped_policys_right_hand_on_the_knee_it_hove
     over_knee_cm, verdicts = {}, {}
     for lead in ("none", "right"):
         observation = world.reset(bed_height_cm=65.0, placement=MannequinPlacement.sample(seed))
-        source = make_source(PolicySpec(kind="checkpoint", checkpoint=str(PRETRAINED_SKNET), torque_feedforward=lead),
+        source = make_source(PolicySpec(kind="checkpoint", checkpoint=str(PRETRAINED_13XS), torque_feedforward=lead),
                              world, seed)
         heights = []
 

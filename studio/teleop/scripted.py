@@ -47,6 +47,14 @@ SLIDE_X_OFFSET_M = -0.014
 # back (≥ 1.3 cm over 20 trials, `scripts/demonstrator_clearance.py`)
 UNDER_X_OFFSET_M = -0.005
 SLIDE_X_JITTER = 0.5
+# on the way down (the palm 8-20 cm over the mattress) the only body near the hand is the upper
+# back (the head is 12 cm off), which policies a centimetre off brushed with the mannequin toward
+# the head end; so the descent starts (the via point, 30 cm up) 2.5 cm from the neck's centre toward
+# the head and rounds its corner above the slide height (the hover) 1 cm further toward the head
+# than the slide starts: 4.0-4.2 cm from the back there (median; at least 2.9), against 2.7-2.9
+# (1.5) with both at 0 (docs/headline_run.md, "The descent moved toward the head")
+VIA_X_OFFSET_M = -0.025
+HOVER_X_OFFSET_M = -0.01
 # across the bed: the left hand comes down this far to the side of the neck, then slides in
 SIDE_OFFSET_M = 0.27
 # the right palm's target this far below the top of the knee: the hand stops on it, and the
@@ -228,7 +236,7 @@ class ScriptedDemonstrator(CommandSource):
         side_y = neck[1] - SIDE_OFFSET_M
         slide_x, under_x = neck[0] + SLIDE_X_OFFSET_M, neck[0] + UNDER_X_OFFSET_M
         self._waypoints = {
-            "left_via": np.array([neck[0], side_y - 0.06, bed_z + 0.30]) + j[0],
+            "left_via": np.array([neck[0] + VIA_X_OFFSET_M, side_y - 0.06, bed_z + 0.30]) + j[0],
             "left_pre": np.array([slide_x + SLIDE_X_JITTER * j[1, 0], side_y + j[1, 1], bed_z + SLIDE_HEIGHT_M]),
             "left_under": np.array([under_x + SLIDE_X_JITTER * j[2, 0], neck[1] + self.plan.slide_depth_m,
                                     bed_z + SLIDE_HEIGHT_M]),
@@ -247,7 +255,7 @@ class ScriptedDemonstrator(CommandSource):
         """Geometry of the reach: overlapping minimum-jerk sub-movements (start → via →
         hover → slide height → under the neck) summed, which rounds every corner."""
         p, w = self.plan, self._waypoints
-        hover = w["left_pre"] + np.array([0.0, 0.0, HOVER_M])
+        hover = w["left_pre"] + np.array([HOVER_X_OFFSET_M, 0.0, HOVER_M])
         legs = ((self._left_start_pos, w["left_via"], 0.0, p.t_left_pre),
                 (w["left_via"], hover, p.t_left_pre - OVERLAP_S, p.t_left_down),
                 (hover, w["left_pre"], p.t_left_down - OVERLAP_S, p.t_left_low),
