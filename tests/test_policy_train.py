@@ -220,7 +220,10 @@ def test_the_placement_term_teaches_the_state_where_the_mannequin_lies(data_dir)
     trainer = Trainer(TrainConfig(batch_size=2, sequence_steps=24, learning_rate=3e-3, loss_weights=only,
                                   model=ModelConfig(conv_channels=(4, 8))), dataset)
     head_before = trainer.model.joint_head.weight.detach().clone()
-    for _ in range(60):
+    # 100 epochs: the error plateaus before it falls, for longer on some recordings (with the
+    # demonstrator's descent moved toward the head, 0.18 of the mean predictor's at 60 epochs; at
+    # 100 under 0.02 with the descent before and after the move)
+    for _ in range(100):
         trainer.train_epoch()
     ignoring_the_state = (dataset.placement_cm - dataset.placement_cm.mean(0)).pow(2).sum(-1).mean().item()
     assert trainer.evaluate(dataset).placement < 0.1 * ignoring_the_state
