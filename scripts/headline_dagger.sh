@@ -24,24 +24,8 @@ THREADS=${THREADS:-2}
 DATA=$OUT/data
 mkdir -p "$OUT/.steps"
 
-log() { printf '[headline %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
-# step NAME CMD...: run CMD once; skipped when NAME finished before
-step() {
-    local name=$1; shift
-    if [ -e "$OUT/.steps/$name" ]; then log "$name: done before, skipped"; return; fi
-    log "$name: $*"
-    "$@"
-    touch "$OUT/.steps/$name"
-}
-# resumed NAME EPOCHS: go on with the training cut off in OUT/NAME (false where there is none,
-# or it cannot resume: its episodes changed since)
-resumed() {
-    [ -e "$OUT/$1/last.pt" ] || return 1
-    log "$1: resuming from $OUT/$1/last.pt"
-    studio train --resume --out "$OUT/$1" --epochs "$2" && return 0
-    log "$1: cannot resume; starting it over"
-    return 1
-}
+STEP_TAG=headline
+. "$(dirname "${BASH_SOURCE[0]}")/steps.sh"   # log, step, resumed, label_validation
 # train NAME INIT EPOCHS [extra options]: fine-tune INIT on everything recorded so far
 train() {
     local name=$1 init=$2 epochs=$3; shift 3
@@ -62,12 +46,6 @@ collect() {
 }
 # soup OUT CKPT CKPT: the two checkpoints' weights averaged
 soup() { rm -f "$1"; studio average "$2" "$3" --out "$1"; }
-label_validation() {
-    local ids
-    ids=$(studio episodes list --data "$DATA" --json | python -c \
-        "import json,sys; print(' '.join(e['id'] for e in json.load(sys.stdin)['episodes'][9:]))")
-    for id in $ids; do studio episodes label "$id" --split validation --data "$DATA"; done
-}
 
 step demos studio demo --episodes 9 --data "$DATA"                 # 3 per height 59/65/71
 step validation_demos studio demo --episodes 3 --seed 100 --data "$DATA"

@@ -22,22 +22,11 @@ mkdir -p "$OUT/.steps"
 PALM2=6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1     # the joint-loss weights 13xs was trained with
 LEAD=(--torque-feedforward right --beta 0)
 
-log() { printf '[finetune %s] %s\n' "$(date +%H:%M:%S)" "$*" >&2; }
-step() {
-    local name=$1; shift
-    if [ -e "$OUT/.steps/$name" ]; then log "$name: done before, skipped"; return; fi
-    log "$name: $*"
-    "$@"
-    touch "$OUT/.steps/$name"
-}
-label_validation() {
-    local ids
-    ids=$(studio episodes list --data "$DATA" --json | python -c \
-        "import json,sys; print(' '.join(e['id'] for e in json.load(sys.stdin)['episodes'][9:]))")
-    for id in $ids; do studio episodes label "$id" --split validation --data "$DATA"; done
-}
+STEP_TAG=finetune
+. "$(dirname "${BASH_SOURCE[0]}")/steps.sh"   # log, step, resumed, label_validation
+# finetune: 6 epochs of START on everything recorded, held near its weights (a cut-off one resumes)
 finetune() {
-    if [ -e "$OUT/ft/last.pt" ] && studio train --resume --out "$OUT/ft" --epochs 6; then return; fi
+    resumed ft 6 && return
     rm -rf "${OUT:?}/ft"
     studio train --init "$START" --data "$DATA" --out "$OUT/ft" --epochs 6 --lr 0.0005 --threads 2 \
         --angle-channel-weights "$PALM2" --anchor-weight 0.05
