@@ -10,9 +10,9 @@ import json
 import subprocess
 import sys
 
-from policy.checkpoint import load_checkpoint
 import pytest
 
+from policy.checkpoint import load_checkpoint
 from policy.pretrained import PRETRAINED_13XS, PRETRAINED_SKNET
 
 
