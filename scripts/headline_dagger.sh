@@ -3,14 +3,16 @@
 # policy, then closed-loop relabelling (studio dagger) with weight averaging (studio average),
 # through the average of the palm-weighted iterations 9 and 10 (docs/headline_run.md's best policy in its
 # first draw), iteration 11 from that average, iteration 12 on twice the scenes, to iteration
-# 13xs on scenes with the mannequin far along the body (the best measured, which ships as
-# policy/pretrained/sknet_dagger.pt).
+# 13xs on scenes with the mannequin far along the body (which ships as
+# policy/pretrained/sknet_13xs.pt; scripts/headline_finetune.sh fine-tunes it into the shipped default).
+# Its draws so far ran with the demonstrator's earlier descent, over the neck; with the moved one
+# (studio/teleop/scripted.py) a run is a new, unmeasured draw.
 #
 #   bash scripts/headline_dagger.sh [OUT_DIR]        (default runs/headline_dagger; needs
 #                                                     `studio` on PATH: . .venv/bin/activate)
 #
 # THREADS (default 2) sets each training's torch threads (docs/headline_run.md's fourth-draw iterations 12
-# and 13xs, and the shipped policy, were trained with THREADS=1). Every finished step leaves a marker
+# and 13xs, shipped as sknet_13xs.pt, were trained with THREADS=1). Every finished step leaves a marker
 # in OUT_DIR/.steps, so running it again after an interruption goes on from the step that was
 # cut off (an interrupted training goes on from its last finished epoch, `studio train --resume`,
 # or starts over where its episodes changed since; a cut-off rollout collection keeps what it
@@ -97,7 +99,7 @@ step collect12 collect 19 "$OUT/it11s/last.pt" 0 "71 24" "59 16" "65 8"
 step it12 train it12 "$OUT/it11s/last.pt" 12 --angle-channel-weights "$PALM2"
 # iteration 13xs: scenes with the mannequin >= 1.5 cm along the body, the palm weights on both
 # arms (the fourth draw's: 179, 176, 179, 179 of 180 at eval seeds 0-3; ships as
-# policy/pretrained/sknet_dagger.pt)
+# policy/pretrained/sknet_13xs.pt)
 PALM2S=6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1
 COLLECT_OPTS="--min-along-cm 1.5" step collect13x collect 22 "$OUT/it12/last.pt" 0 "71 26" "59 17" "65 8"
 step it13xs train it13xs "$OUT/it12/last.pt" 12 --angle-channel-weights "$PALM2S"

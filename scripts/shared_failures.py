@@ -11,9 +11,9 @@ policies, lists those failed by at least --min-policies (default: all but one) w
 mannequin's placement and each failing policy's first reason, and splits each policy's failure
 rate by where the mannequin lay along the body: at least --far-cm toward the bed's head end
 (dx ≤ −far), as far toward its foot end, or between. A failure whose reach pressed (the left
-wrist over 1 N·m) also says where: the first step over the limit and the left palm's height
-over the mattress then — on the way down (the palm ≥ 8 cm up) or low (the slide under the neck
-runs ~2 cm up) — and each policy's pressed reaches are counted both ways.
+wrist at or over 1 N·m) also says where: the first step over the limit and the left palm's height
+over the mattress then — on the way down (the palm ≥ 8 cm up) or low (in the slide under the
+neck the palm reads ~2.3 cm up) — and each policy's pressed reaches are counted both ways.
 Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
 """
 from __future__ import annotations
@@ -35,8 +35,9 @@ from studio.sim.world import MannequinPlacement
 
 Scene = tuple[float, int]  # (bed height cm, trial seed)
 # a reach pressed "on the way down" where the palm was at least this high over the mattress when
-# the wrist first went over the limit: the demonstrator's descent rounds its corner ~8 cm up (the
-# slide height 3.75 cm + the hover 4.5 cm) and slides in under the neck ~2 cm up
+# the wrist first reached the limit: the demonstrator's descent rounds its corner 4.5 cm over its
+# slide height (3.75 cm, the palm's upper surface), and in the slide the palm's position as
+# recorded (`left_hand_height_m`) reads ~2.3 cm over the mattress
 DOWN_FROM_CM = 8.0
 
 
