@@ -32,7 +32,6 @@ STEP_TAG=headline
 train() {
     local name=$1 init=$2 epochs=$3; shift 3
     resumed "$name" "$epochs" && return
-    rm -rf "${OUT:?}/$name"
     studio train --init "$init" --data "$DATA" --out "$OUT/$name" --epochs "$epochs" --lr 0.0005 \
         --threads "$THREADS" "$@"
 }
@@ -55,7 +54,6 @@ step validation_labels label_validation
 # the start policy from the demonstrations alone (an interrupted one resumes, as train's do)
 start_policy() {
     resumed it0 100 && return
-    rm -rf "${OUT:?}/it0"
     studio train --model sknet --data "$DATA" --out "$OUT/it0" --epochs 100 \
         --attention-temperature 0.05 --joint-horizon 10 --threads "$THREADS"
 }

@@ -27,7 +27,6 @@ STEP_TAG=finetune
 # finetune: 6 epochs of START on everything recorded, held near its weights (a cut-off one resumes)
 finetune() {
     resumed ft 6 && return
-    rm -rf "${OUT:?}/ft"
     studio train --init "$START" --data "$DATA" --out "$OUT/ft" --epochs 6 --lr 0.0005 --threads 2 \
         --angle-channel-weights "$PALM2" --anchor-weight 0.05
 }

@@ -14,13 +14,15 @@ step() {
     touch "$OUT/.steps/$name"
 }
 
-# resumed NAME EPOCHS: go on with the training cut off in OUT/NAME (false where there is none,
-# or it cannot resume: its episodes changed since)
+# resumed NAME EPOCHS: go on with the training cut off in OUT/NAME; where there is none, or it
+# cannot resume (its episodes changed since), clear OUT/NAME for a fresh one and return false
 resumed() {
-    [ -e "$OUT/$1/last.pt" ] || return 1
-    log "$1: resuming from $OUT/$1/last.pt"
-    studio train --resume --out "$OUT/$1" --epochs "$2" && return 0
-    log "$1: cannot resume; starting it over"
+    if [ -e "$OUT/$1/last.pt" ]; then
+        log "$1: resuming from $OUT/$1/last.pt"
+        studio train --resume --out "$OUT/$1" --epochs "$2" && return 0
+        log "$1: cannot resume; starting it over"
+    fi
+    rm -rf "${OUT:?}/$1"
     return 1
 }
 
