@@ -13,7 +13,9 @@ rate by where the mannequin lay along the body: at least --far-cm toward the bed
 (dx ≤ −far), as far toward its foot end, or between. A failure whose reach pressed (the left
 wrist at or over 1 N·m) also says where: the first step over the limit and the left palm's height
 over the mattress then — on the way down (the palm ≥ 8 cm up) or low (in the slide under the
-neck the palm reads ~2.3 cm up) — and each policy's pressed reaches are counted both ways.
+neck the demonstrator's palm reads ~3.5 cm up, and one that presses the mattress ~2.3) — and each
+policy's pressed reaches are counted both ways (`scripts/slide_height.py` says how low each policy's
+palm slides).
 Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
 """
 from __future__ import annotations
@@ -26,43 +28,27 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from pydantic import ValidationError
 
+from studio.evaluation import trials as trials_file
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import along_body_m
 from studio.evaluation.success import WRIST_TORQUE_THRESHOLD_NM, reach_end_step
+from studio.evaluation.trials import Scene
 from studio.sim.world import MannequinPlacement
 
-Scene = tuple[float, int]  # (bed height cm, trial seed)
 # a reach pressed "on the way down" where the palm was at least this high over the mattress when
 # the wrist first reached the limit: the demonstrator's descent rounds its corner 4.5 cm over its
 # slide height (3.75 cm, the palm's upper surface), and in the slide the palm's position as
-# recorded (`left_hand_height_m`) reads ~2.3 cm over the mattress
+# recorded (`left_hand_height_m`) reads ~3.5 cm over the mattress (~2.3 where it presses it)
 DOWN_FROM_CM = 8.0
 
 
 def read_trials(paths: list[Path]) -> dict[Scene, TrialResult]:
     """One policy's trials by scene; a file that is not `--trials-out` JSON lines is refused with its line."""
-    trials: dict[Scene, TrialResult] = {}
-    for path in paths:
-        try:
-            lines = path.read_text().splitlines()
-        except OSError as exc:
-            raise SystemExit(f"{path}: {exc.strerror or exc}") from exc
-        for number, line in enumerate(lines, 1):
-            if not line.strip():
-                continue
-            try:
-                trial = TrialResult.model_validate_json(line)
-            except ValidationError as exc:
-                raise SystemExit(f"{path}:{number}: not a studio eval --trials-out line "
-                                 f"({exc.errors()[0]['msg']})") from exc
-            scene = (trial.bed_height_cm, trial.seed)
-            if scene in trials:
-                raise SystemExit(f"{path}:{number}: {trial.bed_height_cm:g} cm trial seed {trial.seed} read twice "
-                                 "for this policy (the same file or eval seed given again?)")
-            trials[scene] = trial
-    return trials
+    try:
+        return trials_file.read_trials(paths)
+    except trials_file.TrialsFileError as exc:
+        raise SystemExit(str(exc)) from exc
 
 
 def failed(trial: TrialResult) -> bool:
