@@ -104,26 +104,41 @@ def test_an_interrupted_start_policy_resumes_too(chain):
     assert not any(f"--out {out}/it0" in c for c in trainings(calls)[1:])
 
 
-def test_the_fine_tune_drives_13xs_with_the_lead_over_its_scenes_then_trains_six_anchored_epochs(chain):
+def test_the_fine_tune_drives_13xs_then_its_fine_tune_with_the_lead_over_the_same_scenes(chain):
     out, run = chain
     done, calls = run(script=SCRIPTS / "headline_finetune.sh")
     assert done.returncode == 0, done.stderr
-    start = "policy/pretrained/sknet_13xs.pt"
-    data = f"{out}/data"
     lead = "--torque-feedforward right --beta 0"
-    assert [c for c in calls if c.startswith("dagger ")] == [
-        f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 60 --seed 30 {lead}",
-        f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 30 --seed 31 "
-        f"--min-along-cm 1.5 --along-side head {lead}",
-        f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 30 --seed 32 "
-        f"--min-along-cm 1.5 --along-side feet {lead}",
-    ]
-    assert [c for c in calls if c.startswith("demo ")] == [f"demo --episodes 9 --data {data}",
-                                                          f"demo --episodes 3 --seed 100 --data {data}"]
-    (train,) = trainings(calls)
-    assert train.startswith(f"train --init {start} --data {data} --out {out}/ft --epochs 6 --lr 0.0005 ")
-    assert train.endswith("--anchor-weight 0.05")
-    assert (out / ".steps" / "ft").exists()
+
+    def daggers(start, data):
+        return [f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 60 --seed 30 {lead}",
+                f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 30 --seed 31 "
+                f"--min-along-cm 1.5 --along-side head {lead}",
+                f"dagger --checkpoint {start} --data {data} --bed-heights 59,65,71 --rollouts 30 --seed 32 "
+                f"--min-along-cm 1.5 --along-side feet {lead}"]
+
+    # round 1 drives 13xs, round 2 round 1's policy, each into its own library
+    start, first = "policy/pretrained/sknet_13xs.pt", f"{out}/ft1/last.pt"
+    assert [c for c in calls if c.startswith("dagger ")] == daggers(start, f"{out}/data1") + daggers(first, f"{out}/data2")
+    assert [c for c in calls if c.startswith("demo ")] == [
+        f"demo --episodes 9 --data {out}/data{n}" if k == 0 else f"demo --episodes 3 --seed 100 --data {out}/data{n}"
+        for n in (1, 2) for k in (0, 1)]
+    one, two = trainings(calls)
+    assert one.startswith(f"train --init {start} --data {out}/data1 --out {out}/ft1 --epochs 6 --lr 0.0005 ")
+    assert two.startswith(f"train --init {first} --data {out}/data2 --out {out}/ft2 --epochs 6 --lr 0.0005 ")
+    assert one.endswith("--anchor-weight 0.05") and two.endswith("--anchor-weight 0.05")
+    assert (out / ".steps" / "ft2").exists()
+    assert f"{out}/ft2/last.pt" in done.stderr.splitlines()[-1]  # the last line says what to evaluate
 
     again, calls = run(script=SCRIPTS / "headline_finetune.sh")  # finished: every step skipped
     assert again.returncode == 0 and calls == []
+
+
+def test_one_round_of_the_fine_tune_stops_after_round_one_and_other_counts_are_refused(chain):
+    out, run = chain
+    done, calls = run(script=SCRIPTS / "headline_finetune.sh", ROUNDS="1")
+    assert done.returncode == 0, done.stderr
+    assert [c.split(" --out ")[1].split()[0] for c in trainings(calls)] == [f"{out}/ft1"]
+    assert not any("data2" in c for c in calls) and f"{out}/ft1/last.pt" in done.stderr.splitlines()[-1]
+    refused, calls = run(script=SCRIPTS / "headline_finetune.sh", ROUNDS="3")
+    assert refused.returncode == 2 and "ROUNDS must be 1 or 2" in refused.stderr and calls == []

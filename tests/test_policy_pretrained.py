@@ -1,7 +1,7 @@
 """The policies that ship in policy/pretrained/ load and still do the task closed loop.
 
-The default is iteration 13xs of `scripts/headline_dagger.sh` fine-tuned by
-`scripts/headline_finetune.sh`; its start, 13xs, ships beside it (the fine-tune's START). This
+The default is iteration 13xs of `scripts/headline_dagger.sh` fine-tuned twice by
+`scripts/headline_finetune.sh`; round 1 and its start, 13xs (the fine-tune's START), ship beside it. This
 guards them against a change to the world, the command path or the inference that would leave
 them unable to reach and lift.
 """
@@ -13,10 +13,10 @@ import sys
 import pytest
 
 from policy.checkpoint import load_checkpoint
-from policy.pretrained import PRETRAINED_13XS, PRETRAINED_SKNET
+from policy.pretrained import PRETRAINED_13XS, PRETRAINED_FT1, PRETRAINED_SKNET
 
 
-@pytest.mark.parametrize("path", [PRETRAINED_SKNET, PRETRAINED_13XS], ids=["default", "13xs"])
+@pytest.mark.parametrize("path", [PRETRAINED_SKNET, PRETRAINED_FT1, PRETRAINED_13XS], ids=["default", "ft1", "13xs"])
 def test_the_shipped_policies_load_as_weights_only_sknet_checkpoints(path):
     checkpoint = load_checkpoint(path)
     assert checkpoint.metadata.model.kind == "sknet"
@@ -24,11 +24,14 @@ def test_the_shipped_policies_load_as_weights_only_sknet_checkpoints(path):
     checkpoint.build_model()
 
 
-def test_the_default_policy_names_the_shipped_13xs_as_the_checkpoint_it_was_fine_tuned_from():
-    """So `studio train --init` provenance in the shipped metadata leads to a file that exists."""
-    start = load_checkpoint(PRETRAINED_SKNET).metadata.train_config.init_checkpoint
-    assert start == "policy/pretrained/sknet_13xs.pt"
-    assert (PRETRAINED_SKNET.parents[2] / start).is_file()
+def test_the_default_policy_names_round_one_and_round_one_names_13xs_as_the_checkpoints_they_came_from():
+    """So `studio train --init` provenance in the shipped metadata leads, file by file, back to 13xs."""
+    root = PRETRAINED_SKNET.parents[2]
+    for path, start in ((PRETRAINED_SKNET, "policy/pretrained/sknet_ft1.pt"),
+                        (PRETRAINED_FT1, "policy/pretrained/sknet_13xs.pt")):
+        assert load_checkpoint(path).metadata.train_config.init_checkpoint == start
+        assert (root / start).is_file()
+    assert PRETRAINED_SKNET.read_bytes() != PRETRAINED_FT1.read_bytes()
 
 
 def test_the_shipped_policy_reaches_and_lifts_at_a_known_and_an_unknown_height():
