@@ -10,6 +10,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from policy.data import SEQUENCE_STEPS, Augmentation, CompensationScheme, EpisodeSelection, NormalisationBounds
+from policy.drive import DriveSettings
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
 
@@ -156,6 +157,10 @@ class CheckpointMetadata(BaseModel):
         created: When it was saved (UTC).
         averaged_from: For a weight average (``studio average``), the checkpoints it
             averages and their weights; empty for a trained one.
+        drive: How the policy is meant to be driven (:class:`policy.drive.DriveSettings`):
+            `studio eval`, `studio dagger` and the scripts drive it so when no drive option is
+            given. A fine-tune (``--init``, and a resumed run) keeps its start's; a weight average
+            the first checkpoint's; None: the defaults.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -176,6 +181,7 @@ class CheckpointMetadata(BaseModel):
     train_config: TrainConfig
     created: datetime = Field(default_factory=utc_now)
     averaged_from: tuple[AveragedSource, ...] = ()
+    drive: DriveSettings | None = None
 
 
 class EpochLogRow(BaseModel):

@@ -59,18 +59,20 @@ def run(args: argparse.Namespace) -> int:
     from studio.recording.exceptions import RecordingError
 
     heights = parse_bed_heights(args.bed_heights)
+    if not args.checkpoint.is_file():
+        raise CommandError(f"no checkpoint at {args.checkpoint}")
+    try:
+        drive = drive_settings_from(args, [args.checkpoint])  # none given: the checkpoint's own
+    except (PolicyError, ValueError) as exc:
+        raise CommandError(one_line(exc)) from exc
     try:
         settings = RolloutSettings(bed_heights_cm=tuple(heights), rollouts_per_height=args.rollouts, beta=args.beta,
                                    seed=args.seed, **scene_options(args), noise_rad=args.noise_rad,
-                                   noise_tau_s=args.noise_tau_s, **drive_settings_from(args).model_dump())
-    except ValueError as exc:
-        if not isinstance(exc, ValidationError):  # a bad drive option, named by drive_settings_from
-            raise CommandError(str(exc)) from exc
+                                   noise_tau_s=args.noise_tau_s, **drive.model_dump())
+    except ValidationError as exc:
         options = {"rollouts_per_height": "--rollouts", "beta": "--beta", **SCENE_OPTION_NAMES,
                    "noise_rad": "--noise-rad", "noise_tau_s": "--noise-tau-s"}
         raise option_error(exc, options, model_level="min_along_body_m") from exc  # the draw's own check
-    if not args.checkpoint.is_file():
-        raise CommandError(f"no checkpoint at {args.checkpoint}")
     try:
         load_checkpoint(args.checkpoint)  # refused before a data folder is made
         check_drivable(settings, [args.checkpoint])

@@ -3,8 +3,10 @@
 `studio eval` (:class:`studio.evaluation.runner.PolicySpec`) and `studio dagger`
 (:class:`policy.dagger.RolloutSettings`) both inherit :class:`DriveSettings` and add its
 options with :func:`add_drive_arguments`, so a policy is driven the same way wherever it
-drives; :class:`policy.infer.PolicySource` does the work. Light on purpose (no torch): a
-scripted evaluation imports it without loading the model code.
+drives; :class:`policy.infer.PolicySource` does the work. A checkpoint can name its own drive
+(:attr:`policy.config.CheckpointMetadata.drive`), which applies where no drive option is given.
+Light on purpose (no torch at import): a scripted evaluation imports it without loading the model
+code.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ class DriveSettings(BaseModel):
 
 
 def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--no-feedforward``, ``--temporal-ensemble DECAY`` and ``--torque-feedforward ARMS``."""
+    """``--no-feedforward``, ``--temporal-ensemble DECAY`` and ``--torque-feedforward ARMS`` (none given:
+    the checkpoint's own drive, :func:`drive_settings_from`)."""
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
@@ -61,19 +64,44 @@ def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
                         help="average the overlapping predictions of a multi-step joint head (temporal "
                              "ensembling): the one made k steps ago weighs exp(-DECAY*k); 0 = equal weights, "
                              "negative = the oldest most (as ACT)")
-    parser.add_argument("--torque-feedforward", choices=("none", "right", "both"), default="none",
+    parser.add_argument("--torque-feedforward", choices=("none", "right", "both"), default=None,
                         help="add the predicted torque / hard-mode stiffness to the command at the joints "
                              "training did not compensate: the right arm's (right) or both arms' (both); "
-                             "default none")
+                             "default none. Given none of these drive options, a checkpoint is driven as its "
+                             "metadata says (the shipped policy: --torque-feedforward right)")
 
 
-def drive_settings_from(args: argparse.Namespace) -> DriveSettings:
-    """The parsed options as settings (:class:`ValueError` naming the option for a bad value)."""
+def drive_options_given(args: argparse.Namespace) -> bool:
+    """Whether the command line gave any drive option (else a checkpoint's own drive applies)."""
+    return args.no_feedforward or args.temporal_ensemble is not None or args.torque_feedforward is not None
+
+
+def drive_settings_from(args: argparse.Namespace, checkpoints: Iterable[str | os.PathLike] = ()) -> DriveSettings:
+    """The drive: the parsed options where any is given, else the checkpoints' own (their metadata's
+    ``drive``; the defaults where they name none). Several checkpoints (an ensemble) must name the same.
+
+    Raises:
+        ValueError: a bad option value (named), or checkpoints that name different drives.
+        CheckpointError: A checkpoint cannot be read.
+    """
+    if not drive_options_given(args):
+        return checkpoint_drive(checkpoints)
     decay = args.temporal_ensemble
     if decay is not None and not math.isfinite(decay):
         raise ValueError(f"--temporal-ensemble: the decay must be a finite number, got {decay}")
     return DriveSettings(velocity_feedforward=not args.no_feedforward, temporal_ensemble=decay,
-                         torque_feedforward=args.torque_feedforward)
+                         torque_feedforward=args.torque_feedforward or "none")
+
+
+def checkpoint_drive(checkpoints: Iterable[str | os.PathLike]) -> DriveSettings:
+    """The drive the checkpoints' metadata name (the defaults for none; for several, the one they share)."""
+    from policy.checkpoint import load_checkpoint
+
+    drives = {str(path): load_checkpoint(path).metadata.drive or DriveSettings() for path in checkpoints}
+    if len({d.model_dump_json() for d in drives.values()}) > 1:
+        named = "; ".join(f"{path}: {d.model_dump()}" for path, d in drives.items())
+        raise ValueError(f"the checkpoints name different drives ({named}): give the drive options")
+    return next(iter(drives.values()), DriveSettings())
 
 
 def check_drivable(settings: DriveSettings, checkpoints: Iterable[str | os.PathLike]) -> None:

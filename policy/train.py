@@ -40,6 +40,7 @@ from policy.config import (
     snapshot_name,
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
+from policy.drive import DriveSettings
 from policy.exceptions import CheckpointError, MismatchedEpisodes, RunDirError
 from policy.model.sarnn import (
     PLACEMENT_READOUT_LR_FACTOR,
@@ -158,6 +159,8 @@ class Trainer:
         self.config = config
         self.train_set = train_set
         self.validation_set = validation_set
+        #: the drive its checkpoints name (:attr:`CheckpointMetadata.drive`): a fine-tune's start's
+        self.drive: DriveSettings | None = None
         torch.manual_seed(config.seed)
         self.model = SARNN(config.model)
         if config.model.joint_prediction != "absolute":
@@ -310,7 +313,7 @@ class Trainer:
             torch_version=torch.__version__, epoch=self.epoch, train_loss=train_loss,
             validation_loss=validation_loss,
             validation_source="validation" if self.validation_set is not None else "train",
-            train_config=self.config)
+            train_config=self.config, drive=self.drive)
 
     def resume_state(self, elapsed_s: float) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "generator": self.generator.get_state(),
@@ -450,6 +453,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         raise RunDirError(f"cannot resume {run_dir}: its training episodes changed since (data hash "
                           f"{previous.metadata.data_hash[:12]} then, {train_set.data_hash[:12]} now)")
     trainer = Trainer(config, train_set, validation_set)
+    trainer.drive = start.metadata.drive if start is not None else None  # a fine-tune is driven as its start
     elapsed = trainer.restore(previous.state_dict, previous.resume) if previous is not None else 0.0
     if init is not None:
         trainer.model.load_state_dict(init.state_dict)

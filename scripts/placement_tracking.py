@@ -229,9 +229,12 @@ def main(argv: Sequence[str] | None = None) -> None:
                     help="calibration scenes per evaluation height for the right-point edits (default 40)")
     add_drive_arguments(ap)
     args = ap.parse_args(argv)
+    from policy.exceptions import PolicyError
+
+    own = [args.policy] if args.policy != "scripted" and os.path.isfile(args.policy) else []
     try:
-        settings = drive_settings_from(args)
-    except ValueError as e:
+        settings = drive_settings_from(args, own)  # none given: the checkpoint's own drive
+    except (ValueError, PolicyError) as e:
         raise SystemExit(str(e)) from None
     right_edit = None
     if args.right_dx_gain is not None or args.freeze_right_points:

@@ -33,7 +33,7 @@ from studio.evaluation import trials as trials_file
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import along_body_m
 from studio.evaluation.success import WRIST_TORQUE_THRESHOLD_NM, reach_end_step
-from studio.evaluation.trials import Scene
+from studio.evaluation.trials import Scene, named_trial_files
 from studio.sim.world import MannequinPlacement
 
 # a reach pressed "on the way down" where the palm was at least this high over the mattress when
@@ -112,16 +112,9 @@ def compare(policies: dict[str, dict[Scene, TrialResult]], min_policies: int, fa
     }
 
 
-def _policy(text: str) -> tuple[str, list[Path]]:
-    name, sep, files = text.partition("=")
-    if not sep or not name or not files:
-        raise argparse.ArgumentTypeError(f"expected NAME=FILE[,FILE..], got {text!r}")
-    return name, [Path(f) for f in files.split(",")]
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("policies", nargs="+", type=_policy, metavar="NAME=TRIALS.jsonl[,..]")
+    parser.add_argument("policies", nargs="+", type=named_trial_files, metavar="NAME=TRIALS.jsonl[,..]")
     parser.add_argument("--min-policies", type=int, default=None,
                         help="list the scenes failed by at least this many policies (default: all but one, at least 1)")
     parser.add_argument("--far-cm", type=float, default=2.0, help="far along the body from this (default 2 cm)")

@@ -20,13 +20,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 import numpy as np
 
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.success import reach_end_step
-from studio.evaluation.trials import Scene, TrialsFileError, read_trials
+from studio.evaluation.trials import Scene, TrialsFileError, named_trial_files, read_trials
 
 
 def reach_low_cm(trial: TrialResult) -> float | None:
@@ -74,17 +73,10 @@ def compare(reference: dict[Scene, TrialResult], policies: dict[str, dict[Scene,
     return report
 
 
-def _named_files(text: str) -> tuple[str, list[Path]]:
-    name, sep, files = text.partition("=")
-    if not sep or not name or not files:
-        raise argparse.ArgumentTypeError(f"expected NAME=FILE[,FILE..], got {text!r}")
-    return name, [Path(f) for f in files.split(",")]
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("reference", type=_named_files, metavar="REF=TRIALS.jsonl[,..]")
-    parser.add_argument("policies", nargs="+", type=_named_files, metavar="NAME=TRIALS.jsonl[,..]")
+    parser.add_argument("reference", type=named_trial_files, metavar="REF=TRIALS.jsonl[,..]")
+    parser.add_argument("policies", nargs="+", type=named_trial_files, metavar="NAME=TRIALS.jsonl[,..]")
     parser.add_argument("--json", action="store_true", help="print the report as one JSON object")
     args = parser.parse_args(argv)
     names = [args.reference[0]] + [name for name, _ in args.policies]

@@ -371,6 +371,45 @@ def test_eval_cli_passes_the_torque_feedforward_to_the_trials(tmp_path, episodes
     assert "need --checkpoint" in capsys.readouterr().err
 
 
+def _with_drive(path, drive):
+    """The checkpoint at ``path`` re-saved with ``drive`` as the drive its metadata names."""
+    from policy.checkpoint import load_checkpoint
+    from policy.drive import DriveSettings
+
+    c = load_checkpoint(path)
+    out = path.with_name(f"{path.stem}_{drive}.pt")
+    save_checkpoint(out, c.build_model(), c.metadata.model_copy(update={"drive": DriveSettings(torque_feedforward=drive)}))
+    return out
+
+
+def test_a_checkpoint_that_names_its_drive_is_driven_so_unless_a_drive_option_is_given(tmp_path, episodes, capsys,
+                                                                                          monkeypatch):
+    import json
+
+    import studio.evaluation.runner as runner_module
+    from studio.cli import main as studio_main
+
+    plain, _ = _checkpoint(tmp_path, episodes)
+    led = _with_drive(plain, "right")
+    specs = []
+    real = runner_module.evaluate
+    monkeypatch.setattr(runner_module, "evaluate", lambda spec, *a, **k: (specs.append(spec), real(spec, *a, **k))[1])
+    run = ["--trials", "1", "--bed-heights", "62", "--steps", "4", "--workers", "1", "--json"]
+    assert studio_main(["eval", "--checkpoint", str(led), *run]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["drive"]["torque_feedforward"] == "right"  # its own drive, reported
+    assert studio_main(["eval", "--checkpoint", str(led), "--torque-feedforward", "none", *run]) == 0
+    assert "drive" not in json.loads(capsys.readouterr().out)  # an option given overrides it
+    assert studio_main(["eval", "--checkpoint", str(plain), *run]) == 0
+    assert "drive" not in json.loads(capsys.readouterr().out)  # naming none: the defaults
+    assert [s.torque_feedforward for s in specs] == ["right", "none", "none"]
+    # an ensemble whose members name different drives is refused, not driven one member's way
+    assert studio_main(["eval", "--checkpoint", str(led), "--ensemble", str(plain), *run]) == 2
+    assert "name different drives" in capsys.readouterr().err
+    assert studio_main(["eval", "--checkpoint", str(led), "--ensemble", str(plain), "--torque-feedforward", "right",
+                        *run]) == 0
+
+
 def test_the_image_decoder_runs_only_when_asked(tmp_path, episodes):
     path, _ = _checkpoint(tmp_path, episodes)
     runner = PolicyRunner.load(path)

@@ -34,6 +34,14 @@ def test_the_default_policy_names_round_one_and_round_one_names_13xs_as_the_chec
     assert PRETRAINED_SKNET.read_bytes() != PRETRAINED_FT1.read_bytes()
 
 
+def test_the_fine_tunes_name_the_torque_lead_as_their_drive_and_13xs_names_none():
+    """Both fine-tunes were trained on rollouts driven with --torque-feedforward right, and their
+    headline rows are measured so: `studio eval --checkpoint` drives them that way by default."""
+    for path in (PRETRAINED_SKNET, PRETRAINED_FT1):
+        assert load_checkpoint(path).metadata.drive.torque_feedforward == "right"
+    assert load_checkpoint(PRETRAINED_13XS).metadata.drive is None
+
+
 def test_the_shipped_policy_reaches_and_lifts_at_a_known_and_an_unknown_height():
     proc = subprocess.run(
         [sys.executable, "-m", "studio", "eval", "--checkpoint", str(PRETRAINED_SKNET), "--trials", "2",

@@ -498,6 +498,26 @@ def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_o
     assert not (tmp_path / "bad").exists()
 
 
+def test_a_fine_tune_and_its_resume_keep_the_drive_their_start_checkpoint_names(trained, data_dir, tmp_path):
+    """The shipped policy names its drive (--torque-feedforward right); a policy fine-tuned from it
+    (`studio train --init`) was trained on rollouts driven that way and is driven so too."""
+    from policy.checkpoint import save_checkpoint
+    from policy.drive import DriveSettings
+
+    start = load_checkpoint(trained / "best.pt")
+    assert start.metadata.drive is None  # trained from scratch: names none
+    led = tmp_path / "led.pt"
+    save_checkpoint(led, start.build_model(),
+                    start.metadata.model_copy(update={"drive": DriveSettings(torque_feedforward="right")}))
+    run_dir = tmp_path / "tuned"
+    assert studio_main(["train", "--init", str(led), "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
+                        "--epochs", "1"]) == 0
+    assert load_checkpoint(run_dir / "last.pt").metadata.drive == DriveSettings(torque_feedforward="right")
+    assert studio_main(["train", "--resume", "--epochs", "2", "--out", str(run_dir)]) == 0
+    for name in ("last.pt", "best.pt"):
+        assert load_checkpoint(run_dir / name).metadata.drive.torque_feedforward == "right"
+
+
 def test_the_along_body_direction_is_the_points_motion_per_cm_and_flat_placements_are_refused():
     from policy.train import fit_dx_direction
 

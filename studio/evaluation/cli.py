@@ -74,10 +74,6 @@ def run(args: argparse.Namespace) -> int:
         option = "--" + str(first["loc"][0]).replace("_", "-")
         raise CommandError(f"{option}: {first['msg']} (got {first['input']})") from exc
     try:
-        drive = drive_settings_from(args)
-    except ValueError as exc:
-        raise CommandError(str(exc)) from exc
-    try:
         scenes = SceneDraw(seed=args.seed, **scene_options(args))
     except ValidationError as exc:
         raise option_error(exc, SCENE_OPTION_NAMES, model_level="min_along_body_m") from exc
@@ -91,12 +87,17 @@ def run(args: argparse.Namespace) -> int:
         if args.ensemble:
             _check_ensemble(paths)
         try:
+            drive = drive_settings_from(args, paths)  # none given: the checkpoints' own
             check_drivable(drive, paths)
         except (ValueError, PolicyError) as exc:
             raise CommandError(one_line(exc)) from exc
         spec = PolicySpec(kind="checkpoint", checkpoint=str(args.checkpoint.resolve()),
                           ensemble=tuple(str(p.resolve()) for p in args.ensemble), **drive.model_dump(), **noise)
     else:
+        try:
+            drive = drive_settings_from(args)
+        except ValueError as exc:
+            raise CommandError(str(exc)) from exc
         if drive.shaped:
             raise CommandError("--temporal-ensemble, --torque-feedforward and --no-feedforward need --checkpoint: "
                                "they shape a policy's predictions, the scripted demonstrator has none")
