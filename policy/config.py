@@ -158,9 +158,9 @@ class CheckpointMetadata(BaseModel):
         averaged_from: For a weight average (``studio average``), the checkpoints it
             averages and their weights; empty for a trained one.
         drive: How the policy is meant to be driven (:class:`policy.drive.DriveSettings`):
-            `studio eval`, `studio dagger` and the scripts drive it so when no drive option is
-            given. A fine-tune (``--init``, and a resumed run) keeps its start's; a weight average
-            the first checkpoint's; None: the defaults.
+            `studio eval`, `studio dagger` and `scripts/placement_tracking.py` take each drive
+            option not given from it. A fine-tune (``--init``, and a resumed run) keeps its
+            start's; a weight average the first checkpoint's; None: the defaults.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

@@ -4,7 +4,7 @@
 (:class:`policy.dagger.RolloutSettings`) both inherit :class:`DriveSettings` and add its
 options with :func:`add_drive_arguments`, so a policy is driven the same way wherever it
 drives; :class:`policy.infer.PolicySource` does the work. A checkpoint can name its own drive
-(:attr:`policy.config.CheckpointMetadata.drive`), which applies where no drive option is given.
+(:attr:`policy.config.CheckpointMetadata.drive`), which applies to each drive option not given.
 Light on purpose (no torch at import): a scripted evaluation imports it without loading the model
 code.
 """
@@ -55,8 +55,8 @@ class DriveSettings(BaseModel):
 
 
 def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--no-feedforward``, ``--temporal-ensemble DECAY`` and ``--torque-feedforward ARMS`` (none given:
-    the checkpoint's own drive, :func:`drive_settings_from`)."""
+    """``--no-feedforward``, ``--temporal-ensemble DECAY`` and ``--torque-feedforward ARMS`` (one not
+    given: the checkpoint's own, :func:`drive_settings_from`)."""
     parser.add_argument("--no-feedforward", action="store_true",
                         help="command the predicted angles as they are, without the velocity feed-forward "
                              "that keeps a moving joint from lagging its target")
@@ -67,41 +67,55 @@ def add_drive_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--torque-feedforward", choices=("none", "right", "both"), default=None,
                         help="add the predicted torque / hard-mode stiffness to the command at the joints "
                              "training did not compensate: the right arm's (right) or both arms' (both); "
-                             "default none. Given none of these drive options, a checkpoint is driven as its "
-                             "metadata says (the shipped policy: --torque-feedforward right)")
+                             "default none. A drive option not given is taken from the checkpoint's metadata "
+                             "where it names one (the shipped policy: --torque-feedforward right)")
 
 
-def drive_options_given(args: argparse.Namespace) -> bool:
-    """Whether the command line gave any drive option (else a checkpoint's own drive applies)."""
-    return args.no_feedforward or args.temporal_ensemble is not None or args.torque_feedforward is not None
+def drive_options_given(args: argparse.Namespace) -> dict[str, Any]:
+    """The drive settings the command line gave (field → value); the others are left to the checkpoint."""
+    given: dict[str, Any] = {}
+    if args.no_feedforward:
+        given["velocity_feedforward"] = False
+    if args.temporal_ensemble is not None:
+        if not math.isfinite(args.temporal_ensemble):
+            raise ValueError(f"--temporal-ensemble: the decay must be a finite number, got {args.temporal_ensemble}")
+        given["temporal_ensemble"] = args.temporal_ensemble
+    if args.torque_feedforward is not None:
+        given["torque_feedforward"] = args.torque_feedforward
+    return given
 
 
 def drive_settings_from(args: argparse.Namespace, checkpoints: Iterable[str | os.PathLike] = ()) -> DriveSettings:
-    """The drive: the parsed options where any is given, else the checkpoints' own (their metadata's
-    ``drive``; the defaults where they name none). Several checkpoints (an ensemble) must name the same.
+    """The drive: each option given on the command line, and for the others what the checkpoints'
+    metadata name (their ``drive``; the defaults where they name none). Several checkpoints (an
+    ensemble) must name the same for every option not given.
 
     Raises:
-        ValueError: a bad option value (named), or checkpoints that name different drives.
+        ValueError: a bad option value (named), or checkpoints that name different values for an
+            option not given.
         CheckpointError: A checkpoint cannot be read.
     """
-    if not drive_options_given(args):
-        return checkpoint_drive(checkpoints)
-    decay = args.temporal_ensemble
-    if decay is not None and not math.isfinite(decay):
-        raise ValueError(f"--temporal-ensemble: the decay must be a finite number, got {decay}")
-    return DriveSettings(velocity_feedforward=not args.no_feedforward, temporal_ensemble=decay,
-                         torque_feedforward=args.torque_feedforward or "none")
-
-
-def checkpoint_drive(checkpoints: Iterable[str | os.PathLike]) -> DriveSettings:
-    """The drive the checkpoints' metadata name (the defaults for none; for several, the one they share)."""
+    given = drive_options_given(args)
+    left = [name for name in DriveSettings.model_fields if name not in given]
+    paths = list(checkpoints)
+    if not left or not paths:
+        return DriveSettings(**given)
     from policy.checkpoint import load_checkpoint
 
-    drives = {str(path): load_checkpoint(path).metadata.drive or DriveSettings() for path in checkpoints}
-    if len({d.model_dump_json() for d in drives.values()}) > 1:
-        named = "; ".join(f"{path}: {d.model_dump()}" for path, d in drives.items())
-        raise ValueError(f"the checkpoints name different drives ({named}): give the drive options")
-    return next(iter(drives.values()), DriveSettings())
+    named = {str(path): load_checkpoint(path).metadata.drive or DriveSettings() for path in paths}
+    for name in left:
+        values = {str(path): getattr(drive, name) for path, drive in named.items()}
+        if len(set(values.values())) > 1:
+            listed = "; ".join(f"{path}: {value}" for path, value in values.items())
+            raise ValueError(f"the checkpoints name different drives ({name}: {listed}): give "
+                             f"{_OPTION[name]} on the command line")
+    first = next(iter(named.values()))
+    return DriveSettings(**{**{name: getattr(first, name) for name in left}, **given})
+
+
+#: the command-line option of each drive setting
+_OPTION = {"velocity_feedforward": "--no-feedforward", "temporal_ensemble": "--temporal-ensemble",
+           "torque_feedforward": "--torque-feedforward"}
 
 
 def check_drivable(settings: DriveSettings, checkpoints: Iterable[str | os.PathLike]) -> None:

@@ -402,10 +402,14 @@ def test_a_checkpoint_that_names_its_drive_is_driven_so_unless_a_drive_option_is
     assert "drive" not in json.loads(capsys.readouterr().out)  # an option given overrides it
     assert studio_main(["eval", "--checkpoint", str(plain), *run]) == 0
     assert "drive" not in json.loads(capsys.readouterr().out)  # naming none: the defaults
-    assert [s.torque_feedforward for s in specs] == ["right", "none", "none"]
+    assert studio_main(["eval", "--checkpoint", str(led), "--no-feedforward", *run]) == 0
+    drive = json.loads(capsys.readouterr().out)["drive"]  # one option given: the others still its own
+    assert (drive["velocity_feedforward"], drive["torque_feedforward"]) == (False, "right")
+    assert [s.torque_feedforward for s in specs] == ["right", "none", "none", "right"]
     # an ensemble whose members name different drives is refused, not driven one member's way
     assert studio_main(["eval", "--checkpoint", str(led), "--ensemble", str(plain), *run]) == 2
-    assert "name different drives" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "name different drives" in err and "torque_feedforward" in err and "--torque-feedforward" in err
     assert studio_main(["eval", "--checkpoint", str(led), "--ensemble", str(plain), "--torque-feedforward", "right",
                         *run]) == 0
 

@@ -31,7 +31,8 @@ def test_the_default_policy_names_round_one_and_round_one_names_13xs_as_the_chec
                         (PRETRAINED_FT1, "policy/pretrained/sknet_13xs.pt")):
         assert load_checkpoint(path).metadata.train_config.init_checkpoint == start
         assert (root / start).is_file()
-    assert PRETRAINED_SKNET.read_bytes() != PRETRAINED_FT1.read_bytes()
+    weights = [load_checkpoint(p).state_dict for p in (PRETRAINED_SKNET, PRETRAINED_FT1)]
+    assert any(not (weights[0][k] == weights[1][k]).all() for k in weights[0])  # two rounds, two policies
 
 
 def test_the_fine_tunes_name_the_torque_lead_as_their_drive_and_13xs_names_none():
