@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")
     try:
-        drive = drive_settings_from(args, [args.checkpoint])  # none given: the checkpoint's own
+        drive = drive_settings_from(args, [args.checkpoint])  # an option not given: the checkpoint's own
     except (PolicyError, ValueError) as exc:
         raise CommandError(one_line(exc)) from exc
     try:

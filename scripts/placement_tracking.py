@@ -233,7 +233,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     own = [args.policy] if args.policy != "scripted" and os.path.isfile(args.policy) else []
     try:
-        settings = drive_settings_from(args, own)  # none given: the checkpoint's own drive
+        settings = drive_settings_from(args, own)  # an option not given: the checkpoint's own
     except (ValueError, PolicyError) as e:
         raise SystemExit(str(e)) from None
     right_edit = None

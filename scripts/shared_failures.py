@@ -25,15 +25,13 @@ import json
 import math
 import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
-from studio.evaluation import trials as trials_file
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import along_body_m
 from studio.evaluation.success import WRIST_TORQUE_THRESHOLD_NM, reach_end_step
-from studio.evaluation.trials import Scene, named_trial_files
+from studio.evaluation.trials import Scene, TrialsFileError, named_trial_files, read_trials
 from studio.sim.world import MannequinPlacement
 
 # a reach pressed "on the way down" where the palm was at least this high over the mattress when
@@ -41,14 +39,6 @@ from studio.sim.world import MannequinPlacement
 # slide height (3.75 cm, the palm's upper surface), and in the slide the palm's position as
 # recorded (`left_hand_height_m`) reads ~3.5 cm over the mattress (~2.3 where it presses it)
 DOWN_FROM_CM = 8.0
-
-
-def read_trials(paths: list[Path]) -> dict[Scene, TrialResult]:
-    """One policy's trials by scene; a file that is not `--trials-out` JSON lines is refused with its line."""
-    try:
-        return trials_file.read_trials(paths)
-    except trials_file.TrialsFileError as exc:
-        raise SystemExit(str(exc)) from exc
 
 
 def failed(trial: TrialResult) -> bool:
@@ -128,7 +118,11 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--min-policies must be 1..{len(names)}")
     if not (math.isfinite(args.far_cm) and args.far_cm > 0):
         parser.error(f"--far-cm must be a positive number of cm, got {args.far_cm:g}")
-    report = compare({name: read_trials(paths) for name, paths in args.policies}, min_policies, args.far_cm / 100)
+    try:
+        policies = {name: read_trials(paths) for name, paths in args.policies}
+    except TrialsFileError as exc:
+        raise SystemExit(str(exc)) from exc
+    report = compare(policies, min_policies, args.far_cm / 100)
     if args.json:
         print(json.dumps(report))
         return 0

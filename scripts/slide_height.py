@@ -56,13 +56,13 @@ def compare(reference: dict[Scene, TrialResult], policies: dict[str, dict[Scene,
         shared = [s for s in trials if s in reference]
         if not shared:
             raise SystemExit(f"{name} shares no scene with the reference: evaluate both at the same eval seeds")
+        own_low = {s: reach_low_cm(trials[s]) for s in shared}
         rows = {}
         for h in sorted({s[0] for s in shared}):
-            scenes = [s for s in shared if s[0] == h and reach_low_cm(trials[s]) is not None
-                      and ref_low[s] is not None]
+            scenes = [s for s in shared if s[0] == h and own_low[s] is not None and ref_low[s] is not None]
             if not scenes:
                 continue
-            low = np.array([reach_low_cm(trials[s]) for s in scenes])
+            low = np.array([own_low[s] for s in scenes])
             diff = low - np.array([ref_low[s] for s in scenes])
             rows[f"{h:g}"] = {"trials": len(scenes), "median_cm": round(float(np.median(low)), 2),
                               "lowest_cm": round(float(low.min()), 2),

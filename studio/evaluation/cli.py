@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         if args.ensemble:
             _check_ensemble(paths)
         try:
-            drive = drive_settings_from(args, paths)  # none given: the checkpoints' own
+            drive = drive_settings_from(args, paths)  # an option not given: the checkpoint's own
             check_drivable(drive, paths)
         except (ValueError, PolicyError) as exc:
             raise CommandError(one_line(exc)) from exc
