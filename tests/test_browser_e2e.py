@@ -50,7 +50,7 @@ def _mode_badge(page) -> str:
     return page.eval_on_selector("#mode-badge", "el => el.dataset.mode")
 
 
-def _wait_mode(page, mode: str, timeout_ms: int = 5000) -> None:
+def _wait_mode(page, mode: str, timeout_ms: int = 15_000) -> None:
     page.wait_for_function(f"document.getElementById('mode-badge').dataset.mode === '{mode}'", timeout=timeout_ms)
 
 
@@ -58,6 +58,34 @@ def _focus_3d_view(page) -> None:
     box = page.locator("#viser-frame").bounding_box()
     page.locator("#viser-frame").click(position={"x": box["width"] * 0.5, "y": box["height"] - 20})  # the floor
     assert page.evaluate("document.activeElement.tagName") == "IFRAME"
+
+
+# A refusal shows for a few seconds (a toast, a viser notification). A tab busy compiling software-WebGL
+# shaders may draw no frame for longer than that, and Playwright's visibility waits poll on frames, so the
+# message could come and go unseen: a MutationObserver (a microtask, no frame needed) notes it instead.
+_WATCH_FOR_TEXT = """([needle, rootId]) => {
+  window.__seenText = false;
+  const holds = (node) => node && node.textContent && node.textContent.includes(needle);
+  new MutationObserver((mutations) => {
+    if (mutations.some((m) => holds(m.target) || [...m.addedNodes].some(holds))) window.__seenText = true;
+  }).observe(rootId ? document.getElementById(rootId) : document.body,
+              { childList: true, subtree: true, characterData: true });
+}"""
+
+
+def _watch_for_text(frame, needle: str, root_id: str | None = None) -> None:
+    frame.evaluate(_WATCH_FOR_TEXT, [needle, root_id])
+
+
+def _wait_seen_text(frame, timeout_ms: int) -> None:
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    try:
+        frame.wait_for_function("window.__seenText === true", polling=100, timeout=timeout_ms)
+    except PlaywrightTimeout:
+        # say where the key went, for the next time this fails on a loaded machine
+        focused = frame.page.evaluate("document.activeElement && document.activeElement.tagName")
+        raise AssertionError(f"the message never appeared in {frame.url[:60]!r}; the page's focus: {focused}") from None
 
 
 def _api(server) -> httpx.Client:
@@ -114,13 +142,16 @@ def test_operator_session_in_a_real_browser(server, browser, tmp_path):
     watcher.wait_for_function("document.getElementById('control-status').dataset.state === 'other'")
     # (focus by script, not clicks: the watcher's tab is busy compiling its 3D view's shaders)
     watcher.evaluate("document.activeElement && document.activeElement.blur()")
+    _watch_for_text(watcher.main_frame, "you are watching", root_id="toasts")
     watcher.keyboard.press("H")
-    watcher.locator("#toasts").get_by_text("you are watching").wait_for(timeout=20_000)
+    _wait_seen_text(watcher.main_frame, timeout_ms=30_000)
+    view_3d = watcher.locator("#viser-frame").element_handle().content_frame()
+    _watch_for_text(view_3d, "you are watching")
     watcher.evaluate("document.getElementById('viser-frame').focus()")
     assert watcher.evaluate("document.activeElement.tagName") == "IFRAME"
     watcher.keyboard.press("H")
     # the 3D view's hotkey reached the server, which refused it with a notification in that view
-    watcher.frame_locator("#viser-frame").get_by_text("you are watching").wait_for(timeout=30_000)
+    _wait_seen_text(view_3d, timeout_ms=30_000)
     assert api.get("/api/state").json()["operator_mode"] == "soft"
     watcher.context.close()
     operator_tab.send("Page.setWebLifecycleState", {"state": "active"})
