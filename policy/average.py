@@ -5,8 +5,8 @@ basin of the loss, so the weighted mean of their weights is itself a policy, and
 one than each: here the mean of two DAgger iterations beat both in closed loop
 (docs/headline_run.md, "Closed-loop relabelling"). The average is only defined where the
 networks read their inputs the same way, so the checkpoints must agree on the architecture,
-the normalisation bounds (with the compensation) and the sequence length; anything else is
-refused with the field that differs.
+the normalisation bounds (with the compensation) and the sequence length, and, since the average
+names one drive, on the drive they name; anything else is refused with the field that differs.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import torch
 
 from policy.checkpoint import Checkpoint, checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import AveragedSource, utc_now
+from policy.drive import DriveSettings
 from policy.exceptions import CheckpointError
 
 
@@ -45,6 +46,11 @@ def _same(checkpoints: Sequence[Checkpoint], paths: Sequence[Path]) -> None:
             if getattr(meta, field) != getattr(first, field):
                 raise CheckpointError(f"{path} differs from {paths[0]} in its {field}; only checkpoints fine-tuned "
                                       f"from one start (same architecture and normalisation bounds) can be averaged")
+        # the average names one drive: it must be each source's (one that names none drives with the defaults)
+        drive, first_drive = meta.drive or DriveSettings(), first.drive or DriveSettings()
+        if drive != first_drive:
+            raise CheckpointError(f"{path} names another drive than {paths[0]} ({drive.model_dump()} against "
+                                  f"{first_drive.model_dump()}); the average would drive as the first only")
 
 
 def average_checkpoints(paths: Sequence[str | os.PathLike],
@@ -58,7 +64,7 @@ def average_checkpoints(paths: Sequence[str | os.PathLike],
 
     Raises:
         CheckpointError: Fewer than 2 checkpoints, bad weights, an unreadable checkpoint, or
-            checkpoints that differ in architecture, bounds or sequence length.
+            checkpoints that differ in architecture, bounds, sequence length or the drive they name.
     """
     paths = [Path(p) for p in paths]
     shares = _weights(len(paths), weights)

@@ -85,17 +85,19 @@ def drive_options_given(args: argparse.Namespace) -> dict[str, Any]:
     return given
 
 
-def drive_settings_from(args: argparse.Namespace, checkpoints: Iterable[str | os.PathLike] = ()) -> DriveSettings:
+def drive_settings_from(args: argparse.Namespace | None,
+                        checkpoints: Iterable[str | os.PathLike] = ()) -> DriveSettings:
     """The drive: each option given on the command line, and for the others what the checkpoints'
     metadata name (their ``drive``; the defaults where they name none). Several checkpoints (an
-    ensemble) must name the same for every option not given.
+    ensemble) must name the same for every option not given. ``args`` None: no option given (the
+    checkpoints' own drive).
 
     Raises:
         ValueError: a bad option value (named), or checkpoints that name different values for an
             option not given.
         CheckpointError: A checkpoint cannot be read.
     """
-    given = drive_options_given(args)
+    given = drive_options_given(args) if args is not None else {}
     left = [name for name in DriveSettings.model_fields if name not in given]
     paths = list(checkpoints)
     if not left or not paths:

@@ -4,9 +4,10 @@
 
 The mannequin lies up to 3 cm and 3° off its nominal place, and the left palm has to come down
 within about 2 cm of where the neck is. This drives the policy closed loop (the evaluation's
-own control loop) for --trials scenes per evaluation height and, at each of --steps, asks how
-precisely the neck's position along the body (x) can be read, by cross-validated ridge
-regression, from each stage the information passes through on its way to the command:
+own control loop, with the drive the checkpoint names) for --trials scenes per evaluation
+height and, at each of --steps, asks how precisely the neck's position along the body (x) can
+be read, by cross-validated ridge regression, from each stage the information passes through
+on its way to the command:
 
     the left image's pixels, the initial right image's pixels (the inputs);
     the left attention points now and their history so far, the right attention points;
@@ -40,6 +41,7 @@ from pydantic import BaseModel  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from placement_tracking import DESCENT_HEIGHT_M, landing_step  # noqa: E402
 from placement_tracking import MAX_STEPS as LANDING_STEPS  # noqa: E402
+from policy.drive import drive_settings_from  # noqa: E402
 from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, drive, make_source  # noqa: E402
 from studio.evaluation.scenes import trial_seed  # noqa: E402
 from studio.sim.types import Observation  # noqa: E402
@@ -121,7 +123,9 @@ def record(checkpoint: str, trials: int, seed: int, last_step: int, landing_step
     from studio.sim.world import MannequinPlacement
 
     torch.set_num_threads(1)
-    spec = PolicySpec(kind="checkpoint", checkpoint=checkpoint)
+    # driven as `studio eval` drives it with no drive option given: as the checkpoint names
+    settings = drive_settings_from(None, [checkpoint])
+    spec = PolicySpec(kind="checkpoint", checkpoint=checkpoint, **settings.drive_options())
     world = World(WorldConfig())
     rows: dict[str, list] = {k: [] for k in ("bed_height_cm", "neck_x_m", "left_palm_m", "left_pixels",
                                             "right_pixels_0", "left_points", "right_points", "lstm_h", "lstm_c",

@@ -66,6 +66,22 @@ def test_a_closed_loop_recording_of_the_shipped_policy_decodes_every_stage_at_ev
         assert report.steps[step]["bed_height_only"].rmse_cm > 0.8 * report.neck_x_spread_cm
 
 
+class _Driven(Exception):
+    pass
+
+
+def test_a_checkpoint_is_driven_as_it_names_its_drive(monkeypatch):
+    # the shipped policy names the right arm's torque lead: decoding its path drives it so, as studio eval does
+    def first_source(spec, world, seed):
+        raise _Driven(spec)
+
+    monkeypatch.setattr(placement_decoding, "make_source", first_source)
+    with pytest.raises(_Driven) as driven:
+        placement_decoding.record(str(SHIPPED), trials=1, seed=5000, last_step=2)
+    spec = driven.value.args[0]
+    assert spec.checkpoint == str(SHIPPED) and spec.torque_feedforward == "right" and spec.velocity_feedforward
+
+
 def test_the_landing_is_the_palm_against_the_neck_when_it_first_comes_low_after_the_start():
     rng = np.random.default_rng(2)
     scenes, steps = 12, 60

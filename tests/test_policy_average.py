@@ -14,6 +14,7 @@ from policy.bench import synthetic_episodes
 from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset
+from policy.drive import DriveSettings
 from policy.exceptions import CheckpointError
 from policy.infer import PolicyRunner
 from policy.model import ModelConfig
@@ -30,14 +31,16 @@ def episodes():
     return synthetic_episodes(3, STEPS, seed=7)
 
 
-def _checkpoint(path, episodes, joint_output: float, seed: int = 0, hidden_size: int = 64):
+def _checkpoint(path, episodes, joint_output: float, seed: int = 0, hidden_size: int = 64,
+                drive: DriveSettings | None = None):
     """A policy whose joint head always says ``joint_output`` (normalised) in every channel."""
     trainer = Trainer(TrainConfig(model=ModelConfig(hidden_size=hidden_size), sequence_steps=STEPS, seed=seed),
                       SequenceDataset(episodes, sequence_steps=STEPS))
     with torch.no_grad():
         trainer.model.joint_head.weight.zero_()
         trainer.model.joint_head.bias.fill_(joint_output)
-    return save_checkpoint(path, trainer.model, trainer.metadata(float(joint_output), 1.0))
+    metadata = trainer.metadata(float(joint_output), 1.0).model_copy(update={"drive": drive})
+    return save_checkpoint(path, trainer.model, metadata)
 
 
 def _first_command(path, episode) -> np.ndarray:
@@ -79,6 +82,13 @@ def test_checkpoints_that_read_their_inputs_differently_are_refused(tmp_path, ep
         average_checkpoints([a, wider])
     with pytest.raises(CheckpointError, match="differs from .* in its bounds"):
         average_checkpoints([a, other_bounds])
+    # the average names one drive, so its sources must name the same (naming none is naming the defaults)
+    led = _checkpoint(tmp_path / "led.pt", episodes, 0.2, drive=DriveSettings(torque_feedforward="right"))
+    with pytest.raises(CheckpointError, match="names another drive than"):
+        average_checkpoints([a, led])
+    defaults = _checkpoint(tmp_path / "defaults.pt", episodes, 0.4, drive=DriveSettings())
+    assert average_checkpoints([a, defaults]).metadata.drive is None
+    assert average_checkpoints([led, led]).metadata.drive == DriveSettings(torque_feedforward="right")
     with pytest.raises(CheckpointError, match="at least 2 checkpoints, got 1"):
         average_checkpoints([a])
     with pytest.raises(CheckpointError, match="1 weights for 2 checkpoints"):
