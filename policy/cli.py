@@ -13,6 +13,7 @@ from pydantic import ValidationError
 
 from policy.config import DEFAULT_EPOCHS, TrainConfig
 from policy.data import Augmentation, EpisodeSelection
+from policy.drive import DriveSettings, add_drive_arguments, drive_options_given, drive_settings_from
 from policy.exceptions import PolicyError
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
@@ -119,6 +120,11 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="shift the initial right image's attention points per sequence as a mannequin displaced "
                              "N(0, CM) cm along the body would move them, targets unchanged, so the policy reads the "
                              "placement from the left image (default 0: off)")
+    add_drive_arguments(parser.add_argument_group(
+        "the drive the checkpoints name",
+        "how studio eval and studio dagger drive the trained policy where not told (each option not given: "
+        "the --init checkpoint's, else the default), e.g. --torque-feedforward right for a fine-tune on "
+        "rollouts driven with the torque lead"))
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.set_defaults(func=_train)
 
@@ -133,8 +139,22 @@ def _ids(values: list[str] | None, option: str) -> tuple[str, ...] | None:
     return ids
 
 
+def _named_drive(args: argparse.Namespace) -> DriveSettings | None:
+    """The drive the checkpoints are to name: the options given over the --init checkpoint's;
+    None (the start's) when none is given."""
+    if not drive_options_given(args):
+        return None
+    if args.resume:
+        raise CommandError("a resumed run keeps the drive it names: give drive options to a new run")
+    try:
+        return drive_settings_from(args, [args.init] if args.init else [])
+    except (ValueError, PolicyError) as exc:
+        raise CommandError(str(exc)) from None
+
+
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`TrainConfig` the command line asks for."""
+    drive = _named_drive(args)
     try:
         return TrainConfig(
             model=ModelConfig(kind=args.model, joint_prediction=args.joint_head, joint_horizon=args.joint_horizon,
@@ -147,7 +167,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
             epochs=args.epochs, batch_size=args.batch_size, learning_rate=args.lr, lr_schedule=args.lr_schedule,
             joint_input_mix=args.joint_input_mix, relabel_correction_gain=args.relabel_gain,
             validate_every=args.validate_every, snapshot_every=args.snapshot_every, seed=args.seed,
-            threads=args.threads, init_checkpoint=args.init, anchor_weight=args.anchor_weight,
+            threads=args.threads, init_checkpoint=args.init, anchor_weight=args.anchor_weight, drive=drive,
             bf16_convolutions=not args.no_bf16, compensation=args.compensation,
             augmentation=Augmentation(joint_noise_std=args.joint_noise, angle_drift_std=args.angle_drift,
                                       right_dx_noise_cm=args.right_dx_noise_cm),

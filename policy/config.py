@@ -83,6 +83,8 @@ class TrainConfig(BaseModel):
             a fine-tune on new data alone can keep what the start checkpoint learnt elsewhere.
             Needs ``init_checkpoint``; 0: no pull. The logged losses leave it out (the log's
             ``anchor_drift_sq`` is the sum itself).
+        drive: The drive its checkpoints name (:attr:`CheckpointMetadata.drive`); None: its
+            start's, i.e. a fine-tune's start checkpoint's, else none.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -110,6 +112,7 @@ class TrainConfig(BaseModel):
     bf16_convolutions: bool = True
     init_checkpoint: str | None = None
     anchor_weight: float = Field(default=0.0, ge=0.0, le=1e6, allow_inf_nan=False)
+    drive: DriveSettings | None = None
 
     @model_validator(mode="after")
     def _mixing_needs_the_absolute_head(self) -> "TrainConfig":
@@ -119,6 +122,9 @@ class TrainConfig(BaseModel):
         if self.joint_input_mix < 1.0 and self.model.joint_prediction != "absolute":
             raise ValueError("joint_input_mix < 1 (--joint-input-mix) needs the absolute joint head "
                              f"(--joint-head absolute), not {self.model.joint_prediction!r}")
+        if self.drive is not None and self.drive.temporal_ensemble is not None and self.model.joint_horizon < 2:
+            raise ValueError("a drive with temporal ensembling (--temporal-ensemble) needs a multi-step joint head "
+                             f"(--joint-horizon H, H > 1); this model predicts {self.model.joint_horizon} step")
         channels = self.loss_weights.angle_channels
         if channels is not None and len(channels) != self.model.joints:
             raise ValueError(f"--angle-channel-weights needs {self.model.joints} weights (one per angle channel: "

@@ -453,7 +453,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         raise RunDirError(f"cannot resume {run_dir}: its training episodes changed since (data hash "
                           f"{previous.metadata.data_hash[:12]} then, {train_set.data_hash[:12]} now)")
     trainer = Trainer(config, train_set, validation_set)
-    trainer.drive = start.metadata.drive if start is not None else None  # a fine-tune is driven as its start
+    # the drive asked for, else the start's: a fine-tune is driven as its start
+    trainer.drive = config.drive if config.drive is not None else start.metadata.drive if start is not None else None
     elapsed = trainer.restore(previous.state_dict, previous.resume) if previous is not None else 0.0
     if init is not None:
         trainer.model.load_state_dict(init.state_dict)

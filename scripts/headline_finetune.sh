@@ -29,11 +29,12 @@ LEAD=(--torque-feedforward right --beta 0)
 
 STEP_TAG=finetune
 . "$(dirname "${BASH_SOURCE[0]}")/steps.sh"   # log, step, resumed, label_validation
-# finetune NAME FROM: 6 epochs of FROM on DATA, held near its weights (a cut-off one resumes)
+# finetune NAME FROM: 6 epochs of FROM on DATA, held near its weights, its checkpoints naming the
+# lead its rollouts were driven with (a cut-off one resumes)
 finetune() {
     resumed "$1" 6 && return
     studio train --init "$2" --data "$DATA" --out "$OUT/$1" --epochs 6 --lr 0.0005 --threads 2 \
-        --angle-channel-weights "$PALM2" --anchor-weight 0.05
+        --angle-channel-weights "$PALM2" --anchor-weight 0.05 --torque-feedforward right
 }
 
 # round N FROM: the demonstrations and FROM's relabelled rollouts in OUT/dataN, then OUT/ftN
@@ -55,4 +56,4 @@ round() {
 round 1 "$START"
 [ "$ROUNDS" = 1 ] || round 2 "$OUT/ft1/last.pt"
 last=$([ "$ROUNDS" = 1 ] && echo ft1 || echo ft2)
-log "done: studio eval --checkpoint $OUT/$last/last.pt --torque-feedforward right --trials 30 --json"
+log "done: studio eval --checkpoint $OUT/$last/last.pt --trials 30 --json  (it names the torque lead)"

@@ -126,7 +126,8 @@ def test_the_fine_tune_drives_13xs_then_its_fine_tune_with_the_lead_over_the_sam
     one, two = trainings(calls)
     assert one.startswith(f"train --init {start} --data {out}/data1 --out {out}/ft1 --epochs 6 --lr 0.0005 ")
     assert two.startswith(f"train --init {first} --data {out}/data2 --out {out}/ft2 --epochs 6 --lr 0.0005 ")
-    assert one.endswith("--anchor-weight 0.05") and two.endswith("--anchor-weight 0.05")
+    # held near the start; the checkpoints name the lead their rollouts were driven with
+    assert all(t.endswith("--anchor-weight 0.05 --torque-feedforward right") for t in (one, two))
     assert (out / ".steps" / "ft2").exists()
     assert f"{out}/ft2/last.pt" in done.stderr.splitlines()[-1]  # the last line says what to evaluate
 

@@ -518,6 +518,41 @@ def test_a_fine_tune_and_its_resume_keep_the_drive_their_start_checkpoint_names(
         assert load_checkpoint(run_dir / name).metadata.drive.torque_feedforward == "right"
 
 
+def test_drive_options_given_to_train_are_named_by_its_checkpoints_over_the_start_s(trained, data_dir, tmp_path,
+                                                                                    capsys):
+    """A fine-tune on rollouts driven with the torque lead names it (`studio train --torque-feedforward
+    right`), so `studio eval` drives it so untold; an option not given is still the start's."""
+    from policy.checkpoint import save_checkpoint
+    from policy.drive import DriveSettings
+
+    start = load_checkpoint(trained / "best.pt")
+    unfed = tmp_path / "unfed.pt"  # a start naming the velocity feed-forward off
+    save_checkpoint(unfed, start.build_model(),
+                    start.metadata.model_copy(update={"drive": DriveSettings(velocity_feedforward=False)}))
+    base = ["train", "--data", str(data_dir), "--threads", "1", "--epochs", "1"]
+    run_dir = tmp_path / "led"
+    assert studio_main([*base, "--init", str(unfed), "--out", str(run_dir), "--torque-feedforward", "right"]) == 0
+    both = DriveSettings(velocity_feedforward=False, torque_feedforward="right")
+    assert load_checkpoint(run_dir / "last.pt").metadata.drive == both
+    assert studio_main(["train", "--resume", "--epochs", "2", "--out", str(run_dir)]) == 0
+    assert load_checkpoint(run_dir / "last.pt").metadata.drive == both
+    # from scratch: the options given over the defaults
+    fresh = tmp_path / "fresh"
+    assert studio_main([*base, "--out", str(fresh), "--torque-feedforward", "both"]) == 0
+    assert load_checkpoint(fresh / "last.pt").metadata.drive == DriveSettings(torque_feedforward="both")
+    capsys.readouterr()
+    # refused in one line, nothing trained: a resume told another drive; ensembling a one-step head
+    assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run_dir), "--torque-feedforward",
+                        "none"]) == 2
+    err = capsys.readouterr().err
+    assert "keeps the drive it names" in err and len(err.strip().splitlines()) == 1
+    assert len(read_log(run_dir)) == 2
+    assert studio_main([*base, "--out", str(tmp_path / "bad"), "--temporal-ensemble", "0.5"]) == 2
+    err = capsys.readouterr().err
+    assert "multi-step joint head" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bad").exists()
+
+
 def test_the_along_body_direction_is_the_points_motion_per_cm_and_flat_placements_are_refused():
     from policy.train import fit_dx_direction
 
