@@ -142,11 +142,11 @@ def _ids(values: list[str] | None, option: str) -> tuple[str, ...] | None:
 def _named_drive(args: argparse.Namespace) -> DriveSettings | None:
     """The drive the checkpoints are to name: the options given over the --init checkpoint's;
     None (the start's) when none is given."""
-    if not drive_options_given(args):
-        return None
-    if args.resume:
-        raise CommandError("a resumed run keeps the drive it names: give drive options to a new run")
     try:
+        if not drive_options_given(args):
+            return None
+        if args.resume:
+            raise CommandError("a resumed run keeps the drive it names: give drive options to a new run")
         return drive_settings_from(args, [args.init] if args.init else [])
     except (ValueError, PolicyError) as exc:
         raise CommandError(str(exc)) from None

@@ -550,6 +550,8 @@ def test_drive_options_given_to_train_are_named_by_its_checkpoints_over_the_star
     assert studio_main([*base, "--out", str(tmp_path / "bad"), "--temporal-ensemble", "0.5"]) == 2
     err = capsys.readouterr().err
     assert "multi-step joint head" in err and len(err.strip().splitlines()) == 1
+    assert studio_main([*base, "--out", str(tmp_path / "bad"), "--temporal-ensemble", "nan"]) == 2
+    assert "finite" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 
