@@ -13,7 +13,7 @@
 #
 # Per round, in OUT_DIR/dataN: 12 demonstrations (9 to train on, 3 for validation), 180 scenes
 # anywhere in the placement range and 90 + 90 with the mannequin >= 1.5 cm toward the bed's head
-# end / foot end; about 40 minutes a round on 2 cores. START (default the shipped 13xs) picks the
+# end / foot end; about 45 minutes a round on 2 cores. START (default the shipped 13xs) picks the
 # checkpoint round 1 drives and fine-tunes; ROUNDS=1 stops after round 1. Every finished step leaves
 # a marker in OUT_DIR/.steps, so running it again after an interruption goes on from the step that
 # was cut off (a cut-off collection keeps what it recorded and records its scenes again: start it
