@@ -165,8 +165,9 @@ class CheckpointMetadata(BaseModel):
             averages and their weights; empty for a trained one.
         drive: How the policy is meant to be driven (:class:`policy.drive.DriveSettings`):
             `studio eval`, `studio dagger` and `scripts/placement_tracking.py` take each drive
-            option not given from it. A fine-tune (``--init``, and a resumed run) keeps its
-            start's; a weight average the first checkpoint's; None: the defaults.
+            option not given from it. A training names ``TrainConfig.drive`` where given, else
+            a fine-tune (``--init``, and a resumed run) its start's; a weight average its
+            sources' (which must agree); None: the defaults.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)

@@ -159,7 +159,7 @@ class Trainer:
         self.config = config
         self.train_set = train_set
         self.validation_set = validation_set
-        #: the drive its checkpoints name (:attr:`CheckpointMetadata.drive`): a fine-tune's start's
+        #: the drive its checkpoints name (:attr:`CheckpointMetadata.drive`): the config's, else a fine-tune's start's
         self.drive: DriveSettings | None = None
         torch.manual_seed(config.seed)
         self.model = SARNN(config.model)
