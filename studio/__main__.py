@@ -2,6 +2,6 @@
 
 import sys
 
-from studio.cli import main
+from studio.commands.main import main
 
 sys.exit(main())

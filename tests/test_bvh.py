@@ -13,7 +13,7 @@ import pytest
 
 from loopback_ws import LoopbackServer
 
-from studio.cli import main as studio_main
+from studio.commands.main import main as studio_main
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, World, WorldConfig
 from studio.teleop.bvh import (
     BvhError,

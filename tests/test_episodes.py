@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from studio.cli import main
+from studio.commands.main import main
 from studio.episodes import EpisodeLibrary, EpisodeNotFound, InvalidEpisodeRef
 from studio.recording import read_episode
 

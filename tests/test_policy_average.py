@@ -19,7 +19,7 @@ from policy.exceptions import CheckpointError
 from policy.infer import PolicyRunner
 from policy.model import ModelConfig
 from policy.train import Trainer
-from studio.cli import main as studio_main
+from studio.commands.main import main as studio_main
 from studio.sim.types import ImpedanceMode, Observation
 from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 

@@ -22,7 +22,7 @@ from policy.data import (
 from policy.exceptions import CheckpointError, MismatchedEpisodes
 from policy.model import ModelConfig
 from policy.train import Trainer, train
-from studio.cli import main as studio_main
+from studio.commands.main import main as studio_main
 from studio.episodes import EpisodeLibrary
 from studio.sim.types import Command, ImpedanceMode
 from studio.sim.world import MannequinPlacement

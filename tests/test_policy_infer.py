@@ -278,7 +278,7 @@ def test_temporal_ensembling_refuses_a_one_step_head_and_a_bad_decay(tmp_path, e
 def test_eval_cli_drives_with_temporal_ensembling_and_refuses_what_cannot_use_it(tmp_path, episodes, capsys):
     import json
 
-    from studio.cli import main as studio_main
+    from studio.commands.main import main as studio_main
 
     (tmp_path / "h3").mkdir()
     chunked, _ = _checkpoint(tmp_path / "h3", episodes, joint_horizon=3)
@@ -354,7 +354,7 @@ def test_eval_cli_passes_the_torque_feedforward_to_the_trials(tmp_path, episodes
     import json
 
     import studio.evaluation.runner as runner_module
-    from studio.cli import main as studio_main
+    from studio.commands.main import main as studio_main
 
     path, _ = _checkpoint(tmp_path, episodes)
     specs = []
@@ -387,7 +387,7 @@ def test_a_checkpoint_that_names_its_drive_is_driven_so_unless_a_drive_option_is
     import json
 
     import studio.evaluation.runner as runner_module
-    from studio.cli import main as studio_main
+    from studio.commands.main import main as studio_main
 
     plain, _ = _checkpoint(tmp_path, episodes)
     led = _with_drive(plain, "right")

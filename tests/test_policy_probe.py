@@ -11,7 +11,7 @@ import torch
 from policy.data import load_dataset
 from policy.model import SARNN, ModelConfig
 from policy.probe import ProbeError, input_reliance
-from studio.cli import main as studio_main
+from studio.commands.main import main as studio_main
 from studio.episodes import EpisodeLibrary
 from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
 

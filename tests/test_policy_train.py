@@ -17,7 +17,7 @@ from policy.exceptions import CheckpointError, MismatchedEpisodes
 from policy.model.config import ModelConfig
 from policy.train import Trainer, read_log
 from studio import __version__
-from studio.cli import main as studio_main
+from studio.commands.main import main as studio_main
 from studio.episodes import EpisodeLibrary
 from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
 

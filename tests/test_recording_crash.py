@@ -31,7 +31,7 @@ ONE_SECOND_STEPS = 20
 
 
 def _studio(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "studio", *args], capture_output=True, text=True, timeout=120)
 
 
 def test_sigkill_mid_episode_loses_at_most_one_second_and_is_recovered(tmp_path: Path):

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from studio.cli import main
+from studio.commands.main import main
 from studio.episodes import EpisodeLibrary
 from studio.recording import is_complete, read_episode
 from studio.recording import writer as writer_module

@@ -132,7 +132,7 @@ def test_only_loopback_hosts_go_without_a_token(monkeypatch):
 
 
 def test_studio_serve_command_runs_and_stops_on_ctrl_c(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "serve", "--port", "0", "--viser-port", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "studio", "serve", "--port", "0", "--viser-port", "0",
                              "--data", str(tmp_path / "episodes")], stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()
@@ -147,7 +147,7 @@ def test_studio_serve_command_runs_and_stops_on_ctrl_c(tmp_path):
 
 
 def test_studio_serve_refuses_a_bad_bed_height():
-    done = subprocess.run([sys.executable, "-m", "studio.cli", "serve", "--bed-height", "90"],
+    done = subprocess.run([sys.executable, "-m", "studio", "serve", "--bed-height", "90"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "bed height" in done.stderr
 

@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         env = {k: v for k, v in os.environ.items() if k != "STUDIO_TOKEN"}
         with open(log_path, "wb") as log:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "studio.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+                [sys.executable, "-m", "studio", "serve", "--host", "127.0.0.1", "--port", str(port),
                  "--viser-port", str(viser_port), "--data", str(Path(tmp) / "episodes")],
                 stdout=log, stderr=subprocess.STDOUT, env=env)
         try:

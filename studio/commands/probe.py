@@ -11,7 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.cli import CommandError, comma_separated
+from studio.commands.errors import CommandError
+from studio.commands.options import comma_separated
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
-from studio.cli import CommandError
+from studio.commands.errors import CommandError
 from studio.progress import bar
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/pose"
@@ -82,7 +82,12 @@ def _describe_reply(raw: str | bytes) -> str | None:
 
 async def _stream(motion, url: str, shown_url: str, token: str | None, loop: bool, rate_scale: float) -> int:
     from websockets.asyncio.client import connect
-    from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus, InvalidURI
+    from websockets.exceptions import (
+        ConnectionClosed,
+        InvalidHandshake,
+        InvalidStatus,
+        InvalidURI,
+    )
 
     headers = {"Authorization": f"Bearer {token}"} if token else None
     try:

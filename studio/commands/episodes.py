@@ -8,37 +8,12 @@ import sys
 
 from pydantic import ValidationError
 
-from studio.cli import CommandError
+from studio.commands.errors import CommandError, one_line
+from studio.commands.options import open_library
 from studio.episodes.exceptions import EpisodeLibraryError
 from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
 from studio.episodes.models import EpisodeList, EpisodeListItem, EpisodeSummary
 from studio.recording.exceptions import RecordingError
-
-
-def open_library(data_dir: str, command: str = "episodes", create: bool = False) -> EpisodeLibrary:
-    """Open (and recover) the data folder, printing its warnings and recoveries on stderr."""
-    try:
-        library = EpisodeLibrary(data_dir, create=create)
-    except EpisodeLibraryError as exc:
-        raise CommandError(str(exc)) from exc
-    except OSError as exc:
-        raise CommandError(f"cannot open data folder {data_dir}: {exc.strerror or exc}") from exc
-    for line in library.notices:
-        print(f"studio {command}: {line}", file=sys.stderr)
-    for line in library.warnings:
-        print(f"studio {command}: warning: {line}", file=sys.stderr)
-    return library
-
-
-def one_line(exc: Exception) -> str:
-    """A pydantic error as one readable line."""
-    if isinstance(exc, ValidationError):
-        parts = []
-        for error in exc.errors():
-            where = ".".join(str(p) for p in error["loc"])
-            parts.append(f"{where}: {error['msg']}" if where else error["msg"])
-        return "; ".join(parts)
-    return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
 
 
 def register(parser: argparse.ArgumentParser) -> None:

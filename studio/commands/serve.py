@@ -18,11 +18,11 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from studio.cli import CommandError
+    from studio.commands.errors import CommandError
     from studio.server.runner import StudioServer
     from studio.server.service import StudioConfig
-    from studio.sim.world import DEFAULT_BED_HEIGHT_CM, check_bed_height
     from studio.sim.exceptions import InvalidSetting
+    from studio.sim.world import DEFAULT_BED_HEIGHT_CM, check_bed_height
 
     for name in ("port", "viser_port"):
         if not 0 <= getattr(args, name) <= 65535:

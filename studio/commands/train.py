@@ -13,11 +13,17 @@ from pydantic import ValidationError
 
 from policy.config import DEFAULT_EPOCHS, TrainConfig
 from policy.data import Augmentation, EpisodeSelection
-from policy.drive import DriveSettings, add_drive_arguments, drive_options_given, drive_settings_from
+from policy.drive import (
+    DriveSettings,
+    add_drive_arguments,
+    drive_options_given,
+    drive_settings_from,
+)
 from policy.exceptions import PolicyError
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
-from studio.cli import CommandError, comma_separated
+from studio.commands.errors import CommandError
+from studio.commands.options import comma_separated
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -183,11 +189,10 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 
 def _train(args: argparse.Namespace) -> int:
+    from policy.train import read_log, train
     from studio.episodes import EpisodeLibraryError
     from studio.progress import bar
     from studio.recording import RecordingError
-
-    from policy.train import read_log, train
 
     config = config_from_args(args)
     done = len(read_log(args.out)) if args.resume else 0

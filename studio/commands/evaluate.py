@@ -59,8 +59,7 @@ def run(args: argparse.Namespace) -> int:
 
     from policy.drive import check_drivable, drive_settings_from
     from policy.exceptions import PolicyError
-    from studio.cli import CommandError, option_error
-    from studio.episodes.cli import one_line
+    from studio.commands.errors import CommandError, one_line, option_error
     from studio.evaluation.runner import PolicySpec, evaluate
     from studio.evaluation.scenes import SCENE_OPTION_NAMES, SceneDraw, scene_options
     from studio.teleop.perturbed import NoiseSettings
@@ -157,8 +156,7 @@ def _check_ensemble(paths) -> None:
     """Refuse, before any trial, an ensemble whose checkpoints cannot drive one world together."""
     from policy.checkpoint import load_checkpoint
     from policy.exceptions import PolicyError
-    from studio.cli import CommandError
-    from studio.episodes.cli import one_line
+    from studio.commands.errors import CommandError, one_line
 
     seen = []
     for path in paths:

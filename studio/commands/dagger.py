@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.cli import CommandError, option_error
+from studio.commands.errors import CommandError, option_error
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -51,11 +51,11 @@ def run(args: argparse.Namespace) -> int:
     from policy.dagger import RolloutSettings, collect_rollouts, summarise
     from policy.drive import check_drivable, drive_settings_from
     from policy.exceptions import PolicyError
+    from studio.commands.errors import one_line
+    from studio.commands.options import open_library, parse_bed_heights
     from studio.episodes import EpisodeLibraryError
-    from studio.episodes.cli import one_line, open_library
     from studio.evaluation.scenes import SCENE_OPTION_NAMES, scene_options
     from studio.progress import bar
-    from studio.recording.cli import parse_bed_heights
     from studio.recording.exceptions import RecordingError
 
     heights = parse_bed_heights(args.bed_heights)

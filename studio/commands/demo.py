@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 
-from studio.cli import CommandError
-from studio.episodes.cli import one_line, open_library
+from studio.commands.errors import CommandError, one_line
+from studio.commands.options import open_library, parse_bed_heights
 from studio.episodes.library import DEFAULT_DATA_DIR
 from studio.progress import bar
 from studio.recording.demo import TRAINING_BED_HEIGHTS_CM, record_scripted_episodes
 from studio.recording.exceptions import RecordingError
-from studio.sim.exceptions import InvalidSetting
-from studio.sim.world import check_bed_height
 from studio.teleop.scripted import EPISODE_STEPS
 
 
@@ -27,16 +25,6 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--operator", default="", help="name written into the episodes' metadata")
     parser.add_argument("--json", action="store_true", help='print {"episodes": [...]} when done')
     parser.set_defaults(func=_demo)
-
-
-def parse_bed_heights(text: str) -> list[float]:
-    try:
-        heights = [float(v) for v in text.split(",") if v.strip()]
-        if not heights:
-            raise ValueError("no heights given")
-        return [check_bed_height(h) for h in heights]
-    except (ValueError, InvalidSetting) as exc:
-        raise CommandError(f"--bed-heights {text!r}: {one_line(exc)}") from exc
 
 
 def _demo(args: argparse.Namespace) -> int:
