@@ -29,8 +29,9 @@ import torch
 from policy.checkpoint import Checkpoint, load_checkpoint
 from policy.data import NormalisationBounds
 from policy.drive import TorqueFeedforward
+from policy.model import cpu
 from policy.model.layers import KERNEL_SIZE
-from policy.model.sarnn import SARNN, LSTMState, bf16_supported
+from policy.model.sarnn import SARNN, LSTMState
 from studio.control.impedance import joint_gains
 from studio.sim.types import N_JOINTS, Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S
@@ -86,7 +87,7 @@ class PolicyRunner:
         self.bounds: NormalisationBounds = checkpoint.metadata.bounds
         self.model: SARNN = checkpoint.build_model()
         # the convs run as they did in training (bf16 where the CPU has it): same numerics, half the time
-        self.model.bf16_convolutions = checkpoint.metadata.train_config.bf16_convolutions and bf16_supported()
+        self.model.bf16_convolutions = checkpoint.metadata.train_config.bf16_convolutions and cpu.bf16_supported()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.decode_images = decode_images

@@ -42,13 +42,13 @@ from policy.config import (
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
 from policy.drive import DriveSettings
 from policy.exceptions import CheckpointError, MismatchedEpisodes, RunDirError
+from policy.model import cpu
 from policy.model.sarnn import (
     PLACEMENT_READOUT_LR_FACTOR,
     POINT_SKIP_LR_FACTOR,
     SARNN,
     LossTerms,
     PlacementReadout,
-    bf16_supported,
     prediction_loss,
 )
 
@@ -165,7 +165,7 @@ class Trainer:
         self.model = SARNN(config.model)
         if config.model.joint_prediction != "absolute":
             self.model.joint_step_scale.copy_(train_set.step_scale())
-        self.model.bf16_convolutions = config.bf16_convolutions and bf16_supported()
+        self.model.bf16_convolutions = config.bf16_convolutions and cpu.bf16_supported()
         self.input_dtype = torch.bfloat16 if self.model.bf16_convolutions else torch.float32
         #: with ``loss_weights.placement`` > 0, the placement readout trained beside the model
         self.placement_readout = (PlacementReadout(config.model.hidden_size)

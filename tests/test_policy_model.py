@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from policy.model import SARNN, LossWeights, ModelConfig, prediction_loss
+from policy.model import SARNN, LossWeights, ModelConfig, cpu, prediction_loss
 from policy.model.sarnn import SarnnOutput
 from policy.model.layers import (ConvStack, ImageDecoder, InverseSpatialSoftmax, SpatialSoftmax, conv3x3,
                                  conv_output_size, fused_convolutions_available)
@@ -157,27 +157,36 @@ def _conv_pass(conv, images, slope, fused, bf16):
     return out.detach().float(), images.grad.float(), conv.weight.grad.clone(), conv.bias.grad.clone()
 
 
-@pytest.mark.skipif(not fused_convolutions_available(), reason="this torch build has no oneDNN fused convolutions")
+needs_fused = pytest.mark.skipif(not fused_convolutions_available(),
+                                 reason="this torch build has no oneDNN fused convolutions")
+needs_bf16 = pytest.mark.skipif(not cpu.bf16_supported(), reason=cpu.bf16_missing_reason())
+
+
+@needs_fused
+@pytest.mark.parametrize("layout, bf16, tol", [
+    pytest.param(torch.channels_last, False, 1e-5, id="fp32-channels_last"),
+    pytest.param(torch.contiguous_format, False, 1e-5, id="fp32-contiguous"),
+    pytest.param(torch.channels_last, True, 3e-2, id="bf16-channels_last", marks=needs_bf16),
+])
 @pytest.mark.parametrize("transposed", [False, True])
 @pytest.mark.parametrize("slope", [0.01, None])
-def test_fused_convolutions_give_pytorchs_outputs_and_gradients(transposed, slope):
+def test_fused_convolutions_give_pytorchs_outputs_and_gradients(transposed, slope, layout, bf16, tol):
     """The one-call conv + leaky ReLU (and its hand-written backward) must match PyTorch's
-    modules: exactly up to float32 rounding, and to bfloat16 rounding under autocast."""
+    modules: exactly up to float32 rounding, and to bfloat16 rounding under autocast (on a CPU
+    with bf16 convolutions; the float32 cases run everywhere)."""
     torch.manual_seed(0)
     conv = torch.nn.ConvTranspose2d(5, 16, 3) if transposed else torch.nn.Conv2d(5, 16, 3)
     images = torch.randn(4, 5, 12, 12)
-    for layout, bf16, tol in ((torch.channels_last, False, 1e-5), (torch.contiguous_format, False, 1e-5),
-                              (torch.channels_last, True, 3e-2)):
-        fused = _conv_pass(conv, images.contiguous(memory_format=layout), slope, True, bf16)
-        plain = _conv_pass(conv, images.contiguous(memory_format=layout), slope, False, bf16)
-        for f, p in zip(fused, plain):
-            assert f.shape == p.shape
-            assert (f - p).abs().max() <= tol * p.abs().max(), (bf16, (f - p).abs().max(), p.abs().max())
+    fused = _conv_pass(conv, images.contiguous(memory_format=layout), slope, True, bf16)
+    plain = _conv_pass(conv, images.contiguous(memory_format=layout), slope, False, bf16)
+    for f, p in zip(fused, plain):
+        assert f.shape == p.shape
+        assert (f - p).abs().max() <= tol * p.abs().max(), (bf16, (f - p).abs().max(), p.abs().max())
     assert (fused[0] < 0).any() and (fused[0] > 0).any()  # the activation's both sides were exercised
 
 
-@pytest.mark.skipif(not fused_convolutions_available(), reason="this torch build has no oneDNN fused convolutions")
-@pytest.mark.parametrize("bf16", [False, True])
+@needs_fused
+@pytest.mark.parametrize("bf16", [False, pytest.param(True, marks=needs_bf16)])
 def test_the_model_trains_to_the_same_gradients_with_fused_and_plain_convolutions(bf16):
     """Switching the conv stacks and decoder to PyTorch's modules changes nothing but speed
     (float32: every gradient up to rounding; bfloat16, which the two paths round at different
@@ -205,6 +214,20 @@ def test_the_model_trains_to_the_same_gradients_with_fused_and_plain_convolution
     else:
         for name, g in grads[True].items():
             assert torch.allclose(g, grads[False][name], rtol=1e-4, atol=1e-6), name
+
+
+@needs_fused
+def test_a_bfloat16_training_pass_on_a_cpu_without_bf16_runs_pytorchs_modules(monkeypatch):
+    """Under bf16 autocast on a CPU that reports no bf16 convolutions, conv3x3 never calls the
+    fused oneDNN op (which raises there): it runs PyTorch's modules and still gives gradients."""
+    monkeypatch.setattr(cpu, "bf16_supported", lambda: False)
+    conv = torch.nn.Conv2d(5, 16, 3)
+    images = torch.randn(2, 5, 12, 12, requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = conv3x3(images, conv, 0.01, fused=True)
+    assert type(out.grad_fn).__name__ != "_Conv3x3FunctionBackward"
+    out.float().sum().backward()
+    assert images.grad is not None and torch.isfinite(images.grad).all()
 
 
 def test_bfloat16_convolutions_move_points_far_less_than_the_training_noise_does():

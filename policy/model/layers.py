@@ -13,6 +13,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from policy.model import cpu
+
 KERNEL_SIZE = 3
 
 
@@ -132,12 +134,15 @@ def conv3x3(images: torch.Tensor, conv: nn.Conv2d | nn.ConvTranspose2d, negative
     Training passes (gradients on) with ``fused`` run :class:`_Conv3x3Function` where the build
     has oneDNN's fused ops; other passes run PyTorch's modules (on one closed-loop image the
     fused call's per-call costs outweigh its gain: measured 1.6 against 1.5 ms a step). Under
-    CPU autocast the inputs are cast as autocast would cast them."""
+    CPU autocast the inputs are cast as autocast would cast them; a bfloat16 pass on a CPU
+    without bf16 convolutions (:func:`policy.model.cpu.bf16_supported`) runs PyTorch's modules."""
     transposed = isinstance(conv, nn.ConvTranspose2d)
     weight, bias = conv.weight, conv.bias
     fusable = fused and torch.is_grad_enabled() and fused_convolutions_available() and _fusable(images, conv)
     dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else images.dtype
-    if not (fusable and dtype in (torch.float32, torch.bfloat16) and weight.dtype in (torch.float32, dtype)):
+    # oneDNN's fused bf16 call raises on a CPU without bf16 kernels; PyTorch's modules run there
+    runnable = dtype == torch.float32 or (dtype == torch.bfloat16 and cpu.bf16_supported())
+    if not (fusable and runnable and weight.dtype in (torch.float32, dtype)):
         out = conv(images)
         return out if negative_slope is None else F.leaky_relu(out, negative_slope, inplace=True)
     with torch.autocast("cpu", enabled=False):

@@ -57,14 +57,6 @@ PLACEMENT_READOUT_LR_FACTOR = 10.0
 POINT_SKIP_LR_FACTOR = 10.0
 
 
-def bf16_supported() -> bool:
-    """True where bfloat16 convolutions run natively (oneDNN with AVX-512 BF16 / AMX)."""
-    try:
-        return bool(torch.backends.mkldnn.is_available()) and torch.ops.mkldnn._is_mkldnn_bf16_supported()
-    except (AttributeError, RuntimeError):
-        return False
-
-
 @dataclass
 class SarnnOutput:
     """One forward pass over ``B`` sequences of ``T`` steps.

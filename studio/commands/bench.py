@@ -22,6 +22,9 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from policy.model.cpu import host_features
+
     result = importlib.import_module(BENCHES[args.which]).run(args)
+    result["host"] = host_features()  # an AVX2-only host and an AMX one give different figures
     print(json.dumps(result, indent=None if args.json else 2))
     return 0
