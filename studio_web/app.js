@@ -23,7 +23,13 @@ let config = null;
 let state = null;
 
 // ------------------------------------------------------------------ helpers
+let messages = 0;
 function toast(text, kind = "error") {
+  if (kind === "error") {  // a toast lasts seconds; the last error stays readable (and testable)
+    const last = $("last-message");
+    last.dataset.count = String(++messages);
+    last.textContent = `last error: ${text}`;
+  }
   const el = document.createElement("div");
   el.className = `toast ${kind}`;
   el.textContent = text;
@@ -90,7 +96,8 @@ document.addEventListener("keydown", (event) => {
   if (!binding) return;
   event.preventDefault();
   const action = actions[binding.action];
-  if (action) action().catch(() => {});
+  // not every action is a request (help toggles the overlay): a plain value is a settled promise
+  if (action) Promise.resolve().then(action).catch(() => {});
 });
 
 $("help-button").onclick = () => toggleHelp();
@@ -165,6 +172,9 @@ function render(s) {
   $("control-status").textContent = holder === null ? "control: free"
     : mine ? "control: you drive" : `control: ${s.control.holder_label || holder} drives — you watch`;
   $("control-status").dataset.state = holder === null ? "free" : mine ? "mine" : "other";
+  $("control-status").dataset.refused = String(s.control.refused_actions);
+  $("control-status").title = s.control.last_refusal ? `${s.control.refused_actions} action(s) refused while ` +
+    `another browser held control; last: ${s.control.last_refusal}` : "";
   $("take-control").hidden = mine;
   $("take-control").textContent = holder === null ? "Take control" : "Take over";
   $("release-control").hidden = !mine;

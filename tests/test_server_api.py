@@ -12,7 +12,7 @@ from PIL import Image
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
-from waiting import wait_until
+from waiting import poll, wait_until
 
 from studio.episodes.library import EpisodeLibrary
 from studio.server.runner import StudioServer
@@ -110,10 +110,34 @@ def test_a_bad_client_header_is_refused(api):
 def test_a_flood_of_api_calls_is_rate_limited_and_the_server_carries_on(server, api):
     with httpx.Client(base_url=server.url, headers=api.headers, timeout=15.0) as flood:
         codes = [flood.post("/api/mode", json={"mode": "soft"}).status_code for _ in range(300)]
-    assert 429 in codes and 200 in codes
-    time.sleep(2.5)  # the bucket refills
+    # a loaded machine may serve fewer than the limit's 50 calls a second, so whether this flood
+    # reaches 429 depends on the host; the limit itself is checked at a rate no host misses below
+    assert 200 in codes and set(codes) <= {200, 429}
+    poll(lambda: api.post("/api/mode", json={"mode": "soft"}).status_code, lambda c: c == 200, timeout_s=10)
     assert api.get("/api/health").json()["ok"] is True
     assert api.post("/api/mode", json={"mode": "soft"}).status_code == 200
+
+
+def test_the_guard_refuses_api_calls_past_the_rate_with_429_and_lets_reads_through():
+    from starlette.applications import Starlette
+    from starlette.responses import JSONResponse
+    from starlette.routing import Route
+    from starlette.testclient import TestClient
+
+    from studio.server.auth import GuardMiddleware
+
+    async def ok(_request):
+        return JSONResponse({"ok": True})
+
+    inner = Starlette(routes=[Route("/api/mode", ok, methods=["GET", "POST"])])
+    # 1 call a second after a burst of 5: 30 calls in a row pass at most 5 + their duration in seconds
+    app = GuardMiddleware(inner, token=None, api_rate_per_s=1.0, api_burst=5.0)
+    with TestClient(app) as client:
+        responses = [client.post("/api/mode") for _ in range(30)]
+        codes = [r.status_code for r in responses]
+        assert codes[:5] == [200] * 5 and 429 in codes
+        assert "too many" in responses[codes.index(429)].json()["error"]
+        assert client.get("/api/mode").status_code == 200  # reads are not rate-limited
 
 
 def test_bed_height_moves_the_bed_and_resets_the_scene(api):
@@ -225,7 +249,7 @@ def test_the_page_and_its_assets_are_served(api):
 # ----------------------------------------------------------------- token mode
 @pytest.fixture(scope="module")
 def token_server(tmp_path_factory):
-    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0, token="s3cret-token",
+    srv = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0, token="s3cret-token-of-24-chars",
                                     data_dir=tmp_path_factory.mktemp("episodes_token"))).start()
     yield srv
     srv.stop()
@@ -236,18 +260,18 @@ def token_server(tmp_path_factory):
 def test_with_a_token_every_http_request_without_it_is_refused(token_server, path):
     assert httpx.get(token_server.url + path).status_code == 401
     assert httpx.get(token_server.url + path, headers={"Authorization": "Bearer wrong"}).status_code == 401
-    assert httpx.get(token_server.url + path, headers={"Authorization": "Bearer s3cret-token"}).status_code == 200
+    assert httpx.get(token_server.url + path, headers={"Authorization": "Bearer s3cret-token-of-24-chars"}).status_code == 200
 
 
 def test_with_a_token_post_requests_need_it_too(token_server):
     url = token_server.url + "/api/mode"
     assert httpx.post(url, json={"mode": "hard"}).status_code == 401
-    assert httpx.post(url, json={"mode": "soft"}, headers={"Authorization": "Bearer s3cret-token"}).status_code == 200
+    assert httpx.post(url, json={"mode": "soft"}, headers={"Authorization": "Bearer s3cret-token-of-24-chars"}).status_code == 200
 
 
 def test_opening_the_page_with_the_token_sets_a_cookie_for_its_own_requests(token_server):
     with httpx.Client(base_url=token_server.url) as browser:
-        assert browser.get("/?token=s3cret-token").status_code == 200
+        assert browser.get("/?token=s3cret-token-of-24-chars").status_code == 200
         assert browser.get("/api/state").status_code == 200  # the cookie carries the token
 
 
@@ -264,11 +288,11 @@ def test_with_a_token_websockets_without_it_are_refused(token_server, path):
 
 def test_with_a_token_the_state_socket_and_the_3d_view_proxy_work(token_server):
     base = token_server.url.replace("http", "ws")
-    with connect(base + "/ws/state?token=s3cret-token", open_timeout=5) as ws:
+    with connect(base + "/ws/state?token=s3cret-token-of-24-chars", open_timeout=5) as ws:
         assert json.loads(ws.recv(timeout=5))["type"] == "state"
     import viser
 
-    with connect(base + "/viser/ws/abcd1234?token=s3cret-token", open_timeout=5,
+    with connect(base + "/viser/ws/abcd1234?token=s3cret-token-of-24-chars", open_timeout=5,
                  subprotocols=[f"viser-v{viser.__version__}"], max_size=None) as ws:
         assert isinstance(ws.recv(timeout=5), bytes)  # the scene, relayed from the loopback viser
 

@@ -19,6 +19,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def _serve(args: argparse.Namespace) -> int:
     from studio.commands.errors import CommandError
+    from studio.server.exceptions import WeakToken
     from studio.server.runner import StudioServer
     from studio.server.service import StudioConfig
     from studio.sim.exceptions import InvalidSetting
@@ -33,6 +34,10 @@ def _serve(args: argparse.Namespace) -> int:
         raise CommandError(str(exc)) from None
     config = StudioConfig(host=args.host, port=args.port, viser_port=args.viser_port, data_dir=args.data,
                           bed_height_cm=bed)
+    try:
+        config.resolved_token()  # a weak token is refused before anything binds
+    except WeakToken as exc:
+        raise CommandError(str(exc)) from None
     try:
         StudioServer(config).serve_forever()
     except OSError as exc:

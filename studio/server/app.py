@@ -32,6 +32,7 @@ from studio.server import messages as m
 from studio.server.auth import BodyTooLarge, GuardMiddleware, TokenBucket
 from studio.server.control_thread import SOURCES, Snapshot
 from studio.server.exceptions import Conflict, StudioServerError
+from studio.server.api_docs import mount_api_docs
 from studio.server.scene import viser_client_path
 from studio.server.service import StudioService
 from studio.sim.exceptions import WorldError
@@ -134,7 +135,9 @@ class _AppState:
         holder = service.lock.holder
         control = m.ControlLockState(holder=holder.client_id if holder else None,
                                      holder_label=holder.label if holder else "",
-                                     held_for_s=time.monotonic() - holder.since_s if holder else 0.0)
+                                     held_for_s=time.monotonic() - holder.since_s if holder else 0.0,
+                                     refused_actions=service.lock.refused_actions,
+                                     last_refusal=service.lock.last_refusal)
         rec = snap.recording
         return m.StateResponse(
             step=obs.step, time_s=obs.time_s,
@@ -190,10 +193,11 @@ def create_app(service: StudioService) -> FastAPI:
             task.cancel()
 
     app = FastAPI(title="Repositioning Studio", version=studio.__version__, lifespan=lifespan,
-                  docs_url="/api/docs", openapi_url="/api/openapi.json", redoc_url=None,
+                  docs_url=None, openapi_url="/api/openapi.json", redoc_url=None,
                   description="Teleoperation and recording API. The pose-stream protocol of the WebSocket "
                               "/ws/pose is the JSON Schema at /api/schema/pose.")
     app.state.studio = state
+    mount_api_docs(app)  # Swagger UI from the installed package: /api/docs works offline
 
     @app.exception_handler(StudioServerError)
     async def _studio_error(_: Request, exc: StudioServerError) -> JSONResponse:

@@ -27,6 +27,10 @@ class ControlLock:
     def __init__(self) -> None:
         self._mutex = threading.Lock()
         self._holder: LockHolder | None = None
+        #: actions refused because another client held control, and the last refusal's message:
+        #: published in the state, so a watcher (and a test) sees a refusal after its toast is gone
+        self.refused_actions = 0
+        self.last_refusal = ""
 
     @property
     def holder(self) -> LockHolder | None:
@@ -61,7 +65,11 @@ class ControlLock:
         """Raise :class:`ControlHeld` unless ``client_id`` may drive now."""
         holder = self._holder
         if holder is not None and holder.client_id != client_id:
-            raise ControlHeld(f"control is held by {_describe(holder)}; you are watching")
+            message = f"control is held by {_describe(holder)}; you are watching"
+            with self._mutex:
+                self.refused_actions += 1
+                self.last_refusal = message
+            raise ControlHeld(message)
 
 
 def _describe(holder: LockHolder) -> str:

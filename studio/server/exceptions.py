@@ -43,3 +43,7 @@ class RateLimited(StudioServerError):
     """A client sent requests faster than the server accepts them."""
 
     status_code = 429
+
+
+class WeakToken(StudioServerError):
+    """An access token (``--token`` or ``$STUDIO_TOKEN``) too short to keep others out."""

@@ -121,6 +121,8 @@ class ControlLockState(_Response):
     holder: str | None = Field(description="client_id of the browser that drives, or null")
     holder_label: str = ""
     held_for_s: float = 0.0
+    refused_actions: int = Field(0, description="actions refused because another client held control (since start)")
+    last_refusal: str = Field("", description="the last such refusal's message")
 
 
 class RecordingState(_Response):

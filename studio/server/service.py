@@ -23,7 +23,7 @@ import viser
 from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
 from studio.server.control_lock import ControlLock
 from studio.server.control_thread import ControlThread, RecordingStatus
-from studio.server.exceptions import Conflict
+from studio.server.exceptions import Conflict, WeakToken
 from studio.server.recorder import library_recorder_factory
 from studio.server.scene import DEFAULT_FPS, LiveScene
 from studio.sim.types import ImpedanceMode
@@ -31,6 +31,8 @@ from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.pose_stream import PoseMessageError, PoseStreamSource
 
 TOKEN_ENV = "STUDIO_TOKEN"
+#: a shorter token is refused: a guessable one is no lock (a generated one has 32 characters)
+MIN_TOKEN_CHARS = 16
 RECORD_STOP_TIMEOUT_S = 30.0
 
 
@@ -70,11 +72,18 @@ class StudioConfig:
     scene_fps: float = DEFAULT_FPS
 
     def resolved_token(self) -> str | None:
-        if self.token:
-            return self.token
-        env = os.environ.get(TOKEN_ENV)
-        if env:
-            return env
+        """The token the server will require: the given one, else ``$STUDIO_TOKEN``, else a fresh
+        random one off loopback (printed at start), else none.
+
+        Raises:
+            WeakToken: The given or environment token is shorter than :data:`MIN_TOKEN_CHARS`.
+        """
+        for token, where in ((self.token, "the access token"), (os.environ.get(TOKEN_ENV), f"${TOKEN_ENV}")):
+            if token:
+                if len(token) < MIN_TOKEN_CHARS:
+                    raise WeakToken(f"{where} must be at least {MIN_TOKEN_CHARS} characters, got {len(token)} "
+                                    f"(unset it and the studio generates one off loopback)")
+                return token
         return None if is_loopback(self.host) else secrets.token_urlsafe(24)
 
 
