@@ -1,28 +1,38 @@
-"""End to end in headless Chromium: the page, the 3D view, the impedance key, a recorded episode."""
+"""End to end in headless Chromium: the page, the 3D view, the keys, recording, watching, taking over, the API docs.
+
+Each test opens its own page, so one slow step cannot fail the others. Every wait is for a
+state the app publishes (a ``data-*`` attribute, the server's state, a DOM node that stays),
+never for a toast or a fixed time, and names what it waited for. Any uncaught page error or
+console error fails the test that caused it, unless that test declares the message it expects.
+"""
+
+from __future__ import annotations
 
 import os
+import re
 
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
 
-from waiting import poll
-
 from studio.episodes.library import EpisodeLibrary
+from waiting import poll, wait_until
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--no-first-run"]
+# readiness bounds, not speed checks: a loaded 2-core CI machine compiles the 3D view's
+# software-WebGL shaders for tens of seconds (a cold clean-clone run once took over 60 s)
+PAGE_READY_MS = 90_000
+CANVAS_READY_MS = 150_000
+STATE_MS = 30_000
+# a refused request (409) is logged by Chromium as a failed resource load
+REFUSED_REQUEST = re.compile(r"Failed to load resource: the server responded with a status of 409")
 
 pytestmark = [pytest.mark.browser,
               pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian chromium at /usr/bin/chromium")]
-
-
-@pytest.fixture(scope="module")
-def server(studio_server):
-    return studio_server
 
 
 @pytest.fixture(scope="module")
@@ -35,148 +45,225 @@ def browser():
         chromium.close()
 
 
-def _open_page(browser, server, width=1000, height=640, canvas_state="visible"):
-    # small viewports: swiftshader renders on the CPU, and the cost grows with the pixels
-    page = browser.new_context(viewport={"width": width, "height": height}).new_page()
-    page.goto(server.page_url())
-    page.wait_for_function("document.getElementById('mode-badge').dataset.mode !== undefined", timeout=20_000)
-    # a readiness wait, not a speed check: the first software-WebGL canvas of a cold clean-clone run once
-    # took over 60 s on the 2-core machine
-    page.frame_locator("#viser-frame").locator("canvas").first.wait_for(state=canvas_state, timeout=150_000)
-    return page
+class PageErrors:
+    """Uncaught exceptions and console errors of the pages a test opened."""
+
+    def __init__(self) -> None:
+        self.seen: list[str] = []
+        self.expected: list[re.Pattern] = []
+
+    def watch(self, page) -> None:
+        page.on("pageerror", lambda exc: self.seen.append(f"page error: {exc}"))
+        page.on("console", lambda msg: self.seen.append(f"console error: {msg.text}") if msg.type == "error" else None)
+
+    def expect(self, pattern: re.Pattern) -> None:
+        self.expected.append(pattern)
+
+    def unexpected(self) -> list[str]:
+        return [e for e in self.seen if not any(p.search(e) for p in self.expected)]
 
 
-def _mode_badge(page) -> str:
-    return page.eval_on_selector("#mode-badge", "el => el.dataset.mode")
+@pytest.fixture()
+def errors():
+    errors = PageErrors()
+    yield errors
+    assert not errors.unexpected(), f"the page reported errors: {errors.unexpected()}"
 
 
-def _wait_mode(page, mode: str, timeout_ms: int = 15_000) -> None:
-    page.wait_for_function(f"document.getElementById('mode-badge').dataset.mode === '{mode}'", timeout=timeout_ms)
+@pytest.fixture()
+def open_page(browser, studio_server, errors):
+    """Open the studio page (its own browser context) and wait until it is connected and shows the
+    3D view; every page is closed after the test."""
+    contexts = []
+
+    def open_(width=1000, height=640, canvas_state="visible"):
+        # small viewports: swiftshader renders on the CPU, and the cost grows with the pixels
+        context = browser.new_context(viewport={"width": width, "height": height})
+        contexts.append(context)
+        page = context.new_page()
+        errors.watch(page)
+        page.goto(studio_server.page_url())
+        _wait(page, "document.getElementById('conn-status').className === 'conn-up' && "
+                    "document.getElementById('mode-badge').dataset.mode !== undefined",
+              "the page connected to /ws/state and showed the mode", PAGE_READY_MS)
+        page.frame_locator("#viser-frame").locator("canvas").first.wait_for(state=canvas_state,
+                                                                          timeout=CANVAS_READY_MS)
+        return page
+
+    yield open_
+    for context in contexts:
+        context.close()
 
 
-def _focus_3d_view(page) -> None:
-    box = page.locator("#viser-frame").bounding_box()
-    page.locator("#viser-frame").click(position={"x": box["width"] * 0.5, "y": box["height"] - 20})  # the floor
-    assert page.evaluate("document.activeElement.tagName") == "IFRAME"
-
-
-# A refusal shows for a few seconds (a toast, a viser notification). A tab busy compiling software-WebGL
-# shaders may draw no frame for longer than that, and Playwright's visibility waits poll on frames, so the
-# message could come and go unseen: a MutationObserver (a microtask, no frame needed) notes it instead.
-_WATCH_FOR_TEXT = """([needle, rootId]) => {
-  window.__seenText = false;
-  const holds = (node) => node && node.textContent && node.textContent.includes(needle);
-  new MutationObserver((mutations) => {
-    if (mutations.some((m) => holds(m.target) || [...m.addedNodes].some(holds))) window.__seenText = true;
-  }).observe(rootId ? document.getElementById(rootId) : document.body,
-              { childList: true, subtree: true, characterData: true });
-}"""
-
-
-def _watch_for_text(frame, needle: str, root_id: str | None = None) -> None:
-    frame.evaluate(_WATCH_FOR_TEXT, [needle, root_id])
-
-
-def _wait_seen_text(frame, timeout_ms: int) -> None:
+def _wait(page, expression: str, what: str, timeout_ms: int = STATE_MS) -> None:
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
     try:
-        frame.wait_for_function("window.__seenText === true", polling=100, timeout=timeout_ms)
+        page.wait_for_function(expression, polling=100, timeout=timeout_ms)
     except PlaywrightTimeout:
-        # say where the key went, for the next time this fails on a loaded machine
-        focused = frame.page.evaluate("document.activeElement && document.activeElement.tagName")
-        raise AssertionError(f"the message never appeared in {frame.url[:60]!r}; the page's focus: {focused}") from None
+        focused = page.evaluate("document.activeElement && document.activeElement.tagName")
+        raise AssertionError(f"waited {timeout_ms / 1000:.0f} s for: {what} (the page's focus: {focused})") from None
 
 
-def _api(server) -> httpx.Client:
-    return httpx.Client(base_url=server.url, headers=server.auth_headers(), timeout=15.0)
+def _wait_mode(page, mode: str) -> None:
+    _wait(page, f"document.getElementById('mode-badge').dataset.mode === '{mode}'", f"the mode badge to say {mode}")
 
 
-def test_operator_session_in_a_real_browser(server, browser, tmp_path):
-    page = _open_page(browser, server)
-    api = _api(server)
+# Focus and clicks by script, not by mouse: Playwright's mouse actions wait for the element to be
+# "stable" over animation frames, and a tab compiling its 3D view's shaders may draw none for long.
+# The keys are real key events either way.
+def _focus_page(page) -> None:
+    page.evaluate("document.activeElement && document.activeElement.blur(); window.focus()")
+    assert page.evaluate("document.activeElement.tagName") == "BODY"
 
-    # the 3D view is drawn: the viser canvas shows a scene, not a blank
+
+def _focus_3d_view(page) -> None:
+    page.evaluate("document.getElementById('viser-frame').focus()")
+    assert page.evaluate("document.activeElement.tagName") == "IFRAME"
+
+
+def _click(page, selector: str) -> None:
+    page.locator(selector).dispatch_event("click")
+
+
+def _state(api) -> dict:
+    return api.get("/api/state").json()
+
+
+def test_the_page_connects_and_draws_the_scene_and_the_eyes(open_page, studio_api, tmp_path):
+    page = open_page()
     box = page.locator("#viser-frame").bounding_box()
 
     def view_pixels():
+        from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
         shot = tmp_path / "view.png"
-        page.screenshot(path=str(shot), clip=box, timeout=30_000)
+        try:  # a screenshot waits for a frame, which a tab compiling shaders may not draw for a while
+            page.screenshot(path=str(shot), clip=box, timeout=30_000)
+        except PlaywrightTimeout:
+            return np.zeros((1, 3))
         return np.asarray(Image.open(shot).convert("RGB")).reshape(-1, 3)
 
     def distinct_colours(pixels):
         return len(np.unique(pixels // 16, axis=0))
 
-    pixels = poll(view_pixels, lambda p: distinct_colours(p) > 40, timeout_s=30, period_s=0)
+    # the 3D view shows a scene, not a blank
+    pixels = poll(view_pixels, lambda p: distinct_colours(p) > 40, timeout_s=CANVAS_READY_MS / 1000, period_s=0)
     assert pixels.std() > 10 and distinct_colours(pixels) > 40
-    # eye cameras are live on the page
-    page.wait_for_function("document.getElementById('eye-left').src.startsWith('data:image/png')")
+    _wait(page, "document.getElementById('eye-left').src.startsWith('data:image/png') && "
+                "document.getElementById('eye-right').src.startsWith('data:image/png')", "both eye images")
+    wait_until(lambda: _state(studio_api)["viewers"]["pages"] >= 1, timeout_s=30, what="the server counts the page")
 
-    # the impedance key on the page
-    assert _mode_badge(page) == "soft"
+
+def test_the_impedance_key_toggles_on_the_page_and_in_the_3d_view(open_page, studio_api):
+    page = open_page()
+    assert page.eval_on_selector("#mode-badge", "el => el.dataset.mode") == "soft"
+    _focus_page(page)
     page.keyboard.press("H")
     _wait_mode(page, "hard")
-    assert api.get("/api/state").json()["impedance_mode"] == "hard"
-
+    assert _state(studio_api)["impedance_mode"] == "hard"
     # the same key inside the 3D view (a viser hotkey command)
     _focus_3d_view(page)
     page.keyboard.press("H")
     _wait_mode(page, "soft")
+    assert _state(studio_api)["operator_mode"] == "soft"
 
-    # the help overlay lists the keys
-    page.locator("#topbar h1").click()
+
+def test_the_help_key_opens_and_closes_the_overlay_without_a_page_error(open_page, errors):
+    page = open_page()
+    _focus_page(page)
+    for _ in range(2):
+        page.keyboard.press("?")
+        _wait(page, "!document.getElementById('help-overlay').hidden", "the help overlay to open")
+        assert "toggle soft / hard impedance" in page.locator("#help-keys").inner_text()
+        page.keyboard.press("Escape")
+        _wait(page, "document.getElementById('help-overlay').hidden", "the help overlay to close")
     page.keyboard.press("?")
-    assert page.locator("#help-overlay").is_visible()
-    assert "toggle soft / hard impedance" in page.locator("#help-keys").inner_text()
-    page.keyboard.press("Escape")
-    assert not page.locator("#help-overlay").is_visible()
+    page.keyboard.press("?")  # the key toggles it closed again
+    _wait(page, "document.getElementById('help-overlay').hidden", "the second ? to close the overlay")
+    assert not errors.seen  # the defect this guards: every press of ? threw
 
-    # take control; a second browser only watches, in its page and in its 3D view
-    page.locator("#take-control").click()
-    page.wait_for_function("document.getElementById('control-status').dataset.state === 'mine'")
-    # freeze the operator's tab meanwhile: two software-rendered 3D views on two shared cores crawl
-    operator_tab = page.context.new_cdp_session(page)
-    operator_tab.send("Page.setWebLifecycleState", {"state": "frozen"})
-    watcher = _open_page(browser, server, width=560, height=360, canvas_state="attached")
-    poll(lambda: api.get("/api/state").json()["viewers"]["views_3d"] >= 2, timeout_s=30, period_s=0.1)
-    watcher.wait_for_function("document.getElementById('control-status').dataset.state === 'other'")
-    # (focus by script, not clicks: the watcher's tab is busy compiling its 3D view's shaders)
-    watcher.evaluate("document.activeElement && document.activeElement.blur()")
-    _watch_for_text(watcher.main_frame, "you are watching", root_id="toasts")
-    watcher.keyboard.press("H")
-    _wait_seen_text(watcher.main_frame, timeout_ms=30_000)
-    view_3d = watcher.locator("#viser-frame").element_handle().content_frame()
-    _watch_for_text(view_3d, "you are watching")
-    watcher.evaluate("document.getElementById('viser-frame').focus()")
-    assert watcher.evaluate("document.activeElement.tagName") == "IFRAME"
-    watcher.keyboard.press("H")
-    # the 3D view's hotkey reached the server, which refused it with a notification in that view
-    _wait_seen_text(view_3d, timeout_ms=30_000)
-    assert api.get("/api/state").json()["operator_mode"] == "soft"
-    watcher.context.close()
-    operator_tab.send("Page.setWebLifecycleState", {"state": "active"})
-    assert _mode_badge(page) == "soft"
-    # ...while the holder's 3D view is paired with its page and still drives
+
+def test_recording_with_the_keys_lands_in_the_library(open_page, studio_api, studio_server):
+    page = open_page()
+    _click(page, "#take-control")
+    _wait(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
+    _click(page, "#record-until-stop")
+    assert page.locator("#record-until-stop").is_checked()
+    _focus_page(page)
+    page.keyboard.press("R")
+    _wait(page, "document.getElementById('rec-badge').dataset.recording === 'true'", "the REC badge")
+    wait_until(lambda: _state(studio_api)["recording_state"]["steps"] >= 12, timeout_s=30,
+               what="12 recorded steps")
+    page.keyboard.press("S")
+    _wait(page, "document.getElementById('rec-badge').dataset.recording === 'false'", "recording to stop")
+    _wait(page, "document.getElementById('rec-detail').dataset.lastEpisode !== ''", "the saved episode's id")
+    episode_id = page.eval_on_selector("#rec-detail", "el => el.dataset.lastEpisode")
+    with EpisodeLibrary(studio_server.config.data_dir) as library:
+        episode = library.get(episode_id)
+    assert episode.steps >= 12 and episode.source == "gizmo"
+    _click(page, "#release-control")
+    _wait(page, "document.getElementById('control-status').dataset.state === 'free'", "control to be free")
+
+
+HOLDER = "cpytestholder01"
+
+
+def test_a_watcher_is_refused_in_the_page_and_in_the_3d_view(open_page, studio_api, errors):
+    errors.expect(REFUSED_REQUEST)
+    studio_api.post("/api/control/take", json={"client_id": HOLDER, "label": "another operator"}).raise_for_status()
+    page = open_page(width=640, height=400, canvas_state="attached")
+    _wait(page, "document.getElementById('control-status').dataset.state === 'other'", "this page to watch")
+    before = _state(studio_api)["control"]["refused_actions"]
+    # the key on the page: the server refuses it, and the page keeps the message after its toast
+    _focus_page(page)
+    page.keyboard.press("H")
+    _wait(page, "document.getElementById('last-message').textContent.includes('you are watching')",
+          "the page to keep the refusal's message")
+    # the key in the 3D view reaches the server as a viser hotkey and is refused there too
     _focus_3d_view(page)
+    page.keyboard.press("H")
+    state = wait_until(lambda: (s := _state(studio_api))["control"]["refused_actions"] >= before + 2 and s,
+                       timeout_s=STATE_MS / 1000, what="the server to refuse both key presses")
+    assert "you are watching" in state["control"]["last_refusal"]
+    assert state["operator_mode"] == "soft" and state["control"]["holder"] == HOLDER
+    _wait(page, f"Number(document.getElementById('control-status').dataset.refused) >= {before + 2}",
+          "the page to show the refusals count")
+
+
+def test_taking_over_from_another_holder_hands_this_page_control(open_page, studio_api):
+    studio_api.post("/api/control/take", json={"client_id": HOLDER, "label": "another operator"}).raise_for_status()
+    page = open_page(width=640, height=400, canvas_state="attached")
+    _wait(page, "document.getElementById('control-status').dataset.state === 'other'", "this page to watch")
+    assert page.locator("#take-control").inner_text() == "Take over"
+    page.once("dialog", lambda dialog: dialog.accept())  # "Take over control from ...?"
+    _click(page, "#take-control")
+    _wait(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
+    refused = studio_api.post("/api/mode", json={"mode": "hard"}, headers={"X-Studio-Client": HOLDER})
+    assert refused.status_code == 409 and "you are watching" in refused.json()["error"]
+    _focus_page(page)
     page.keyboard.press("H")
     _wait_mode(page, "hard")
 
-    # record a short episode with the keys and find it in the episode index
-    page.locator("#topbar h1").click()
-    page.locator("#record-until-stop").check()
-    page.locator("#topbar h1").click()
-    page.keyboard.press("R")
-    page.wait_for_function("document.getElementById('rec-badge').dataset.recording === 'true'", timeout=15_000)
-    poll(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 12, timeout_s=20, period_s=0.1)
-    page.keyboard.press("S")
-    page.wait_for_function("document.getElementById('rec-badge').dataset.recording === 'false'", timeout=20_000)
-    page.wait_for_function("document.getElementById('rec-detail').dataset.lastEpisode !== ''", timeout=15_000)
-    episode_id = page.eval_on_selector("#rec-detail", "el => el.dataset.lastEpisode")
-    with EpisodeLibrary(server.config.data_dir) as library:
-        episode = library.get(episode_id)
-    assert episode.steps >= 12 and episode.source == "gizmo"
 
-    page.locator("#release-control").click()
-    page.wait_for_function("document.getElementById('control-status').dataset.state === 'free'")
-    page.context.close()
-    api.close()
+def test_the_api_docs_render_without_the_internet(browser, studio_server, errors):
+    context = browser.new_context()
+    page = context.new_page()
+    errors.watch(page)
+    outside = []
+
+    def only_loopback(route):
+        if re.match(r"https?://127\.0\.0\.1[:/]", route.request.url):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    page.route("**/*", only_loopback)
+    try:
+        page.goto(studio_server.url + "/api/docs")
+        page.locator(".opblock-summary-path", has_text="/api/state").first.wait_for(timeout=STATE_MS)
+        assert page.locator(".opblock").count() > 10
+        assert not outside, f"the docs page asked outside this machine: {outside}"
+    finally:
+        context.close()

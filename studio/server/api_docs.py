@@ -1,44 +1,31 @@
-"""The API reference page, served offline: Swagger UI's files come from the installed
-``swagger-ui-bundle`` package, not a CDN, so ``/api/docs`` works on a machine without internet.
+"""The API reference page, served offline.
 
-FastAPI's default docs page loads Swagger UI from a CDN and shows a blank page offline; its
-spec lives at ``/api/openapi.json`` here, and ``/openapi.json`` (where FastAPI users look
-first) redirects there.
+FastAPI's default docs page loads Swagger UI from a CDN and shows a blank page without
+internet; :func:`offline_app` builds the app with ``fastapi-offline``, which serves Swagger UI
+(5.x, for FastAPI's OpenAPI 3.1 spec) from its own package files. The spec lives at
+``/api/openapi.json``; ``/openapi.json``, where FastAPI users look first, redirects there.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
+from typing import Any
 
 from fastapi import FastAPI
-from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import HTMLResponse, RedirectResponse
-from fastapi.staticfiles import StaticFiles
+from fastapi.responses import RedirectResponse
+from fastapi_offline import FastAPIOffline
 
 DOCS_PATH = "/api/docs"
 ASSETS_PATH = "/api/docs/assets"
+SPEC_PATH = "/api/openapi.json"
 
 
-def swagger_ui_dir() -> Path:
-    """The folder of Swagger UI's distribution files inside the installed package."""
-    import swagger_ui_bundle
-
-    return Path(swagger_ui_bundle.swagger_ui_path)
-
-
-def mount_api_docs(app: FastAPI) -> None:
-    """Add the offline docs page, its assets and the ``/openapi.json`` alias to ``app``
-    (created with ``docs_url=None``)."""
-    spec_url = app.openapi_url or "/api/openapi.json"
-    app.mount(ASSETS_PATH, StaticFiles(directory=swagger_ui_dir()), name="api-docs-assets")
-
-    @app.get(DOCS_PATH, include_in_schema=False)
-    def api_docs() -> HTMLResponse:
-        return get_swagger_ui_html(openapi_url=spec_url, title=f"{app.title} — API",
-                                   swagger_js_url=f"{ASSETS_PATH}/swagger-ui-bundle.js",
-                                   swagger_css_url=f"{ASSETS_PATH}/swagger-ui.css",
-                                   swagger_favicon_url=f"{ASSETS_PATH}/favicon-32x32.png")
+def offline_app(**kwargs: Any) -> FastAPI:
+    """A FastAPI app whose docs page (:data:`DOCS_PATH`) and spec need no network."""
+    app = FastAPIOffline(docs_url=DOCS_PATH, redoc_url=None, static_url=ASSETS_PATH, openapi_url=SPEC_PATH,
+                         **kwargs)
 
     @app.get("/openapi.json", include_in_schema=False)
     def openapi_alias() -> RedirectResponse:
-        return RedirectResponse(spec_url)
+        return RedirectResponse(SPEC_PATH)
+
+    return app

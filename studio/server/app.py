@@ -32,7 +32,7 @@ from studio.server import messages as m
 from studio.server.auth import BodyTooLarge, GuardMiddleware, TokenBucket
 from studio.server.control_thread import SOURCES, Snapshot
 from studio.server.exceptions import Conflict, StudioServerError
-from studio.server.api_docs import mount_api_docs
+from studio.server.api_docs import offline_app
 from studio.server.scene import viser_client_path
 from studio.server.service import StudioService
 from studio.sim.exceptions import WorldError
@@ -192,12 +192,10 @@ def create_app(service: StudioService) -> FastAPI:
         for task in hub_task:
             task.cancel()
 
-    app = FastAPI(title="Repositioning Studio", version=studio.__version__, lifespan=lifespan,
-                  docs_url=None, openapi_url="/api/openapi.json", redoc_url=None,
-                  description="Teleoperation and recording API. The pose-stream protocol of the WebSocket "
-                              "/ws/pose is the JSON Schema at /api/schema/pose.")
+    app = offline_app(title="Repositioning Studio", version=studio.__version__, lifespan=lifespan,
+                      description="Teleoperation and recording API. The pose-stream protocol of the WebSocket "
+                                  "/ws/pose is the JSON Schema at /api/schema/pose.")
     app.state.studio = state
-    mount_api_docs(app)  # Swagger UI from the installed package: /api/docs works offline
 
     @app.exception_handler(StudioServerError)
     async def _studio_error(_: Request, exc: StudioServerError) -> JSONResponse:
