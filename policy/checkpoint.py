@@ -1,12 +1,14 @@
 """Checkpoint files: weights + :class:`~policy.config.CheckpointMetadata` (config,
 normalisation bounds, data hash, software version), and for resuming the optimiser and
 random states. Written atomically; read with ``torch.load(weights_only=True)`` (no pickled code).
+Also what a checkpoint says about how it is driven (:func:`checkpoint_drive`, :func:`check_drivable`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,7 +17,8 @@ import torch
 from pydantic import ValidationError
 
 from policy.config import CHECKPOINT_FORMAT, CheckpointMetadata
-from policy.exceptions import CheckpointError
+from policy.drive import DriveSettings
+from policy.exceptions import CheckpointError, DisagreeingDrives
 from policy.model.sarnn import SARNN
 
 
@@ -95,3 +98,44 @@ def checkpoint_hash(path: str | os.PathLike) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()[:16]
+
+
+def checkpoint_drive(checkpoints: Iterable[str | os.PathLike], given: Mapping[str, Any] | None = None) -> DriveSettings:
+    """The drive: each setting ``given`` (field → value), and for the others what the checkpoints'
+    metadata name (their ``drive``; the defaults where they name none). Several checkpoints (an
+    ensemble) must name the same for every setting not given. No checkpoint: ``given`` over the defaults.
+
+    Raises:
+        DisagreeingDrives: Checkpoints that name different values for a setting not given.
+        CheckpointError: A checkpoint cannot be read.
+        pydantic.ValidationError: A given value a :class:`DriveSettings` refuses.
+    """
+    given = dict(given or {})
+    left = [name for name in DriveSettings.model_fields if name not in given]
+    paths = list(checkpoints)
+    if not left or not paths:
+        return DriveSettings(**given)
+    named = {str(path): load_checkpoint(path).metadata.drive or DriveSettings() for path in paths}
+    for name in left:
+        values = {str(path): getattr(drive, name) for path, drive in named.items()}
+        if len(set(values.values())) > 1:
+            listed = "; ".join(f"{path}: {value}" for path, value in values.items())
+            raise DisagreeingDrives(f"the checkpoints name different drives ({name}: {listed})", setting=name)
+    first = next(iter(named.values()))
+    return DriveSettings(**{**{name: getattr(first, name) for name in left}, **given})
+
+
+def check_drivable(settings: DriveSettings, checkpoints: Iterable[str | os.PathLike]) -> None:
+    """Refuse, before anything runs, settings a checkpoint cannot be driven with.
+
+    Raises:
+        ValueError: temporal ensembling asked of a policy that predicts one step.
+        CheckpointError: A checkpoint cannot be read.
+    """
+    if settings.temporal_ensemble is None:
+        return
+    for path in checkpoints:
+        horizon = load_checkpoint(path).metadata.model.joint_horizon
+        if horizon < 2:
+            raise ValueError(f"--temporal-ensemble: {path} predicts one step (joint_horizon 1); it needs a "
+                             "multi-step joint head (studio train --joint-horizon H, H > 1)")

@@ -21,3 +21,15 @@ class CheckpointError(PolicyError):
 
 class RunDirError(PolicyError):
     """A run folder that cannot be used (exists without --resume, or cannot be resumed)."""
+
+
+class DisagreeingDrives(PolicyError):
+    """Checkpoints driven together (an ensemble) whose metadata name different values of one drive setting.
+
+    Attributes:
+        setting: The :class:`~policy.drive.DriveSettings` field they disagree on.
+    """
+
+    def __init__(self, message: str, setting: str) -> None:
+        super().__init__(message)
+        self.setting = setting

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from policy.average import average_checkpoints, save_average
-from policy.bench import synthetic_episodes
+from studio.bench.policy import synthetic_episodes
 from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset

@@ -11,7 +11,7 @@ import torch
 
 from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
-from policy.dagger import BlendedSource, RolloutSettings, collect_rollouts
+from studio.workflows.dagger import BlendedSource, RolloutSettings, collect_rollouts
 from policy.data import (
     RELABEL_ONLY_TAG,
     EpisodeSelection,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from policy.bench import synthetic_episodes
+from studio.bench.policy import synthetic_episodes
 from policy.checkpoint import save_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset, images_to_tensor
@@ -434,7 +434,7 @@ def test_a_missing_eye_image_is_a_clear_error(tmp_path, episodes):
 
 
 def test_bench_reports_the_documented_figures():
-    from policy.bench import benchmark
+    from studio.bench.policy import benchmark
 
     out = benchmark(sequences=2, steps=12, epochs=1, infer_steps=5, report=None)
     assert set(out) == {"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params"}

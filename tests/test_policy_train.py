@@ -570,7 +570,7 @@ def test_the_along_body_direction_is_the_points_motion_per_cm_and_flat_placement
 
 
 def test_right_dx_noise_shifts_each_sequences_right_points_along_that_direction_and_reaches_the_model():
-    from policy.bench import synthetic_episodes
+    from studio.bench.policy import synthetic_episodes
     from policy.data import Augmentation
 
     dataset = SequenceDataset(synthetic_episodes(8, 12, seed=5), sequence_steps=12)

@@ -7,7 +7,6 @@ what our stepping API, controller, sensing and demonstrator add on top.
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import studio  # noqa: F401
@@ -43,8 +42,8 @@ def _floor_s(world: World) -> float:
     return time.perf_counter() - t0
 
 
-def run(args: argparse.Namespace) -> dict:
-    seed = getattr(args, "seed", 0)
+def run(seed: int = 0) -> dict:
+    """Run the benchmark (``seed`` seeds the demonstrator); returns the figures of ``studio bench sim``."""
     world = World(WorldConfig(render=True))
     _episode_wall_s(world, seed)  # warm up caches, GL context, allocations
     walls, floors = [], []

@@ -9,7 +9,6 @@ period, and missed deadlines.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import os
@@ -131,9 +130,9 @@ async def _measure(http: _Api, port: int, viser_port: int, json_output: bool) ->
     return {"frames_sent": sent, "stats": stats, "viewer_messages": counts}
 
 
-def run(args: argparse.Namespace) -> dict[str, Any]:
-    """Run the benchmark; returns the figures (``studio bench`` prints them as one JSON object)."""
-    json_output = bool(getattr(args, "json", False))
+def run(json_output: bool = False) -> dict[str, Any]:
+    """Run the benchmark; returns the figures (``studio bench`` prints them as one JSON object).
+    ``json_output``: ``--json`` was asked (no progress bar when stdout is a pipe)."""
     port, viser_port = _free_port(), _free_port()
     with tempfile.TemporaryDirectory(prefix="studio-bench-teleop-") as tmp:
         log_path = Path(tmp) / "serve.log"

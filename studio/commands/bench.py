@@ -3,15 +3,29 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 
-# benchmark -> module with run(args) -> dict
-BENCHES = {
-    "sim": "studio.bench.sim",
-    "teleop": "studio.bench.teleop",
-    "policy": "policy.bench",
-}
+
+def _sim(args: argparse.Namespace) -> dict:
+    from studio.bench.sim import run
+
+    return run(seed=args.seed)
+
+
+def _teleop(args: argparse.Namespace) -> dict:
+    from studio.bench.teleop import run
+
+    return run(json_output=args.json)
+
+
+def _policy(args: argparse.Namespace) -> dict:
+    from studio.bench.policy import benchmark
+
+    return benchmark(seed=args.seed)
+
+
+# benchmark -> what measures it (each module is imported only when its benchmark runs)
+BENCHES = {"sim": _sim, "teleop": _teleop, "policy": _policy}
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -22,6 +36,6 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    result = importlib.import_module(BENCHES[args.which]).run(args)
+    result = BENCHES[args.which](args)
     print(json.dumps(result, indent=None if args.json else 2))
     return 0

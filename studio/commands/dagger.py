@@ -3,7 +3,7 @@
 [--torque-feedforward none|right|both] [--temporal-ensemble DECAY] [--no-feedforward]``.
 
 Records, per scene, the scripted demonstrator's episode and the policy's rollout of the same
-scene with the demonstrator's joints as its training targets (see :mod:`policy.dagger`).
+scene with the demonstrator's joints as its training targets (see :mod:`studio.workflows.dagger`).
 Then fine-tune: ``studio train --init PATH --data DIR --out RUN_DIR``.
 """
 
@@ -17,11 +17,9 @@ from studio.commands.errors import CommandError, option_error
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from policy.dagger import RolloutSettings
-    from policy.drive import add_drive_arguments
+    from studio.commands.options import add_drive_arguments, add_noise_arguments, add_scene_arguments
     from studio.episodes.library import DEFAULT_DATA_DIR
-    from studio.evaluation.scenes import add_scene_arguments
-    from studio.teleop.perturbed import add_noise_arguments
+    from studio.workflows.dagger import RolloutSettings
 
     defaults = RolloutSettings()
     parser.add_argument("--checkpoint", type=Path, required=True, help="the policy that drives (*.pt)")
@@ -47,16 +45,20 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from pydantic import ValidationError
 
-    from policy.checkpoint import load_checkpoint
-    from policy.dagger import RolloutSettings, collect_rollouts, summarise
-    from policy.drive import check_drivable, drive_settings_from
+    from policy.checkpoint import check_drivable, load_checkpoint
     from policy.exceptions import PolicyError
     from studio.commands.errors import one_line
-    from studio.commands.options import open_library, parse_bed_heights
+    from studio.commands.options import (
+        SCENE_OPTION_NAMES,
+        drive_settings_from,
+        open_library,
+        parse_bed_heights,
+        scene_options,
+    )
     from studio.episodes import EpisodeLibraryError
-    from studio.evaluation.scenes import SCENE_OPTION_NAMES, scene_options
     from studio.progress import bar
     from studio.recording.exceptions import RecordingError
+    from studio.workflows.dagger import RolloutSettings, collect_rollouts, summarise
 
     heights = parse_bed_heights(args.bed_heights)
     if not args.checkpoint.is_file():

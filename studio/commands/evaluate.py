@@ -28,9 +28,7 @@ def _heights(text: str) -> tuple[float, ...]:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from policy.drive import add_drive_arguments
-    from studio.evaluation.scenes import add_scene_arguments
-    from studio.teleop.perturbed import add_noise_arguments
+    from studio.commands.options import add_drive_arguments, add_noise_arguments, add_scene_arguments
 
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
@@ -57,11 +55,12 @@ def register(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from policy.drive import check_drivable, drive_settings_from
+    from policy.checkpoint import check_drivable
     from policy.exceptions import PolicyError
     from studio.commands.errors import CommandError, one_line, option_error
+    from studio.commands.options import SCENE_OPTION_NAMES, drive_settings_from, scene_options
     from studio.evaluation.runner import PolicySpec, evaluate
-    from studio.evaluation.scenes import SCENE_OPTION_NAMES, SceneDraw, scene_options
+    from studio.evaluation.scenes import SceneDraw
     from studio.teleop.perturbed import NoiseSettings
 
     if args.trials < 1:

@@ -5,13 +5,13 @@ the mannequin's placement (:meth:`~studio.sim.world.MannequinPlacement.sample`) 
 demonstrator's variation. :class:`SceneDraw` can keep only the draws with the mannequin far
 along the body (toward the bed's head end, its foot end or either): each height's scenes are
 then the first of its draws that lie that far, so a restricted run is as reproducible as a full one.
+The command-line options are :func:`studio.commands.options.add_scene_arguments`.
 """
 
 from __future__ import annotations
 
-import argparse
 import zlib
-from typing import Literal, get_args
+from typing import Literal
 
 from pydantic import BaseModel, Field, model_validator
 
@@ -87,28 +87,3 @@ class SceneDraw(BaseModel):
     def draw_settings(self) -> "SceneDraw":
         """These settings alone (of a model that inherits them), for a report."""
         return SceneDraw(**{name: getattr(self, name) for name in SceneDraw.model_fields})
-
-
-def add_scene_arguments(parser: argparse.ArgumentParser, what: str) -> None:
-    """``--placement-cm``, ``--min-along-cm`` and ``--along-side`` (``what``: "scenes" or "trials")."""
-    parser.add_argument("--placement-cm", type=float, default=PLACEMENT_XY_M * 100, metavar="CM",
-                        help="the mannequin lies displaced up to ±CM along and across the bed "
-                             f"(default {PLACEMENT_XY_M * 100:g}; at most {MAX_PLACEMENT_XY_M * 100:g})")
-    parser.add_argument("--min-along-cm", type=float, default=0.0, metavar="CM",
-                        help=f"only {what} with the mannequin at least CM along the body off nominal: each "
-                             f"height's first draws that are (default 0: every draw; at most {MAX_ALONG_SHARE:g} of "
-                             "--placement-cm)")
-    parser.add_argument("--along-side", choices=get_args(AlongSide), default="either",
-                        help=f"the {what} lie --min-along-cm or more toward the bed's head end (head), toward its "
-                             "foot end (feet) or either way (default); head/feet keep that side even at 0")
-
-
-def scene_options(args: argparse.Namespace) -> dict:
-    """The parsed scene options as :class:`SceneDraw` fields (metres)."""
-    return {"placement_xy_m": args.placement_cm / 100, "min_along_body_m": args.min_along_cm / 100,
-            "along_side": args.along_side}
-
-
-#: the CLI option each SceneDraw field comes from (for validation messages)
-SCENE_OPTION_NAMES = {"placement_xy_m": "--placement-cm", "min_along_body_m": "--min-along-cm",
-                      "along_side": "--along-side"}

@@ -2,10 +2,10 @@
 
 A scene is a trial's bed height and seed: the same eval seed gives every policy the same scenes,
 so files of several policies (or of a policy and the scripted demonstrator) compare scene by scene.
+(``NAME=FILE,..`` on a command line: :func:`studio.commands.options.named_trial_files`.)
 """
 from __future__ import annotations
 
-import argparse
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -47,11 +47,3 @@ def read_trials(paths: Iterable[Path]) -> dict[Scene, TrialResult]:
                                       "twice for this policy (the same file or eval seed given again?)")
             trials[scene] = trial
     return trials
-
-
-def named_trial_files(text: str) -> tuple[str, list[Path]]:
-    """``NAME=FILE[,FILE..]`` (a command-line argument type): a policy's name and its trials files."""
-    name, sep, files = text.partition("=")
-    if not sep or not name or not files:
-        raise argparse.ArgumentTypeError(f"expected NAME=FILE[,FILE..], got {text!r}")
-    return name, [Path(f) for f in files.split(",")]

@@ -10,8 +10,6 @@ be filtered out by the arm's impedance.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 from pydantic import BaseModel, Field
 
@@ -119,16 +117,3 @@ class NoiseSettings(BaseModel):
     def push_settings(self) -> "NoiseSettings | None":
         """The push alone (e.g. for a report), or None when none is asked."""
         return NoiseSettings(noise_rad=self.noise_rad, noise_tau_s=self.noise_tau_s) if self.pushed else None
-
-
-def add_noise_arguments(parser: argparse.ArgumentParser, pushed: str, why: str) -> None:
-    """``--noise-rad`` and ``--noise-tau-s`` for a command that pushes ``pushed`` (help text: what
-    is pushed, e.g. "every trial", and ``why``)."""
-    defaults = NoiseSettings()
-    parser.add_argument("--noise-rad", type=float, default=defaults.noise_rad, metavar="STD",
-                        help=f"push every joint target of {pushed} off by a seeded, slowly wandering "
-                             "perturbation of this std (an Ornstein-Uhlenbeck process per joint; default 0: none; "
-                             f"at most {MAX_NOISE_RAD:g}){why}")
-    parser.add_argument("--noise-tau-s", type=float, default=defaults.noise_tau_s, metavar="TAU",
-                        help=f"the perturbation's correlation time, s (with --noise-rad; default "
-                             f"{defaults.noise_tau_s:g}; at most {MAX_NOISE_TAU_S:g})")

@@ -124,7 +124,3 @@ def _significant(value: float, digits: int = 4) -> float:
     test-sized epoch time disagree with the sequences per second derived from it)."""
     return float(f"{value:.{digits}g}")
 
-
-def run(args) -> dict:
-    """``studio bench policy``: the default benchmark (``args.seed`` seeds the data)."""
-    return benchmark(seed=int(getattr(args, "seed", 0) or 0))
