@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from policy.average import average_checkpoints, save_average
-from studio.bench.policy import synthetic_episodes
 from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset
@@ -19,6 +18,7 @@ from policy.exceptions import CheckpointError
 from policy.infer import PolicyRunner
 from policy.model import ModelConfig
 from policy.train import Trainer
+from studio.bench.policy import synthetic_episodes
 from studio.commands.main import main as studio_main
 from studio.sim.types import ImpedanceMode, Observation
 from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)

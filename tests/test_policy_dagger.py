@@ -11,7 +11,6 @@ import torch
 
 from policy.checkpoint import checkpoint_hash, load_checkpoint, save_checkpoint
 from policy.config import TrainConfig
-from studio.workflows.dagger import BlendedSource, RolloutSettings, collect_rollouts
 from policy.data import (
     RELABEL_ONLY_TAG,
     EpisodeSelection,
@@ -27,6 +26,7 @@ from studio.episodes import EpisodeLibrary
 from studio.sim.types import Command, ImpedanceMode
 from studio.sim.world import MannequinPlacement
 from studio.teleop.base import CommandSource
+from studio.workflows.dagger import BlendedSource, RolloutSettings, collect_rollouts
 from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
 
 

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from studio.bench.policy import synthetic_episodes
 from policy.checkpoint import save_checkpoint
 from policy.config import TrainConfig
 from policy.data import SequenceDataset, images_to_tensor
 from policy.infer import EnsembleSource, PolicyRunner, PolicySource
 from policy.model import SARNN, ModelConfig
 from policy.train import Trainer
+from studio.bench.policy import synthetic_episodes
 from studio.sim.types import ImpedanceMode, Observation
 from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 
