@@ -13,17 +13,12 @@ from pydantic import ValidationError
 
 from policy.config import DEFAULT_EPOCHS, TrainConfig
 from policy.data import Augmentation, EpisodeSelection
-from policy.drive import (
-    DriveSettings,
-    add_drive_arguments,
-    drive_options_given,
-    drive_settings_from,
-)
+from policy.drive import DriveSettings
 from policy.exceptions import PolicyError
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
 from studio.commands.errors import CommandError
-from studio.commands.options import comma_separated
+from studio.commands.options import add_drive_arguments, comma_separated, drive_options_given, drive_settings_from
 
 
 def register(parser: argparse.ArgumentParser) -> None:
