@@ -120,7 +120,7 @@ def test_the_left_hand_keeps_clear_of_the_back_and_head_on_its_way_under_the_nec
     descent to the lift, and keep ≥ 2 cm from the head through the lift (1.7 cm with the slide
     ending at the descent's offset, where policies touched the head as the lift began), at the
     lowest, a known and the highest bed, mannequin displaced (three seeds;
-    `scripts/demonstrator_clearance.py` gives the margins over 20 trials)."""
+    `python -m research.demonstrator_clearance` gives the margins over 20 trials)."""
     import mujoco
 
     from studio.sim.world import MannequinPlacement

@@ -70,7 +70,7 @@ def test_eval_draws_only_the_scenes_asked_for_and_every_draw_by_default(tmp_path
 
 def test_the_placement_range_reaches_the_trials_world_and_their_record():
     """--placement-cm scales the mannequin's offset (the same draw: dx, dy ∝ the range, yaw alike),
-    and each trial records the range it was drawn in (scripts/shared_failures.py reads it)."""
+    and each trial records the range it was drawn in (research.shared_failures reads it)."""
     import numpy as np
 
     from studio.evaluation.runner import PolicySpec, run_trial

@@ -44,7 +44,7 @@ SLIDE_X_OFFSET_M = -0.014
 # the slide in ends only this far toward the head, so the lift that follows keeps ~2 cm from the
 # head (ending at the descent's -1.4 cm brought the head to 1.2 cm of the lifting hand, and
 # policies touched it at the lift's start); it costs the slide's end ~0.9 cm of room from the
-# back (≥ 1.3 cm over 20 trials, `scripts/demonstrator_clearance.py`)
+# back (≥ 1.3 cm over 20 trials, `python -m research.demonstrator_clearance`)
 UNDER_X_OFFSET_M = -0.005
 SLIDE_X_JITTER = 0.5
 # on the way down (the palm 8-20 cm over the mattress) the only body near the hand is the upper

@@ -1,6 +1,5 @@
-"""scripts/widen_lstm.py: a wider LSTM state that, until trained, drives exactly as the original."""
+"""research.widen_lstm: a wider LSTM state that, until trained, drives exactly as the original."""
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -10,14 +9,12 @@ import torch
 from policy.checkpoint import load_checkpoint, save_checkpoint
 from policy.infer import PolicyRunner
 from policy.model.sarnn import SARNN
+from research import widen_lstm
 from studio.sim import World, WorldConfig
 from studio.sim.types import Command, ImpedanceMode
 from studio.sim.world import MannequinPlacement
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("widen_lstm", ROOT / "scripts" / "widen_lstm.py")
-widen_lstm = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(widen_lstm)
+ROOT = Path(__file__).resolve().parents[2]
 
 SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
 

@@ -1,19 +1,14 @@
-"""scripts/placement_tracking.py: how far a policy's left palm follows where the neck lies."""
+"""research.placement_tracking: how far a policy's left palm follows where the neck lies."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "scripts" / "placement_tracking.py"
-spec = importlib.util.spec_from_file_location("placement_tracking", SCRIPT)
-placement_tracking = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = placement_tracking
-spec.loader.exec_module(placement_tracking)
+from research import placement_tracking
+
+ROOT = Path(__file__).resolve().parents[2]
 
 SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
 

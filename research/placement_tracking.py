@@ -1,6 +1,6 @@
 """How far a policy's left hand follows the mannequin's displacement on its way down.
 
-    python scripts/placement_tracking.py CHECKPOINT|scripted [--trials 6] [--seed 2000] [drive options]
+    python -m research.placement_tracking CHECKPOINT|scripted [--trials 6] [--seed 2000] [drive options]
         [--right-dx-gain G | --freeze-right-points] [--calibration-scenes 40]
 
 The mannequin lies up to 3 cm and 3° off its nominal place in every trial, and the gap under the

@@ -1,6 +1,6 @@
 """How low each policy's left palm comes in the reach, per bed height, against a reference on the same scenes.
 
-    python scripts/slide_height.py REF=TRIALS.jsonl[,..] NAME=TRIALS.jsonl[,..] [NAME=..] [--json]
+    python -m research.slide_height REF=TRIALS.jsonl[,..] NAME=TRIALS.jsonl[,..] [NAME=..] [--json]
 
 The files are `studio eval --trials-out` JSON lines; the first NAME is the reference (the scripted
 demonstrator, `studio eval --policy scripted --seed S --trials-out ..`, at the eval seeds the

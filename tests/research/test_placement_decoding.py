@@ -1,21 +1,15 @@
-"""scripts/placement_decoding.py: how precisely each stage of a policy's path tells where the neck lies."""
+"""research.placement_decoding: how precisely each stage of a policy's path tells where the neck lies."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from policy.infer import PolicyRunner
+from research import placement_decoding, placement_tracking
 
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPT = ROOT / "scripts" / "placement_decoding.py"
-spec = importlib.util.spec_from_file_location("placement_decoding", SCRIPT)
-placement_decoding = importlib.util.module_from_spec(spec)
-sys.modules[spec.name] = placement_decoding  # its pydantic models resolve their annotations there
-spec.loader.exec_module(placement_decoding)
+ROOT = Path(__file__).resolve().parents[2]
 
 SHIPPED = ROOT / "policy" / "pretrained" / "sknet_dagger.pt"
 
@@ -90,7 +84,7 @@ def test_the_landing_is_the_palm_against_the_neck_when_it_first_comes_low_after_
     palm = np.zeros((scenes, steps, 3))
     palm[:, :, 2] = 0.65 + 0.05  # low over the mattress from the start, at a place that does not follow the
     palm[:, :, 0] = rng.uniform(-0.03, 0.03, size=(scenes, 1))  # neck, through step 30, which does not count;
-    first = sys.modules["placement_tracking"].DESCENT_FROM_STEP  # the rule the script reads its landing by
+    first = placement_tracking.DESCENT_FROM_STEP  # the rule the script reads its landing by
     assert first == 31
     palm[:, first, 0] = 0.5 * neck_x + 0.002 * np.sign(rng.normal(size=scenes))  # step 31 follows it half way
     palm[:, first + 1:, 0] = neck_x[:, None]  # later steps do not count

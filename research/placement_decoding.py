@@ -1,6 +1,6 @@
 """Where along a policy's path the mannequin's placement is lost: linear decoding of the neck's position.
 
-    python scripts/placement_decoding.py CHECKPOINT [--trials 40] [--seed 5000] [--steps 20,40] [--json]
+    python -m research.placement_decoding CHECKPOINT [--trials 40] [--seed 5000] [--steps 20,40] [--json]
 
 The mannequin lies up to 3 cm and 3° off its nominal place, and the left palm has to come down
 within about 2 cm of where the neck is. This drives the policy closed loop (the evaluation's
@@ -23,7 +23,7 @@ from above (the stage carries at least that much). No error bar is computed: tre
 of a few hundredths of a cm with caution.
 
 Beside it, the outcome on the same scenes: where the left palm is along the body when it
-first comes within 12 cm of the mattress (the rule of `placement_tracking.py`), as the slope
+first comes within 12 cm of the mattress (the rule of `research.placement_tracking`), as the slope
 of palm on neck position and the palm's scatter about that line.
 """
 from __future__ import annotations
@@ -38,10 +38,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from pydantic import BaseModel  # noqa: E402
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from placement_tracking import DESCENT_HEIGHT_M, landing_step  # noqa: E402
-from placement_tracking import MAX_STEPS as LANDING_STEPS  # noqa: E402
 from policy.drive import drive_settings_from  # noqa: E402
+from research.placement_tracking import DESCENT_HEIGHT_M, landing_step  # noqa: E402
+from research.placement_tracking import MAX_STEPS as LANDING_STEPS  # noqa: E402
 from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, drive, make_source  # noqa: E402
 from studio.evaluation.scenes import trial_seed  # noqa: E402
 from studio.sim.types import Observation  # noqa: E402
@@ -181,7 +180,7 @@ def stage_features(rec: dict[str, np.ndarray], step: int) -> dict[str, np.ndarra
 
 
 def landing(rec: dict[str, np.ndarray]) -> Landing | None:
-    """Palm against neck along the body at each scene's landing step (``placement_tracking.landing_step``)
+    """Palm against neck along the body at each scene's landing step (``research.placement_tracking.landing_step``)
     (None: fewer than 3 scenes got there)."""
     palm, neck = [], []
     for i, height_cm in enumerate(rec["bed_height_cm"]):

@@ -1,19 +1,14 @@
-"""scripts/slide_height.py: how low a policy's palm comes in the reach against a reference on the same scenes."""
+"""research.slide_height: how low a policy's palm comes in the reach against a reference on the same scenes."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
+from research import slide_height
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import trial_seed
 from studio.evaluation.success import TrialVerdict
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "slide_height.py"
-spec = importlib.util.spec_from_file_location("slide_height", SCRIPT)
-slide_height = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(slide_height)
 
 
 def _trial(height_cm: float, trial: int, palm_over_mattress_cm: list[float], lift_onset_step: int | None = None,

@@ -1,6 +1,6 @@
 """How close the scripted demonstrator's left hand comes to the mannequin, per phase.
 
-    python scripts/demonstrator_clearance.py [--trials 20] [--json]
+    python -m research.demonstrator_clearance [--trials 20] [--json]
 
 Drives the scripted demonstrator through the world (mannequin displaced as in `studio demo`)
 at bed heights spread over 56-71 cm and prints, per body (upper back, head, neck, mattress),

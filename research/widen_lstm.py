@@ -1,6 +1,6 @@
 """A policy checkpoint with a wider LSTM state or a point skip that behaves exactly as the original.
 
-    python scripts/widen_lstm.py CHECKPOINT OUT.pt [--hidden 128] [--point-skip] [--seed 0]
+    python -m research.widen_lstm CHECKPOINT OUT.pt [--hidden 128] [--point-skip] [--seed 0]
 
 The new units get freshly initialised weights into their gates and zero weights out of them
 (into the old units' gates and into the joint and point heads); the point skip

@@ -1,20 +1,15 @@
-"""scripts/shared_failures.py: scenes several policies fail, counted over `studio eval --trials-out` files."""
+"""research.shared_failures: scenes several policies fail, counted over `studio eval --trials-out` files."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
+from research import shared_failures
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import trial_seed
 from studio.evaluation.success import TrialVerdict
 from studio.sim.world import MannequinPlacement
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "shared_failures.py"
-spec = importlib.util.spec_from_file_location("shared_failures", SCRIPT)
-shared_failures = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(shared_failures)
 
 
 def _trial(height_cm: float, trial: int, ok: bool, reason: str = "left wrist torque", reached: bool | None = None

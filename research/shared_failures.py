@@ -1,6 +1,6 @@
 """Which evaluation scenes several policies fail, and where along the body the mannequin lay in them.
 
-    python scripts/shared_failures.py NAME=TRIALS.jsonl[,TRIALS.jsonl..] NAME=.. [--min-policies K]
+    python -m research.shared_failures NAME=TRIALS.jsonl[,TRIALS.jsonl..] NAME=.. [--min-policies K]
         [--far-cm 2] [--json]
 
 Each NAME is one policy; its files are `studio eval --trials-out` JSON lines (one file per eval
@@ -14,7 +14,7 @@ rate by where the mannequin lay along the body: at least --far-cm toward the bed
 wrist at or over 1 N·m) also says where: the first step over the limit and the left palm's height
 over the mattress then — on the way down (the palm ≥ 8 cm up) or low (in the slide under the
 neck the demonstrator's palm reads ~3.5 cm up, and one that presses the mattress ~2.3) — and each
-policy's pressed reaches are counted both ways (`scripts/slide_height.py` says how low each policy's
+policy's pressed reaches are counted both ways (`research.slide_height` says how low each policy's
 palm slides).
 Failures that gather on the same scenes across training seeds are the recipe's, not the draw's.
 """
