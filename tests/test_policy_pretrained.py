@@ -1,7 +1,7 @@
 """The policies that ship in policy/pretrained/ load and still do the task closed loop.
 
-The default is iteration 13xs of `scripts/headline_dagger.sh` fine-tuned twice by
-`scripts/headline_finetune.sh`; round 1 and its start, 13xs (the fine-tune's START), ship beside it. This
+The default is iteration 13xs of `studio headline`'s chain fine-tuned twice by its
+`studio improve` rounds; round 1 and its start, 13xs (improve's --start), ship beside it. This
 guards them against a change to the world, the command path or the inference that would leave
 them unable to reach and lift.
 """

@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("studio.commands.evaluate", "closed-loop success table over bed heights (paper Table I)"),
     "dagger": ("studio.commands.dagger", "record policy rollouts relabelled by the scripted demonstrator (DAgger)"),
     "average": ("studio.commands.average", "average the weights of policies fine-tuned from one start (model soup)"),
+    "improve": ("studio.commands.improve", "rounds of demonstrator-relabelled rollouts and an anchored fine-tune (resumable)"),
+    "headline": ("studio.commands.headline", "the shipped policy's whole recipe, from nine demonstrations (resumable)"),
     "probe": ("studio.commands.probe", "which inputs a trained policy's next step follows (images or joints)"),
     "bench": ("studio.commands.bench", "benchmarks printing one JSON object (sim, teleop, policy)"),
     "stream-bvh": ("studio.commands.stream_bvh", "replay a BVH motion file as an IMU-style pose stream"),

@@ -1,0 +1,28 @@
+"""``studio headline --out DIR [--threads N] [--json]``: the shipped policy's whole chain, from
+nine scripted demonstrations through the DAgger iterations to 13xs, then the two
+``studio improve`` rounds (see :mod:`studio.workflows.headline`); about 4 hours on 2 cores.
+
+Resumable: run the same command again after an interruption and it goes on after the last
+finished step (a training cut off goes on from its last epoch).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from studio.commands.improve import add_recipe_arguments, checked_threads, run_recipe_command
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR",
+                        help="the run folder: data, trainings, step markers and logs "
+                             "(OUT/it13xs: the chain's policy; OUT/ft2/last.pt: the result)")
+    add_recipe_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from studio.workflows.headline import headline_recipe
+
+    return run_recipe_command(headline_recipe(args.out, checked_threads(args)), args.json)
