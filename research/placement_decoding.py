@@ -38,7 +38,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from pydantic import BaseModel  # noqa: E402
 
-from policy.drive import drive_settings_from  # noqa: E402
+from studio.commands.options import drive_settings_from  # noqa: E402
 from research.placement_tracking import DESCENT_HEIGHT_M, landing_step  # noqa: E402
 from research.placement_tracking import MAX_STEPS as LANDING_STEPS  # noqa: E402
 from studio.evaluation.runner import DEFAULT_EVAL_HEIGHTS_CM, PolicySpec, drive, make_source  # noqa: E402

@@ -38,7 +38,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from policy.drive import DriveSettings, add_drive_arguments, check_drivable, drive_settings_from  # noqa: E402
+from policy.checkpoint import check_drivable  # noqa: E402
+from policy.drive import DriveSettings  # noqa: E402
+from studio.commands.options import add_drive_arguments, drive_settings_from  # noqa: E402
 from studio.evaluation.runner import (DEFAULT_EVAL_HEIGHTS_CM, KNOWN_BED_HEIGHTS_CM, PolicySpec, drive,  # noqa: E402
                                       make_source)
 from studio.evaluation.scenes import trial_seed  # noqa: E402

@@ -31,7 +31,8 @@ import numpy as np
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import along_body_m
 from studio.evaluation.success import WRIST_TORQUE_THRESHOLD_NM, reach_end_step
-from studio.evaluation.trials import Scene, TrialsFileError, named_trial_files, read_trials
+from studio.commands.options import named_trial_files
+from studio.evaluation.trials import Scene, TrialsFileError, read_trials
 from studio.sim.world import MannequinPlacement
 
 # a reach pressed "on the way down" where the palm was at least this high over the mattress when

@@ -25,7 +25,8 @@ import numpy as np
 
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.success import reach_end_step
-from studio.evaluation.trials import Scene, TrialsFileError, named_trial_files, read_trials
+from studio.commands.options import named_trial_files
+from studio.evaluation.trials import Scene, TrialsFileError, read_trials
 
 
 def reach_low_cm(trial: TrialResult) -> float | None:
