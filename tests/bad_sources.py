@@ -4,7 +4,7 @@ import numpy as np
 
 from studio.control.ik import ArmIK
 from studio.sim import Command, ImpedanceMode
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 
 class HeadHitter(CommandSource):

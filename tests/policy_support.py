@@ -20,7 +20,7 @@ def one_torch_thread():
 def two_demonstrations(path: Path, seed: int) -> Path:
     """Record two scripted demonstrations, at 59 and 71 cm, as `studio demo` records them."""
     from studio.episodes import EpisodeLibrary
-    from studio.recording.demo import record_scripted_episodes
+    from studio.workflows.demo import record_scripted_episodes
 
     with EpisodeLibrary(path) as library:
         record_scripted_episodes(library, 2, bed_heights_cm=(59.0, 71.0), seed=seed)

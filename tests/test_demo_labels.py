@@ -1,7 +1,7 @@
 """`studio demo` labels each episode with what the success checker saw."""
 
 from studio.episodes import EpisodeLibrary
-from studio.recording.demo import record_scripted_episodes
+from studio.workflows.demo import record_scripted_episodes
 
 
 def test_demo_episodes_are_labelled_successful_with_the_lift_onset_as_phase_boundary(tmp_path, camera_world):

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from studio.control.calibration import hand_deflection_m, reference_pose
-from studio.control.impedance import compensation_rad_per_nm, joint_gains
+from studio.sim.impedance import compensation_rad_per_nm, joint_gains
 from studio.sim import Command, ImpedanceMode
 
 

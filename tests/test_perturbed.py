@@ -10,7 +10,7 @@ import pytest
 
 from studio.evaluation.runner import PolicySpec, make_source, run_trial
 from studio.sim.types import Command, ImpedanceMode
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from studio.teleop.perturbed import CommandNoise, PerturbedSource
 
 

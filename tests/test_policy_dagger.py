@@ -26,7 +26,7 @@ from studio.commands.main import main as studio_main
 from studio.episodes import EpisodeLibrary
 from studio.sim.types import Command, ImpedanceMode
 from studio.sim.world import MannequinPlacement
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)
 
 

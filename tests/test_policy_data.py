@@ -22,9 +22,9 @@ from policy.data import (
     select_episodes,
 )
 from policy.exceptions import EmptySelection, MismatchedEpisodes
-from studio.control.impedance import joint_gains
+from studio.sim.impedance import joint_gains
 from studio.episodes import EpisodeLibrary
-from studio.recording.demo import record_scripted_episodes
+from studio.workflows.demo import record_scripted_episodes
 from studio.sim.types import ImpedanceMode
 
 
@@ -281,7 +281,7 @@ def test_hard_mode_replay_of_compensated_demonstration_succeeds(library):
     from studio.sim import World, WorldConfig
     from studio.sim.types import Command
     from studio.sim.world import MannequinPlacement
-    from studio.teleop.base import CommandSource
+    from studio.control.source import CommandSource
 
     summary = library.list()[0]
     episode = library.read(summary.id)

@@ -82,7 +82,7 @@ def test_a_change_head_commands_the_compensated_reading_plus_its_step(tmp_path, 
 def test_policy_source_leads_the_prediction_by_the_impedance_lag(tmp_path, episodes):
     """Command = y(t) + D/(K·Δt)·(y(t) − y(t−1)): velocity feed-forward through the position
     command, so a moving joint does not settle D·v/K short of the prediction."""
-    from studio.control.impedance import joint_gains
+    from studio.sim.impedance import joint_gains
 
     path, _ = _checkpoint(tmp_path, episodes)
     plain = PolicySource.from_checkpoint(path, velocity_feedforward=False)
@@ -305,7 +305,7 @@ def test_eval_cli_drives_with_temporal_ensembling_and_refuses_what_cannot_use_it
 
 def test_the_torque_lead_is_the_hard_stiffness_inverse_where_training_did_not_compensate(tmp_path, episodes):
     from policy.infer import torque_lead_rad_per_nm
-    from studio.control.impedance import joint_gains
+    from studio.sim.impedance import joint_gains
 
     _, dataset = _checkpoint(tmp_path, episodes)
     bounds = dataset.bounds  # the paper's scheme: left j1, j4, j6 compensated

@@ -19,7 +19,7 @@ from studio.recording import is_complete, read_episode
 _RECORDER = textwrap.dedent("""
     import sys
     from studio.episodes import EpisodeLibrary
-    from studio.recording.demo import record_scripted_episodes
+    from studio.workflows.demo import record_scripted_episodes
 
     def on_step(episode, step):
         print(step, flush=True)

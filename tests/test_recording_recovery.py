@@ -14,7 +14,7 @@ from studio.commands.main import main
 from studio.episodes import EpisodeLibrary
 from studio.recording import is_complete, read_episode
 from studio.recording import writer as writer_module
-from studio.recording.demo import record_scripted_episodes
+from studio.workflows.demo import record_scripted_episodes
 
 STEPS = 40
 

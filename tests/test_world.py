@@ -133,7 +133,7 @@ def test_command_outside_joint_limits_is_clipped_and_bad_commands_refused(headle
 
 
 def test_commanded_angle_changes_are_rate_limited(headless_world):
-    from studio.control.impedance import MAX_COMMAND_RATE_RAD_S
+    from studio.sim.impedance import MAX_COMMAND_RATE_RAD_S
 
     w = headless_world
     w.reset()

@@ -15,7 +15,7 @@ import mujoco
 
 from studio.control.calibration import hand_deflection_m
 from studio.control.loop import ControlLoop
-from studio.recording.bench import measure as measure_recording
+from studio.bench.recording import measure as measure_recording
 from studio.sim import ImpedanceMode, World, WorldConfig
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 

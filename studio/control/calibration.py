@@ -1,7 +1,7 @@
 """Measure what the impedance gains do at the hand: push it in simulation, read the deflection.
 
 The paper specifies the modes by hand compliance (soft: 1 cm under 3 N, hard: 1 cm under
-8 N); these functions are how the gains in :mod:`studio.control.impedance` were calibrated,
+8 N); these functions are how the gains in :mod:`studio.sim.impedance` were calibrated,
 and how tests and `studio bench sim` check them.
 """
 

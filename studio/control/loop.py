@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 from studio.sim.types import Command, Observation
 from studio.sim.world import CONTROL_PERIOD_S, SLICE_S, World
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 SLICES_PER_STEP = int(round(CONTROL_PERIOD_S / SLICE_S))
 

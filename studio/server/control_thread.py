@@ -34,7 +34,7 @@ from studio.server.exceptions import Conflict, ControlThreadStopped
 from studio.server.recorder import RecorderFactory, RecordingHandle
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S, DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD, SLICE_S, World, WorldConfig
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from studio.teleop.gizmo import GizmoSource
 from studio.teleop.scripted import ScriptedDemonstrator
 

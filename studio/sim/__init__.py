@@ -6,8 +6,9 @@ __all__ = ["Command", "ContactReading", "ImpedanceMode", "Observation", "World",
 
 
 def __getattr__(name: str):
-    # World pulls in the controller, which needs studio.sim.types: import it on first use so
-    # `import studio.control.impedance` on its own does not meet a half-initialised package.
+    # World pulls in MuJoCo, the renderer and the impedance law: import it on first use, so
+    # modules that need only the types (recording, the wire messages) stay light and
+    # `import studio.sim.impedance` on its own does not meet a half-initialised package.
     if name in ("World", "WorldConfig"):
         from studio.sim import world
 

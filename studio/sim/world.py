@@ -16,8 +16,8 @@ import numpy as np
 import studio  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 import mujoco
 
-from studio.control.impedance import MAX_COMMAND_RATE_RAD_S, ImpedanceController
 from studio.sim.exceptions import InvalidCommand, InvalidSetting
+from studio.sim.impedance import MAX_COMMAND_RATE_RAD_S, ImpedanceController
 from studio.sim.sensing import ContactSensor, EyeCameras
 from studio.sim.types import JOINT_NAMES, N_JOINTS, Command, ImpedanceMode, Observation, WorldTruth
 

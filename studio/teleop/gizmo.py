@@ -19,7 +19,7 @@ import mujoco
 
 from studio.control.ik import ArmIK, IKResult
 from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 
 class GizmoTargetError(ValueError):

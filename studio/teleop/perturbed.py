@@ -17,7 +17,7 @@ from pydantic import BaseModel, Field
 
 from studio.sim.types import N_JOINTS, Command, Observation
 from studio.sim.world import CONTROL_PERIOD_S
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 #: the largest push std a command line may ask (~11°: well past any useful push)
 MAX_NOISE_RAD = 0.2

@@ -32,7 +32,7 @@ import studio  # noqa: F401
 import mujoco
 
 from studio.sim.types import Command, ImpedanceMode, Observation
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from studio.teleop.retarget import SEGMENTS, Retargeter
 
 __all__ = [

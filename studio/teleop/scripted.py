@@ -21,7 +21,7 @@ import mujoco
 
 from studio.control.ik import ArmIK, rot_x, rot_y, rot_z
 from studio.sim.types import Command, ImpedanceMode, Observation, WorldTruth
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 EPISODE_STEPS = 260
 CONTROL_PERIOD_S = 0.05

@@ -1,6 +1,6 @@
 """Scripted demonstrations, recorded exactly as teleoperation records them.
 
-The scripted demonstrator is one more :class:`~studio.teleop.base.CommandSource`; its
+The scripted demonstrator is one more :class:`~studio.control.source.CommandSource`; its
 commands go through :class:`~studio.control.loop.ControlLoop` into the world, and the
 loop's sink (the episode recorder) writes each step. No second path.
 """
@@ -17,7 +17,7 @@ from studio.episodes.exceptions import EpisodeLibraryError
 from studio.episodes.library import EpisodeLibrary
 from studio.sim.types import Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
 TRAINING_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)

@@ -1,0 +1,1 @@
+"""Workflows that compose the layers below: recording demonstrations, DAgger rollouts, recipes."""
