@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pydantic import ValidationError
 
+from studio.core.validation import error_message, validation_error_line
+
 
 class CommandError(Exception):
     """A user-facing error: printed as one line, exit code 2."""
@@ -15,15 +17,12 @@ def option_error(exc, options: dict[str, str], model_level: str) -> CommandError
     model-wide check (no field in its location) is about."""
     first = exc.errors()[0]
     field = str(first["loc"][0]) if first["loc"] else model_level
-    return CommandError(f"{options.get(field, 'a setting')}: {first['msg'].removeprefix('Value error, ')}")
+    return CommandError(f"{options.get(field, 'a setting')}: {error_message(first)}")
 
 
 def one_line(exc: Exception) -> str:
-    """A pydantic error as one readable line."""
+    """An error as one readable line: a pydantic error through the studio's one formatter,
+    anything else its message's first line."""
     if isinstance(exc, ValidationError):
-        parts = []
-        for error in exc.errors():
-            where = ".".join(str(p) for p in error["loc"])
-            parts.append(f"{where}: {error['msg']}" if where else error["msg"])
-        return "; ".join(parts)
+        return validation_error_line(exc)
     return str(exc).splitlines()[0] if str(exc) else type(exc).__name__

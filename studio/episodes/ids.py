@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import re
 import secrets
-from datetime import datetime, timezone
+from datetime import datetime
 
+from studio.core.clock import utc_now
 from studio.episodes.exceptions import InvalidEpisodeRef
 
 EPISODE_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
@@ -13,7 +14,7 @@ EPISODE_ID_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 def new_episode_id(now: datetime | None = None) -> str:
     """``YYYYMMDD-HHMMSS-xxxx`` (UTC time, 4 random hex digits), e.g. ``20250301-142210-a3f9``."""
-    now = now or datetime.now(timezone.utc)
+    now = now or utc_now()
     return f"{now:%Y%m%d-%H%M%S}-{secrets.token_hex(2)}"
 
 

@@ -15,7 +15,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from studio.recording.metadata import utc_now
+from studio.core.clock import utc_now
+from studio.core.validation import validation_error_line
 
 LABELS_SUFFIX = ".labels.json"
 _TAG = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:-]{0,39}")
@@ -77,7 +78,10 @@ def read_labels(episode_path: Path) -> tuple[EpisodeLabels | None, str | None]:
         return None, f"cannot read {path.name}: {exc.strerror or exc}; labels ignored"
     try:
         return LabelsFile.model_validate_json(text).labels, None
-    except (ValidationError, ValueError) as exc:
+    except ValidationError as exc:
+        first = validation_error_line(exc)
+        return None, f"cannot read {path.name} ({first}); labels ignored, the file is left as it is"
+    except ValueError as exc:
         first = str(exc).splitlines()[0]
         return None, f"cannot read {path.name} ({first}); labels ignored, the file is left as it is"
 

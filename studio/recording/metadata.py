@@ -11,6 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from studio.core.clock import utc_now
 from studio.sim.types import JOINT_NAMES
 
 EPISODE_RECORD = "studio.episode"
@@ -19,10 +20,6 @@ RECOVERY_RECORD = "studio.recovery"
 
 
 _EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
-
-
-def utc_now() -> datetime:
-    return datetime.now(timezone.utc)
 
 
 def datetime_to_ns(moment: datetime) -> int:

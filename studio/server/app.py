@@ -11,7 +11,6 @@ from __future__ import annotations
 import asyncio
 import base64
 import io
-import json
 import logging
 import os
 import re
@@ -28,6 +27,7 @@ from fastapi.staticfiles import StaticFiles
 from PIL import Image
 
 import studio
+from studio.core.validation import validation_error_line
 from studio.server import messages as m
 from studio.server.auth import BodyTooLarge, GuardMiddleware, TokenBucket
 from studio.server.control_thread import SOURCES, Snapshot
@@ -161,23 +161,6 @@ def _error(status: int, error: str, code: str) -> JSONResponse:
     return JSONResponse(status_code=status, content=m.ErrorResponse(error=error, code=code).model_dump())
 
 
-def _validation_message(exc: RequestValidationError) -> str:
-    errors = exc.errors()
-    if not errors:
-        return "invalid request"
-    first = errors[0]
-    if first.get("type") == "json_invalid":
-        return f"malformed JSON: {first.get('ctx', {}).get('error', first.get('msg'))}"
-    loc = ".".join(str(p) for p in first.get("loc", ()) if p != "body") or "body"
-    text = f"{loc}: {first.get('msg')}"
-    if "input" in first and first.get("type") not in ("missing",):
-        shown = json.dumps(first["input"], default=str) if not isinstance(first["input"], dict) else "{...}"
-        text += f" (got {shown[:60]})"
-    if len(errors) > 1:
-        text += f" (and {len(errors) - 1} more)"
-    return text
-
-
 def create_app(service: StudioService) -> FastAPI:
     """The studio's ASGI app around a started :class:`StudioService`."""
     state = _AppState(service)
@@ -205,7 +188,7 @@ def create_app(service: StudioService) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        return _error(422, _validation_message(exc), "invalid_request")
+        return _error(422, validation_error_line(exc), "invalid_request")
 
     @app.exception_handler(BodyTooLarge)
     async def _too_large(_: Request, exc: BodyTooLarge) -> JSONResponse:

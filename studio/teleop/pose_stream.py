@@ -31,8 +31,9 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 import studio  # noqa: F401
 import mujoco
 
-from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.control.source import CommandSource
+from studio.core.validation import shown, validation_error_line
+from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.teleop.retarget import SEGMENTS, Retargeter
 
 __all__ = [
@@ -68,27 +69,20 @@ def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _short(value: Any, limit: int = 60) -> str:
-    text = json.dumps(value, allow_nan=True) if isinstance(value, (list, dict, str, int, float, bool, type(None))) \
-        else repr(value)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
-
-
 def _check_quaternion(segment: str, value: Any) -> Wxyz:
     if not isinstance(value, (list, tuple)):
-        raise ValueError(f"segment {segment}: expected a quaternion [w, x, y, z] of 4 numbers, got {_short(value)}")
+        raise ValueError(f"expected a quaternion [w, x, y, z] of 4 numbers for {segment}, got {shown(value)}")
     if len(value) != 4:
-        raise ValueError(f"segment {segment}: expected a quaternion [w, x, y, z] of 4 numbers, "
-                         f"got {len(value)} items")
+        raise ValueError(f"expected a quaternion [w, x, y, z] of 4 numbers for {segment}, got {len(value)} items")
     if not all(_is_number(v) for v in value):
-        raise ValueError(f"segment {segment}: quaternion components must be numbers, got {_short(value)}")
+        raise ValueError(f"{segment}'s quaternion components must be numbers, got {shown(value)}")
     if not all(math.isfinite(v) for v in value):
-        raise ValueError(f"segment {segment}: quaternion components must be finite (no NaN/inf), got {_short(value)}")
+        raise ValueError(f"{segment}'s quaternion components must be finite (no NaN/inf), got {shown(value)}")
     norm = math.sqrt(sum(float(v) * float(v) for v in value))
     if norm == 0.0:
-        raise ValueError(f"segment {segment}: zero quaternion; expected a unit quaternion [w, x, y, z]")
+        raise ValueError(f"zero quaternion for {segment}; expected a unit quaternion [w, x, y, z]")
     if abs(norm - 1.0) > UNIT_NORM_TOLERANCE:
-        raise ValueError(f"segment {segment}: expected a unit quaternion (norm 1 ± {UNIT_NORM_TOLERANCE}), "
+        raise ValueError(f"expected a unit quaternion (norm 1 ± {UNIT_NORM_TOLERANCE}) for {segment}, "
                          f"got norm {norm:.4g}")
     return tuple(float(v) / norm for v in value)  # type: ignore[return-value]
 
@@ -117,30 +111,30 @@ class PoseMessage(BaseModel):
     @classmethod
     def _finite_time(cls, value: Any) -> float:
         if not _is_number(value):
-            raise ValueError(f"t: expected a number of seconds, got {_short(value)}")
+            raise ValueError(f"expected a number of seconds, got {shown(value)}")
         if not math.isfinite(value):
-            raise ValueError(f"t: expected a finite number of seconds, got {value}")
+            raise ValueError(f"expected a finite number of seconds, got {value}")
         return float(value)
 
     @field_validator("seq", mode="before")
     @classmethod
     def _integer_seq(cls, value: Any) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"seq: expected an integer frame counter, got {_short(value)}")
+            raise ValueError(f"expected an integer frame counter, got {shown(value)}")
         if not 0 <= value <= MAX_SEQ:
-            raise ValueError(f"seq: expected an integer in 0..2^63-1, got {value}")
+            raise ValueError(f"expected an integer in 0..2^63-1, got {value}")
         return value
 
     @field_validator("segments", mode="before")
     @classmethod
     def _known_unit_segments(cls, value: Any) -> dict[str, Wxyz]:
         if not isinstance(value, Mapping):
-            raise ValueError(f"segments: expected an object {{segment: [w, x, y, z]}}, got {_short(value)}")
+            raise ValueError(f"expected an object {{segment: [w, x, y, z]}}, got {shown(value)}")
         if not value:
-            raise ValueError(f"segments: expected at least one of {', '.join(SEGMENTS)}, got none")
+            raise ValueError(f"expected at least one of {', '.join(SEGMENTS)}, got none")
         unknown = [k for k in value if k not in SEGMENTS]
         if unknown:
-            raise ValueError(f"unknown segment {_short(unknown[0])}; expected one of {', '.join(SEGMENTS)}")
+            raise ValueError(f"unknown segment {shown(unknown[0])}; expected one of {', '.join(SEGMENTS)}")
         return {k: _check_quaternion(k, v) for k, v in value.items()}
 
     def rotations_wxyz(self) -> dict[str, np.ndarray]:
@@ -157,26 +151,6 @@ class CalibrateMessage(BaseModel):
 
 
 _MESSAGE_TYPES: dict[str, type[BaseModel]] = {"pose": PoseMessage, "calibrate": CalibrateMessage}
-
-
-def _one_line(exc: ValidationError) -> str:
-    errors = exc.errors(include_url=False)
-    first = errors[0]
-    loc = ".".join(str(p) for p in first["loc"])
-    kind = first["type"]
-    if kind == "value_error":
-        text = str(first.get("ctx", {}).get("error", first["msg"]))
-    elif kind == "missing":
-        text = f"missing field {loc!r}"
-    elif kind == "extra_forbidden":
-        text = f"unexpected field {loc!r}"
-    elif kind == "literal_error":
-        text = f"{loc}: expected {first.get('ctx', {}).get('expected', '')}, got {_short(first.get('input'))}"
-    else:
-        text = f"{loc}: {first['msg']}, got {_short(first.get('input'))}"
-    if len(errors) > 1:
-        text += f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})"
-    return text
 
 
 def parse_client_message(raw: str | bytes) -> PoseMessage | CalibrateMessage:
@@ -214,11 +188,11 @@ def parse_client_message(raw: str | bytes) -> PoseMessage | CalibrateMessage:
     kind = obj.get("type", "pose")
     model = _MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
     if model is None:
-        raise PoseMessageError(f"unknown message type {_short(kind)}; expected \"pose\" (the default) or \"calibrate\"")
+        raise PoseMessageError(f"unknown message type {shown(kind)}; expected \"pose\" (the default) or \"calibrate\"")
     try:
         return model.model_validate(obj)
     except ValidationError as exc:
-        raise PoseMessageError(_one_line(exc)) from None
+        raise PoseMessageError(validation_error_line(exc)) from None
 
 
 def pose_protocol_json_schema() -> dict[str, Any]:
