@@ -6,7 +6,8 @@ import pytest
 from studio.control.loop import ControlLoop
 from studio.sim.types import ImpedanceMode
 from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD
-from studio.teleop.gizmo import GizmoSource, GizmoTargetError, matrix_to_wxyz, wxyz_to_matrix
+from studio.teleop.exceptions import GizmoTargetError
+from studio.teleop.gizmo import GizmoSource, matrix_to_wxyz, wxyz_to_matrix
 
 
 @pytest.fixture()

@@ -40,7 +40,8 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from studio.teleop.bvh import BvhError, load_bvh, shipped_bvh_path
+    from studio.teleop.bvh import load_bvh, shipped_bvh_path
+    from studio.teleop.exceptions import BvhError
 
     if not (math.isfinite(args.rate_scale) and args.rate_scale > 0):
         raise CommandError(f"--rate-scale must be a positive number, got {args.rate_scale}")

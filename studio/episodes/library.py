@@ -23,10 +23,10 @@ from studio.episodes.ids import is_episode_id, new_episode_id, validate_episode_
 from studio.episodes.index import INDEX_FILE, EpisodeIndex
 from studio.episodes.labels import EpisodeLabels, labels_path, read_labels, write_labels
 from studio.episodes.models import EpisodeSummary
-from studio.recording.exceptions import EpisodeFileCorrupt, NotAnEpisodeFile, RecordingError
+from studio.recording.exceptions import EpisodeFileCorrupt, EpisodeInUse, NotAnEpisodeFile, RecordingError
 from studio.recording.metadata import EpisodeMetadata
 from studio.recording.reader import EpisodeData, check_magic, inspect_episode, is_complete, read_episode
-from studio.recording.recovery import TEMP_SUFFIX, EpisodeInUse, is_locked, recover_episode
+from studio.recording.recovery import TEMP_SUFFIX, is_locked, recover_episode
 from studio.recording.writer import EpisodeRecorder
 from studio.sim.world import MannequinPlacement
 

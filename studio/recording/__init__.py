@@ -7,10 +7,11 @@ Public surface::
     recover_episode(path)             # truncated -> complete, original kept
 """
 
-from studio.recording.exceptions import EpisodeFileCorrupt, NotAnEpisodeFile, RecordingError, RecordingWriteError
+from studio.recording.exceptions import (EpisodeFileCorrupt, EpisodeInUse, NotAnEpisodeFile, RecordingError,
+                                         RecordingWriteError)
 from studio.recording.metadata import EpisodeEnd, EpisodeMetadata, RecoveryInfo
 from studio.recording.reader import EpisodeData, EpisodeFileInfo, inspect_episode, is_complete, read_episode
-from studio.recording.recovery import EpisodeInUse, recover_episode
+from studio.recording.recovery import recover_episode
 from studio.recording.writer import CHUNK_PERIOD_S, EpisodeRecorder
 
 __all__ = [

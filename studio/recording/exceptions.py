@@ -27,3 +27,7 @@ class NotAnEpisodeFile(RecordingError):
 
 class EpisodeFileCorrupt(RecordingError):
     """An episode file whose contents cannot be read back."""
+
+
+class EpisodeInUse(RecordingError):
+    """The file is locked by a process that is still writing it."""

@@ -17,16 +17,12 @@ from pathlib import Path
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from studio import __version__
-from studio.recording.exceptions import NotAnEpisodeFile, RecordingError
+from studio.recording.exceptions import EpisodeInUse, NotAnEpisodeFile, RecordingError
 from studio.recording.metadata import EPISODE_RECORD, RECOVERY_RECORD, RecoveryInfo
 from studio.recording.reader import count_complete_steps, read_records
 
 RECOVERED_DIR = "recovered"
 TEMP_SUFFIX = ".recovering"
-
-
-class EpisodeInUse(RecordingError):
-    """The file is locked by a process that is still writing it."""
 
 
 def is_locked(path: str | os.PathLike) -> bool:

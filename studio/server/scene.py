@@ -32,7 +32,8 @@ from studio.server.control_lock import ControlLock
 from studio.server.control_thread import ControlThread
 from studio.server.keys import KEYS
 from studio.sim.types import ARM_SIDES
-from studio.teleop.gizmo import GizmoTargetError, matrix_to_wxyz
+from studio.teleop.exceptions import GizmoTargetError
+from studio.teleop.gizmo import matrix_to_wxyz
 
 log = logging.getLogger(__name__)
 

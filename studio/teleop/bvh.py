@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from studio.teleop.exceptions import BvhError
 from studio.teleop.pose_stream import PoseMessage
 from studio.teleop.retarget import SEGMENTS, axis_rotation, matrix_to_quat
 
@@ -27,10 +28,6 @@ _ROTATION_AXES = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
 _POSITION_CHANNELS = {"xposition", "yposition", "zposition"}
 _CANONICAL_CHANNEL = {"xrotation": "Xrotation", "yrotation": "Yrotation", "zrotation": "Zrotation",
                       "xposition": "Xposition", "yposition": "Yposition", "zposition": "Zposition"}
-
-
-class BvhError(ValueError):
-    """A BVH file that cannot be read; the message names the file and what was wrong."""
 
 
 @dataclass(frozen=True)

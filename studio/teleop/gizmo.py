@@ -18,12 +18,9 @@ import studio  # noqa: F401  (MUJOCO_GL)
 import mujoco
 
 from studio.control.ik import ArmIK, IKResult
-from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
 from studio.control.source import CommandSource
-
-
-class GizmoTargetError(ValueError):
-    """A palm target that cannot be used (unknown side, non-finite numbers, zero quaternion)."""
+from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
+from studio.teleop.exceptions import GizmoTargetError
 
 
 def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:

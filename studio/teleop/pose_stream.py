@@ -34,6 +34,7 @@ import mujoco
 from studio.control.source import CommandSource
 from studio.core.validation import shown, validation_error_line
 from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.teleop.exceptions import PoseMessageError
 from studio.teleop.retarget import SEGMENTS, Retargeter
 
 __all__ = [
@@ -59,10 +60,6 @@ _SEGMENTS_SCHEMA = {
     "properties": {s: _QUATERNION_SCHEMA for s in SEGMENTS}, "additionalProperties": False,
     "description": "orientation per segment; any non-empty subset (missing segments keep their last value)",
 }
-
-
-class PoseMessageError(ValueError):
-    """A client message that cannot be accepted; the text is one line saying what was expected and what came."""
 
 
 def _is_number(value: Any) -> bool:

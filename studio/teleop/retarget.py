@@ -55,6 +55,7 @@ import studio  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 import mujoco
 
 from studio.sim.types import ARM_SIDES, JOINT_NAMES, N_ARM_JOINTS, N_JOINTS
+from studio.teleop.exceptions import RetargetError
 
 SEGMENTS: tuple[str, ...] = ("LeftArm", "LeftForeArm", "LeftHand", "RightArm", "RightForeArm", "RightHand")
 
@@ -70,10 +71,6 @@ MOCAP_TO_ROBOT = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
 
 # Below this |cos(middle angle)| the first and last Euler axes line up (gimbal lock).
 _GIMBAL_EPS = 1e-9
-
-
-class RetargetError(ValueError):
-    """The robot model does not have the arm structure the retargeting expects."""
 
 
 # ---------------------------------------------------------------- rotations
