@@ -101,7 +101,7 @@ class ControlLoop:
         if obs.impedance_mode != self._last_mode:
             events.append({"type": "mode", "mode": obs.impedance_mode.value})
             self._last_mode = obs.impedance_mode
-        phase = getattr(source, "phase", None)
+        phase = source.phase
         if phase is not None and phase != self._last_phase:
             events.append({"type": "phase", "phase": phase})
             self._last_phase = phase

@@ -30,19 +30,21 @@ from typing import Any, TypeVar
 import numpy as np
 
 from studio.control.loop import ControlLoop, StepRecord
+from studio.control.source import CommandSource, LiveSourceInfo
 from studio.server.exceptions import Conflict, ControlThreadStopped
 from studio.server.recorder import RecorderFactory, RecordingHandle
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S, DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD, SLICE_S, World, WorldConfig
-from studio.control.source import CommandSource
 from studio.teleop.gizmo import GizmoSource
 from studio.teleop.scripted import ScriptedDemonstrator
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-LIVE_SOURCES = ("gizmo", "pose_stream")
-SOURCES = ("gizmo", "pose_stream", "scripted")
+# Sources that drive themselves, built afresh for each episode from the world and a seed.
+SELF_DRIVING: dict[str, type[ScriptedDemonstrator]] = {"scripted": ScriptedDemonstrator}
+# Every source the page may select: the operator-driven ones (built once), then the self-driving ones.
+SOURCES = ("gizmo", "pose_stream", *SELF_DRIVING)
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,10 @@ class ControlThread:
         self.loop: ControlLoop | None = None
         self.gizmo: GizmoSource | None = None
         self.pose: CommandSource | None = None
-        self._scripted: ScriptedDemonstrator | None = None
+        # operator-driven sources by name (built once, with the world)
+        self._operated: dict[str, CommandSource] = {}
+        # the self-driving source of the current episode, while one is selected
+        self._demonstrator: CommandSource | None = None
         self._hold: _Hold | None = None
         self.source_name = "gizmo"
         self._source_done = False
@@ -118,9 +123,8 @@ class ControlThread:
         self._recording: RecordingHandle | None = None
         self._rec_status = RecordingStatus()
         self._next_seed = 0
-        self._scripted_seed: int | None = None
+        self._episode_seed: int | None = None
         self._rec_max_steps: int | None = None
-        self._last_pose_input: dict[str, Any] | None = None
         self._snapshot: Snapshot | None = None
         self._serial = 0
         self.last_error: str | None = None
@@ -179,16 +183,17 @@ class ControlThread:
 
     def set_mode(self, mode: str) -> ImpedanceMode:
         """Operation: set or toggle (``"toggle"``) the operator's impedance mode."""
-        if self.source_name == "scripted":
-            raise Conflict("the scripted demonstrator switches soft/hard itself; select gizmo or pose_stream to drive")
+        selected = self._info(self.source_name)
+        if not selected.operator_driven:
+            operated = " or ".join(self._operated)
+            raise Conflict(f"{selected.description} switches soft/hard itself; select {operated} to drive")
         if mode == "toggle":
             new = ImpedanceMode.HARD if self.operator_mode == ImpedanceMode.SOFT else ImpedanceMode.SOFT
         else:
             new = ImpedanceMode(mode)
         self.operator_mode = new
-        for source in (self.gizmo, self.pose):
-            if source is not None:
-                source.mode = new
+        for source in self._operated.values():
+            source.set_operator_mode(new)
         return new
 
     def reset(self, bed_height_cm: float | None = None) -> Observation:
@@ -199,24 +204,25 @@ class ControlThread:
         return obs
 
     def select_source(self, name: str, seed: int | None = None) -> str:
-        """Operation: make ``name`` drive. Live sources take over the current targets;
-        ``scripted`` resets the scene and starts a new demonstration."""
+        """Operation: make ``name`` drive. Operator-driven sources take over the current targets;
+        a self-driving one (``scripted``) resets the scene and starts a new demonstration."""
         if name not in SOURCES:
             raise Conflict(f"unknown source {name!r}; expected one of {SOURCES}")
-        if name == "pose_stream" and self.pose is None:
-            raise Conflict("the pose stream is not available in this build")
-        if name == "scripted":
+        if name not in self._operated and name not in SELF_DRIVING:
+            raise Conflict(f"the {name.replace('_', ' ')} is not available in this build")
+        if not self._info(name).operator_driven:
             self._stop_recording("source changed")
-            self.source_name = "scripted"
+            self.source_name = name
             if seed is not None:
                 self._next_seed = seed
             obs = self.world.reset()
             self._after_reset(obs)
             return name
-        if self.source_name == "scripted" and self._recording is not None:
-            self._stop_recording("source changed")
+        if not self._info(self.source_name).operator_driven and self._recording is not None:
+            self._stop_recording("source changed")  # a demonstration's episode ends with it
         self.source_name = name
         self._source_done = False
+        self._demonstrator = None
         obs = self.loop.observation
         held = replace(obs, commanded_angles_rad=self.world.joint_targets_rad)
         self._active_source().reset(held)
@@ -230,14 +236,15 @@ class ControlThread:
             raise Conflict("recording is unavailable: the server has no episode library")
         if self._recording is not None:
             raise Conflict(f"already recording episode {self._recording.episode_id}; stop it first")
+        self_driving = not self._info(self.source_name).operator_driven
         if reset_scene is None:
-            reset_scene = self.source_name == "scripted"
+            reset_scene = self_driving
         if reset_scene:
             obs = self.world.reset()
             self._after_reset(obs)
         seed = None
-        if self.source_name == "scripted":
-            seed = self._scripted_seed
+        if self_driving:
+            seed = self._episode_seed
             self._next_seed = seed + 1
         handle = self._recorder_factory(bed_height_cm=self.world.bed_height_cm, source=self.source_name,
                                         seed=seed, operator=operator, notes=notes)
@@ -289,8 +296,10 @@ class ControlThread:
             self.loop = ControlLoop(self.world, obs)
             self.gizmo = GizmoSource(self.world.model, INITIAL_JOINT_ANGLES_RAD)
             self._hold = _Hold(self.world)
+            self._operated = {"gizmo": self.gizmo}
             if self._make_pose_source is not None:
                 self.pose = self._make_pose_source(self.world.model)
+                self._operated["pose_stream"] = self.pose
             self._publish()
         except Exception as exc:  # noqa: BLE001 - reported to start()
             self.fatal_error = f"{type(exc).__name__}: {exc}"
@@ -347,13 +356,16 @@ class ControlThread:
                     self._ops_wakeup.clear()
                     self._drain_ops()
 
+    def _info(self, name: str) -> LiveSourceInfo:
+        operated = self._operated.get(name)
+        return operated.live if operated is not None else SELF_DRIVING[name].live
+
     def _active_source(self) -> CommandSource:
-        if self.source_name == "gizmo":
-            return self.gizmo
-        if self.source_name == "pose_stream" and self.pose is not None:
-            return self.pose
-        if self.source_name == "scripted" and self._scripted is not None and not self._source_done:
-            return self._scripted
+        operated = self._operated.get(self.source_name)
+        if operated is not None:
+            return operated  # an operator's source keeps driving after a failed slice; the operator decides
+        if self._demonstrator is not None and not self._source_done:
+            return self._demonstrator
         return self._hold
 
     def _tick(self) -> StepRecord | None:
@@ -369,21 +381,18 @@ class ControlThread:
                 return self.loop.tick(self._hold)
 
     def _after_step(self, record: StepRecord) -> None:
-        # teleop input for the next recorded step
-        if self.source_name == "gizmo":
-            self.loop.note_input(self.gizmo.take_input())
-        elif self.source_name == "pose_stream" and self.pose is not None:
-            latest = getattr(self.pose, "last_input", None)
-            if latest is not self._last_pose_input:  # each frame is recorded once, with its step
-                self._last_pose_input = latest
-                self.loop.note_input(latest)
-        if self.pose is not None and hasattr(self.pose, "pop_latencies_s"):
-            latencies = self.pose.pop_latencies_s()
-            if latencies:
-                with self._stats_mutex:
-                    self._latencies_s.extend(latencies)
-        if self.source_name == "scripted" and self._scripted is not None and not self._source_done:
-            if self._scripted.done(record.observation):
+        # the operator's input for the next recorded step (each input once, with its step)
+        operated = self._operated.get(self.source_name)
+        if operated is not None:
+            self.loop.note_input(operated.take_input())
+        for source in self._operated.values():  # timed even while another source drives
+            if source.live.reports_latency:
+                latencies = source.pop_latencies_s()
+                if latencies:
+                    with self._stats_mutex:
+                        self._latencies_s.extend(latencies)
+        if self._demonstrator is not None and not self._source_done:
+            if self._demonstrator.done(record.observation):
                 self._source_done = True
         if self._recording is not None:
             handle = self._recording
@@ -393,24 +402,23 @@ class ControlThread:
             else:
                 self._rec_status = replace(self._rec_status, steps=handle.steps)
                 done = self._rec_max_steps is not None and handle.steps >= self._rec_max_steps
-                if done or (self.source_name == "scripted" and self._source_done):
+                if done or (self._demonstrator is not None and self._source_done):
                     self._stop_recording("finished")
         self._publish()
 
     def _after_reset(self, obs: Observation) -> None:
         self.loop.reset(obs)
         self._source_done = False
-        self.gizmo.reset(obs)
-        if self.pose is not None:
-            self.pose.reset(obs)
-        if self.source_name == "scripted":
+        for source in self._operated.values():
+            source.reset(obs)
+        if self.source_name in SELF_DRIVING:
             # the next seed advances only when a demonstration is recorded, so pressing Record
             # after watching one records that same demonstration from its start
-            self._scripted_seed = self._next_seed
-            self._scripted = ScriptedDemonstrator(self.world, seed=self._scripted_seed)
-            self._scripted.reset(obs)
+            self._episode_seed = self._next_seed
+            self._demonstrator = SELF_DRIVING[self.source_name](self.world, seed=self._episode_seed)
+            self._demonstrator.reset(obs)
         else:
-            self._scripted = None
+            self._demonstrator = None
         self._publish()
 
     def _stop_recording(self, reason: str, wait: bool = False) -> concurrent.futures.Future:
@@ -461,10 +469,7 @@ class ControlThread:
 
     def _publish(self) -> None:
         self._serial += 1
-        pose_status = {}
-        if self.pose is not None:
-            status = getattr(self.pose, "status", None)
-            pose_status = _jsonable_status(status)
+        pose_status = self.pose.live_status() if self.pose is not None else {}
         self._snapshot = Snapshot(
             observation=self.loop.observation,
             source=self.source_name,
@@ -476,20 +481,6 @@ class ControlThread:
             last_error=self.last_error,
             serial=self._serial,
         )
-
-
-def _jsonable_status(status: Any) -> dict[str, Any]:
-    if status is None:
-        return {}
-    if hasattr(status, "model_dump"):
-        return status.model_dump(mode="json")
-    if isinstance(status, dict):
-        return dict(status)
-    if hasattr(status, "__dataclass_fields__"):
-        import dataclasses
-
-        return dataclasses.asdict(status)
-    return {"status": str(status)}
 
 
 def _pct(values: np.ndarray, q: float) -> float | None:

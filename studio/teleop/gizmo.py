@@ -18,7 +18,7 @@ import studio  # noqa: F401  (MUJOCO_GL)
 import mujoco
 
 from studio.control.ik import ArmIK, IKResult
-from studio.control.source import CommandSource
+from studio.control.source import CommandSource, LiveSourceInfo
 from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
 from studio.teleop.exceptions import GizmoTargetError
 
@@ -47,6 +47,7 @@ class GizmoSource(CommandSource):
     """
 
     name = "gizmo"
+    live = LiveSourceInfo(operator_driven=True, description="the gizmos")
 
     def __init__(self, model: mujoco.MjModel, initial_joint_angles_rad: np.ndarray,
                  mode: ImpedanceMode = ImpedanceMode.SOFT) -> None:
@@ -103,6 +104,9 @@ class GizmoSource(CommandSource):
                                    "wxyz": (quat / norm).tolist(), "ik_converged": result.converged,
                                    "ik_position_error_m": result.position_error_m}
         return result
+
+    def set_operator_mode(self, mode: ImpedanceMode) -> None:
+        self.mode = ImpedanceMode(mode)
 
     def take_input(self) -> dict[str, Any] | None:
         """The last gizmo target since the previous call (written into the recording)."""

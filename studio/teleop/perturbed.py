@@ -11,13 +11,14 @@ be filtered out by the arm's impedance.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, Field
 
-from studio.sim.types import N_JOINTS, Command, Observation
+from studio.control.source import CommandSource, LiveSourceInfo
+from studio.sim.types import N_JOINTS, Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S
-from studio.control.source import CommandSource
 
 #: the largest push std a command line may ask (~11°: well past any useful push)
 MAX_NOISE_RAD = 0.2
@@ -82,6 +83,27 @@ class PerturbedSource(CommandSource):
         if attribute == "source":
             raise AttributeError(attribute)
         return getattr(self.source, attribute)
+
+    # CommandSource's own defaults would shadow __getattr__: what the wrapped source offers is passed on
+    @property
+    def phase(self) -> str | None:  # type: ignore[override]
+        return self.source.phase
+
+    @property
+    def live(self) -> LiveSourceInfo:  # type: ignore[override]
+        return self.source.live
+
+    def set_operator_mode(self, mode: ImpedanceMode) -> None:
+        self.source.set_operator_mode(mode)
+
+    def take_input(self) -> dict[str, Any] | None:
+        return self.source.take_input()
+
+    def pop_latencies_s(self) -> list[float]:
+        return self.source.pop_latencies_s()
+
+    def live_status(self) -> dict[str, Any]:
+        return self.source.live_status()
 
     def reset(self, observation: Observation) -> None:
         self.source.reset(observation)

@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 import studio  # noqa: F401
 import mujoco
 
-from studio.control.source import CommandSource
+from studio.control.source import CommandSource, LiveSourceInfo
 from studio.core.validation import shown, validation_error_line
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.teleop.exceptions import PoseMessageError
@@ -227,6 +227,8 @@ class PoseStreamSource(CommandSource):
     """
 
     name = "pose_stream"
+    live = LiveSourceInfo(operator_driven=True, description="the pose stream", needs_calibration=True,
+                          reports_latency=True)
 
     def __init__(self, model: mujoco.MjModel, initial_joint_angles_rad: np.ndarray,
                  watchdog_s: float = DEFAULT_WATCHDOG_S, clock: Callable[[], float] = time.monotonic) -> None:
@@ -240,6 +242,7 @@ class PoseStreamSource(CommandSource):
         self._targets = self.retargeter.initial_joint_angles_rad.copy()
         self._latencies_s: deque[float] = deque(maxlen=100_000)
         self.last_input: dict[str, Any] | None = None
+        self._taken_input: dict[str, Any] | None = None  # the last_input take_input() handed out
         self._forget_stream()
 
     def _forget_stream(self) -> None:
@@ -261,6 +264,9 @@ class PoseStreamSource(CommandSource):
     @mode.setter
     def mode(self, value: ImpedanceMode | str) -> None:
         self._mode = ImpedanceMode(value)
+
+    def set_operator_mode(self, mode: ImpedanceMode) -> None:
+        self.mode = mode
 
     def start_stream(self) -> None:
         """A new client stream begins (e.g. a WebSocket connected).
@@ -345,6 +351,18 @@ class PoseStreamSource(CommandSource):
                 self._pending_arrivals_s.clear()
             targets = self._targets.copy()
         return Command.from_array(targets, self._mode, self.name)
+
+    def take_input(self) -> dict[str, Any] | None:
+        """The newest accepted frame as recorded (``last_input``), once: None until another arrives."""
+        with self._lock:
+            latest = self.last_input
+            if latest is self._taken_input:
+                return None
+            self._taken_input = latest
+            return latest
+
+    def live_status(self) -> dict[str, Any]:
+        return self.status
 
     def pop_latencies_s(self) -> list[float]:
         """Arrival -> the first ``command()`` that used the frame, seconds (server clock); clears them."""

@@ -21,7 +21,7 @@ import mujoco
 
 from studio.control.ik import ArmIK, rot_x, rot_y, rot_z
 from studio.sim.types import Command, ImpedanceMode, Observation, WorldTruth
-from studio.control.source import CommandSource
+from studio.control.source import CommandSource, LiveSourceInfo
 
 EPISODE_STEPS = 260
 CONTROL_PERIOD_S = 0.05
@@ -190,6 +190,7 @@ class ScriptedDemonstrator(CommandSource):
     """
 
     name = "scripted"
+    live = LiveSourceInfo(operator_driven=False, description="the scripted demonstrator")
 
     def __init__(self, world, seed: int = 0) -> None:
         self._world = world
