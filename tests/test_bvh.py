@@ -14,6 +14,7 @@ import pytest
 from loopback_ws import LoopbackServer
 
 from studio.commands.main import main as studio_main
+from studio.server.routes.pose_ws import receive_pose_message
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, World, WorldConfig
 from studio.teleop.bvh import (
     BvhError,
@@ -24,7 +25,8 @@ from studio.teleop.bvh import (
     parse_bvh,
     shipped_bvh_path,
 )
-from studio.teleop.pose_stream import SEGMENTS, PoseMessageError, PoseStreamSource
+from studio.teleop.exceptions import PoseMessageError
+from studio.teleop.pose_stream import SEGMENTS, PoseStreamSource
 from studio.teleop.retarget import axis_rotation, default_retargeter, matrix_to_quat, quat_to_matrix
 
 X, Y, Z = np.eye(3)
@@ -83,12 +85,12 @@ def test_parse_honours_channel_order_and_hierarchy():
     assert same_rotation(q["LeftForeArm"][1], arm @ rot(Z, 40) @ rot(X, 50) @ rot(Y, 60))
 
 
-def test_pose_messages_follow_the_frame_rate_and_loop_on():
+def test_pose_frames_follow_the_frame_rate_and_loop_on():
     motion = parse_bvh(TWO_JOINTS)
-    once = list(motion.pose_messages())
+    once = list(motion.pose_frames())
     assert [(m.seq, m.t) for m in once] == [(0, 0.0), (1, 0.02)]
     assert set(once[0].segments) == {"LeftArm", "LeftForeArm"}
-    looped = motion.pose_messages(loop=True, start_seq=10)
+    looped = motion.pose_frames(loop=True, start_seq=10)
     first_five = [next(looped) for _ in range(5)]
     assert [m.seq for m in first_five] == [10, 11, 12, 13, 14]
     assert [m.t for m in first_five] == pytest.approx([0.0, 0.02, 0.04, 0.06, 0.08])
@@ -117,7 +119,7 @@ def test_malformed_files_raise_a_clear_error(text, expected):
 def test_a_file_without_segments_yields_no_messages():
     text = TWO_JOINTS.replace("mixamorig:LeftArm", "Chest").replace("LeftForeArm", "Belly")
     with pytest.raises(BvhError, match="none of the segments"):
-        next(parse_bvh(text).pose_messages())
+        next(parse_bvh(text).pose_frames())
 
 
 def test_writer_and_reader_round_trip():
@@ -174,13 +176,13 @@ def test_the_generator_writes_the_angles_it_is_given(tmp_path):
 
 
 def test_streaming_the_shipped_file_reaches_down_to_the_bed_and_lifts(shipped):
-    """BVH -> PoseMessages -> PoseStreamSource -> World: the left hand goes down beside the
+    """BVH -> pose frames -> PoseStreamSource -> World: the left hand goes down beside the
     neck, then the upper body comes up (the operator switches to hard for the lift)."""
     world = World(WorldConfig(bed_height_cm=65.0, render=False))
     obs = world.reset()
     now = {"s": 0.0}
     source = PoseStreamSource(world.model, INITIAL_JOINT_ANGLES_RAD, clock=lambda: now["s"])
-    messages = list(shipped.pose_messages())
+    messages = list(shipped.pose_frames())
     source.submit(messages[0])
     source.calibrate()
     source.reset(obs)
@@ -232,7 +234,7 @@ class PoseServer(LoopbackServer):
         async for raw in ws:
             self.raw.append(raw)
             try:
-                msg = self.source.receive(raw)
+                msg = receive_pose_message(self.source, raw)
                 if self.reject_seq is not None and getattr(msg, "seq", None) == self.reject_seq:
                     raise PoseMessageError(f"frame {self.reject_seq} rejected by the test server")
             except PoseMessageError as exc:

@@ -15,7 +15,9 @@ from loopback_ws import LoopbackServer
 from waiting import wait_until
 
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
-from studio.teleop.pose_stream import PoseMessageError, parse_client_message
+from studio.server.messages.pose import parse_client_message
+from studio.server.routes.pose_ws import receive_pose_message
+from studio.teleop.exceptions import PoseMessageError
 from studio.teleop.retarget import quat_to_matrix
 
 pytestmark = pytest.mark.browser
@@ -47,7 +49,7 @@ class PhoneServer(LoopbackServer):
         async for raw in ws:
             self.received.append((time.monotonic(), raw))
             try:
-                msg = self.source.receive(raw)
+                msg = receive_pose_message(self.source, raw)
                 if getattr(msg, "type", "") == "calibrate":
                     await ws.send(json.dumps({"type": "status", "code": "calibrated", "error": "",
                                               "detail": self.source.status}))

@@ -13,16 +13,16 @@ import mujoco
 
 from studio.sim.types import ImpedanceMode
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, model_path
-from studio.teleop.pose_stream import (
+from studio.server.messages.pose import (
     MAX_MESSAGE_BYTES,
-    SEGMENTS,
     CalibrateMessage,
     PoseMessage,
-    PoseMessageError,
-    PoseStreamSource,
     parse_client_message,
     pose_protocol_json_schema,
 )
+from studio.server.routes.pose_ws import receive_pose_message
+from studio.teleop.exceptions import PoseMessageError
+from studio.teleop.pose_stream import SEGMENTS, PoseFrame, PoseStreamSource
 from studio.teleop.retarget import axis_rotation, joint_angles_to_segments, matrix_to_quat
 
 UNIT = [1.0, 0.0, 0.0, 0.0]
@@ -146,8 +146,8 @@ def operator(q: np.ndarray) -> dict[str, list[float]]:
     return {segment: [float(v) for v in wxyz] for segment, wxyz in joint_angles_to_segments(q).items()}
 
 
-def pose(seq: int, segments: dict, t: float = 0.0) -> PoseMessage:
-    return PoseMessage(t=t, seq=seq, segments=segments)
+def pose(seq: int, segments: dict, t: float = 0.0) -> PoseFrame:
+    return PoseMessage(t=t, seq=seq, segments=segments).to_frame()
 
 
 def targets(source: PoseStreamSource) -> np.ndarray:
@@ -183,11 +183,11 @@ def test_calibration_maps_the_operator_posture_to_the_initial_pose(source, clock
 
 def test_stream_of_the_angles_own_segments_reproduces_them(source, clock):
     """Joint angles -> segment orientations -> JSON -> source -> the same angles (within 1°)."""
-    source.receive(json.dumps({"t": 0, "seq": 0, "segments": operator(INITIAL_JOINT_ANGLES_RAD)}))
-    source.receive('{"type": "calibrate"}')
+    receive_pose_message(source, json.dumps({"t": 0, "seq": 0, "segments": operator(INITIAL_JOINT_ANGLES_RAD)}))
+    receive_pose_message(source, '{"type": "calibrate"}')
     for seq, q in enumerate([Q_REACH, INITIAL_JOINT_ANGLES_RAD + 0.1, Q_REACH * 0.9], start=1):
         clock.now_s += 0.02
-        source.receive(json.dumps({"t": seq * 0.02, "seq": seq, "segments": operator(q)}))
+        receive_pose_message(source, json.dumps({"t": seq * 0.02, "seq": seq, "segments": operator(q)}))
         clock.now_s += 0.005
         limits = source.retargeter.joint_limits_rad
         expected = np.clip(q, limits[:, 0], limits[:, 1])

@@ -12,7 +12,7 @@ from websockets.sync.client import connect
 from waiting import poll
 
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
-from studio.teleop.pose_stream import MAX_MESSAGE_BYTES
+from studio.server.messages.pose import MAX_MESSAGE_BYTES
 from studio.teleop.retarget import joint_angles_to_segments
 
 # A pose inside the demonstrator's workspace: both shoulders forward and out, elbows opened.

@@ -90,6 +90,8 @@ async def _stream(motion, url: str, shown_url: str, token: str | None, loop: boo
         InvalidURI,
     )
 
+    from studio.server.messages.pose import PoseMessage
+
     headers = {"Authorization": f"Bearer {token}"} if token else None
     try:
         ws = await connect(url, additional_headers=headers, open_timeout=CONNECT_TIMEOUT_S, proxy=None)
@@ -118,10 +120,12 @@ async def _stream(motion, url: str, shown_url: str, token: str | None, loop: boo
     clock = asyncio.get_running_loop().time
     try:
         start = clock()
-        for msg in motion.pose_messages(loop=loop):
-            delay = start + msg.t / rate_scale - clock()
+        for frame in motion.pose_frames(loop=loop):
+            delay = start + frame.t / rate_scale - clock()
             if delay > 0:
                 await asyncio.sleep(delay)
+            # through the wire model, so what is sent is what the server validates against
+            msg = PoseMessage(t=frame.t, seq=frame.seq, segments=dict(frame.segments))
             await ws.send(msg.model_dump_json(exclude={"type"}))
             if sent == 0:
                 await ws.send(_CALIBRATE)

@@ -28,7 +28,8 @@ from studio.server.recorder import library_recorder_factory
 from studio.server.scene import DEFAULT_FPS, LiveScene
 from studio.sim.types import ImpedanceMode
 from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD
-from studio.teleop.pose_stream import PoseMessageError, PoseStreamSource
+from studio.teleop.exceptions import PoseMessageError
+from studio.teleop.pose_stream import PoseStreamSource
 
 TOKEN_ENV = "STUDIO_TOKEN"
 RECORD_STOP_TIMEOUT_S = 30.0

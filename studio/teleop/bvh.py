@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from studio.teleop.exceptions import BvhError
-from studio.teleop.pose_stream import PoseMessage
+from studio.teleop.pose_stream import PoseFrame
 from studio.teleop.retarget import SEGMENTS, axis_rotation, matrix_to_quat
 
 _ROTATION_AXES = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
@@ -107,8 +107,8 @@ class BvhMotion:
         return {j.segment: matrix_to_quat(r) for j, r in zip(self.joints, rotations, strict=True)
                 if j.segment is not None}
 
-    def pose_messages(self, loop: bool = False, start_seq: int = 0) -> Iterator[PoseMessage]:
-        """One message per frame; ``t`` is the frame's time in the file (continuing across loops)."""
+    def pose_frames(self, loop: bool = False, start_seq: int = 0) -> Iterator[PoseFrame]:
+        """One pose-stream frame per BVH frame; ``t`` is the frame's time in the file (continuing across loops)."""
         orientations = self.segment_orientations_wxyz()
         if not orientations:
             raise BvhError(f"the motion has none of the segments {', '.join(SEGMENTS)}")
@@ -116,7 +116,7 @@ class BvhMotion:
         seq, lap = start_seq, 0
         while True:
             for i, segments in enumerate(per_frame):
-                yield PoseMessage(t=(lap * self.n_frames + i) * self.frame_time_s, seq=seq, segments=segments)
+                yield PoseFrame(t=(lap * self.n_frames + i) * self.frame_time_s, seq=seq, segments=segments)
                 seq += 1
             lap += 1
             if not loop:

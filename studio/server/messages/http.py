@@ -1,8 +1,8 @@
-"""Every body that crosses the studio's HTTP and WebSocket boundary, as pydantic models.
+"""The REST API's bodies and the ``/ws/state`` frames, as pydantic models.
 
 Requests are strict (no type coercion, no extra fields, no NaN/inf); responses describe what
-the page and scripts read. The pose-stream protocol itself lives with its source
-(``studio.teleop.pose_stream``); this file holds the server's own messages.
+the page and scripts read. The pose-stream protocol is beside this file, in
+:mod:`studio.server.messages.pose`.
 """
 
 from __future__ import annotations

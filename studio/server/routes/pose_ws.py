@@ -1,0 +1,151 @@
+"""The pose stream on the server: ``/ws/pose`` (senders), ``/api/pose/calibrate``, ``/api/schema/pose``.
+
+Each message is validated (:mod:`studio.server.messages.pose`), rate-limited, checked against
+the control lock and the stream's owner, then handed to the pose-stream source
+(:func:`apply_pose_message`); a bad message gets one notice and the connection stays open.
+"""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter, Header, WebSocket, WebSocketDisconnect
+from fastapi.responses import JSONResponse
+
+from studio.server.auth import TokenBucket
+from studio.server.exceptions import Conflict, StudioServerError
+from studio.server.messages import http as m
+from studio.server.messages.pose import (MAX_MESSAGE_BYTES, CalibrateMessage, PoseMessage, parse_client_message,
+                                         pose_protocol_json_schema)
+from studio.server.routes.client_id import client_id
+from studio.server.service import StudioService
+from studio.teleop.exceptions import PoseMessageError
+from studio.teleop.pose_stream import PoseStreamSource
+
+POSE_RATE_PER_S = 240.0  # a 120 Hz mocap suit fits twice over; 1 kHz floods do not
+POSE_BURST = 60.0
+NOTICE_PERIOD_S = 1.0
+
+REFUSED = {409: {"model": m.ErrorResponse}}
+
+
+def apply_pose_message(source: PoseStreamSource, msg: PoseMessage | CalibrateMessage,
+                       received_at_s: float | None = None) -> None:
+    """What a validated message means to the source: a frame is submitted, a calibrate calibrates.
+
+    Raises:
+        PoseMessageError: A calibrate before any frame.
+    """
+    if isinstance(msg, CalibrateMessage):
+        source.calibrate()
+    else:
+        source.submit(msg.to_frame(), received_at_s)
+
+
+def receive_pose_message(source: PoseStreamSource, raw: str | bytes,
+                         received_at_s: float | None = None) -> PoseMessage | CalibrateMessage:
+    """Parse one raw client message and apply it, as ``/ws/pose`` does (without its lock and rate checks).
+
+    Raises:
+        PoseMessageError: The message is invalid, or a calibrate comes before any frame.
+    """
+    msg = parse_client_message(raw)
+    apply_pose_message(source, msg, received_at_s)
+    return msg
+
+
+class _Notices:
+    """At most one notice per kind per second to one client (a flood gets one clear answer per second)."""
+
+    def __init__(self, ws: WebSocket) -> None:
+        self._ws = ws
+        self._last: dict[str, float] = {}
+        self.suppressed: dict[str, int] = {}
+
+    async def send(self, code: str, error: str, kind: str = "error", detail: dict | None = None,
+                   always: bool = False) -> None:
+        now = time.monotonic()
+        if not always and now - self._last.get(code, -1e9) < NOTICE_PERIOD_S:
+            self.suppressed[code] = self.suppressed.get(code, 0) + 1
+            return
+        self._last[code] = now
+        skipped = self.suppressed.pop(code, 0)
+        if skipped:
+            detail = {**(detail or {}), "suppressed_since_last": skipped}
+        await self._ws.send_text(m.ServerNotice(type=kind, code=code, error=error, detail=detail).model_dump_json())
+
+
+async def _pose_session(ws: WebSocket, service: StudioService) -> None:
+    """One pose-stream sender: validate, rate-limit, check the control lock, hand to the source."""
+    try:
+        sender_id = client_id(ws.query_params.get("client_id"))
+    except StudioServerError as exc:
+        await ws.close(code=1008, reason=str(exc)[:120])
+        return
+    await ws.accept()
+    service.pose_connected(ws)
+    notices = _Notices(ws)
+    limiter = TokenBucket(POSE_RATE_PER_S, POSE_BURST)
+    counts = {"accepted": 0, "rejected": 0, "rate_limited": 0}
+    last_status = time.monotonic()
+    try:
+        while True:
+            message = await ws.receive()
+            if message["type"] == "websocket.disconnect":
+                break
+            arrived_s = time.monotonic()
+            raw = message.get("text")
+            if raw is None:
+                raw = message.get("bytes") or b""
+            size = len(raw) if isinstance(raw, bytes) else len(raw.encode("utf-8", "surrogatepass"))
+            if size > MAX_MESSAGE_BYTES:
+                await ws.close(code=1009, reason=f"message of {size} bytes exceeds the {MAX_MESSAGE_BYTES}-byte limit")
+                return
+            if not limiter.allow(arrived_s):
+                counts["rate_limited"] += 1
+                await notices.send("rate_limited", f"too many messages: at most {POSE_RATE_PER_S:g} per second; "
+                                   "extra frames are dropped and the robot keeps the last accepted pose")
+                continue
+            try:
+                msg = parse_client_message(raw)
+                pose = service.pose_input(ws, sender_id)
+                apply_pose_message(pose, msg, arrived_s)
+                if isinstance(msg, CalibrateMessage):
+                    await notices.send("calibrated", "", kind="status", detail=pose.status, always=True)
+                counts["accepted"] += 1
+            except PoseMessageError as exc:
+                counts["rejected"] += 1
+                await notices.send(f"invalid:{exc}", str(exc))
+            except (StudioServerError, Conflict) as exc:
+                counts["rejected"] += 1
+                await notices.send(type(exc).__name__, str(exc))
+            now = time.monotonic()
+            if now - last_status >= NOTICE_PERIOD_S:
+                last_status = now
+                pose = service.control.pose
+                detail = {**counts, "active": service.control.source_name == "pose_stream",
+                          **(pose.status if pose is not None else {})}
+                await notices.send("status", "", kind="status", detail=detail, always=True)
+    except (WebSocketDisconnect, RuntimeError, OSError):
+        pass  # the client went away
+    finally:
+        service.pose_disconnected(ws)
+
+
+def pose_router(service: StudioService) -> APIRouter:
+    router = APIRouter()
+
+    @router.get("/api/schema/pose")
+    def pose_schema() -> JSONResponse:
+        return JSONResponse(pose_protocol_json_schema(), media_type="application/schema+json")
+
+    @router.post("/api/pose/calibrate", response_model=m.PoseStreamState, responses=REFUSED)
+    def calibrate_pose(x_studio_client: str | None = Header(default=None)) -> m.PoseStreamState:
+        status = service.calibrate_pose(client_id(x_studio_client))
+        return m.PoseStreamState(connections=service.pose_connections, status=status)
+
+    @router.websocket("/ws/pose")
+    async def ws_pose(ws: WebSocket) -> None:
+        await _pose_session(ws, service)
+
+    return router

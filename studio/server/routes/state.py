@@ -1,0 +1,218 @@
+"""What the studio is doing now: ``/api/health``, ``/api/config``, ``/api/state``, ``/api/stats`` and ``/ws/state``.
+
+:class:`StateView` turns the control thread's snapshot into the wire's
+:class:`~studio.server.messages.http.StateResponse`; :class:`StateHub` fans it out at 20 Hz to
+every ``/ws/state`` client, a slow client only dropping frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import io
+import logging
+import time
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from PIL import Image
+from pydantic import ValidationError
+
+import studio
+from studio.core.validation import validation_error_line
+from studio.server.auth import TokenBucket
+from studio.server.control_thread import SOURCES, Snapshot
+from studio.server.exceptions import StudioServerError
+from studio.server.messages import http as m
+from studio.server.service import StudioService
+from studio.sim.world import BED_HEIGHT_RANGE_CM
+
+log = logging.getLogger(__name__)
+
+STATE_PERIOD_S = 0.05
+STATS_CACHE_S = 0.5
+# /ws/state takes only keep-alives: a few per second, a few bytes each
+STATE_CLIENT_RATE_PER_S = 20.0
+STATE_CLIENT_BURST = 40.0
+STATE_CLIENT_MAX_BYTES = 4096
+
+
+def png_data_url(image: np.ndarray | None) -> str | None:
+    if image is None:
+        return None
+    buf = io.BytesIO()
+    Image.fromarray(image).save(buf, format="PNG", compress_level=1)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
+
+
+class StateView:
+    """The studio's state as the wire shows it; the loop figures are cached for half a second."""
+
+    def __init__(self, service: StudioService) -> None:
+        self.service = service
+        self.hub = StateHub(self)
+        self._stats: tuple[float, dict[str, Any]] = (0.0, {})
+
+    def loop_stats(self) -> m.LoopStats:
+        now = time.monotonic()
+        cached_at, stats = self._stats
+        if now - cached_at > STATS_CACHE_S or not stats:
+            stats = self.service.control.stats()
+            self._stats = (now, stats)
+        scene = self.service.scene
+        return m.LoopStats(**stats, scene_updates_per_s=scene.updates_per_s if scene else 0.0)
+
+    def control_lock(self) -> m.ControlLockState:
+        holder = self.service.lock.holder
+        return m.ControlLockState(holder=holder.client_id if holder else None,
+                                  holder_label=holder.label if holder else "",
+                                  held_for_s=time.monotonic() - holder.since_s if holder else 0.0)
+
+    def state_response(self, snap: Snapshot | None = None) -> m.StateResponse:
+        service = self.service
+        snap = snap or service.control.snapshot
+        obs = snap.observation
+        rec = snap.recording
+        return m.StateResponse(
+            step=obs.step, time_s=obs.time_s,
+            joint_angles_rad=obs.joint_angles_rad.tolist(),
+            joint_targets_rad=obs.commanded_angles_rad.tolist(),
+            joint_torques_nm=obs.joint_torques_nm.tolist(),
+            impedance_mode=obs.impedance_mode.value,
+            operator_mode=snap.operator_mode.value,
+            recording=rec.recording,
+            recording_state=m.RecordingState(recording=rec.recording, episode_id=rec.episode_id, steps=rec.steps,
+                                             max_steps=rec.max_steps, last_episode_id=rec.last_episode_id,
+                                             last_error=rec.last_error),
+            source=snap.source, source_done=snap.source_done, bed_height_cm=snap.bed_height_cm,
+            control=self.control_lock(),
+            pose_stream=m.PoseStreamState(connections=service.pose_connections, status=snap.pose_status),
+            viewers=m.ViewerCounts(pages=len(self.hub.queues),
+                                   views_3d=len(service.viser.get_clients()) if service.viser else 0),
+            loop=self.loop_stats(),
+            last_error=service.control.fatal_error or snap.last_error,
+        )
+
+
+class StateHub:
+    """Fans the 20 Hz state out to every ``/ws/state`` client; a slow client only drops frames."""
+
+    def __init__(self, view: StateView) -> None:
+        self._view = view
+        self.queues: set[asyncio.Queue[str]] = set()
+        self._images_step: int | None = None
+        self._images: dict[str, str] | None = None
+        self._serial = -1
+
+    async def run(self) -> None:
+        while True:
+            await asyncio.sleep(STATE_PERIOD_S)
+            if not self.queues:
+                continue
+            try:
+                snap = self._view.service.control.snapshot
+            except StudioServerError:
+                continue
+            if snap.serial == self._serial:
+                continue
+            self._serial = snap.serial
+            try:
+                text = self.frame(snap)
+            except Exception:  # noqa: BLE001 - keep broadcasting
+                log.exception("building the state frame failed")
+                continue
+            for queue in list(self.queues):
+                if queue.full():
+                    queue.get_nowait()
+                queue.put_nowait(text)
+
+    def frame(self, snap: Snapshot) -> str:
+        state = self._view.state_response(snap)
+        obs = snap.observation
+        if obs.step != self._images_step or self._images is None:  # encoded once per step for everyone
+            self._images = {"left": png_data_url(obs.left_image), "right": png_data_url(obs.right_image)}
+            self._images_step = obs.step
+        return m.StateMessage(**state.model_dump(), images=self._images).model_dump_json()
+
+
+def _one_line(exc: ValueError) -> str:
+    if isinstance(exc, ValidationError):
+        return validation_error_line(exc)
+    text = str(exc).strip().splitlines()
+    return " ".join(t.strip() for t in text[:3])[:300] if text else type(exc).__name__
+
+
+def state_router(service: StudioService, view: StateView) -> APIRouter:
+    router = APIRouter()
+
+    @router.get("/api/health", response_model=m.HealthResponse)
+    def health() -> m.HealthResponse:
+        control = service.control
+        return m.HealthResponse(ok=control.running, version=studio.__version__,
+                                uptime_s=time.monotonic() - service.started_at,
+                                control_running=control.running, viser_port=service.viser_port)
+
+    @router.get("/api/config", response_model=m.ServerConfigResponse)
+    def config() -> m.ServerConfigResponse:
+        return m.ServerConfigResponse(
+            viser_port=service.viser_port, viser_via_proxy=service.viser_via_proxy,
+            token_required=service.token is not None, bed_height_range_cm=BED_HEIGHT_RANGE_CM,
+            sources=list(SOURCES), keys=m.server_config_keys(), default_episode_steps=m.DEFAULT_EPISODE_STEPS)
+
+    @router.get("/api/state", response_model=m.StateResponse)
+    def get_state() -> m.StateResponse:
+        return view.state_response()
+
+    @router.get("/api/stats", response_model=m.LoopStats)
+    def get_stats() -> m.LoopStats:
+        stats = service.control.stats()
+        return m.LoopStats(**stats, scene_updates_per_s=service.scene.updates_per_s)
+
+    @router.post("/api/stats/reset", response_model=m.LoopStats)
+    def reset_stats() -> m.LoopStats:
+        """Start a new measurement window (returns the figures of the one that ended)."""
+        stats = service.control.stats(reset=True)
+        return m.LoopStats(**stats, scene_updates_per_s=service.scene.updates_per_s)
+
+    @router.websocket("/ws/state")
+    async def ws_state(ws: WebSocket) -> None:
+        await ws.accept()
+        queue: asyncio.Queue[str] = asyncio.Queue(maxsize=1)
+        try:
+            queue.put_nowait(view.hub.frame(service.control.snapshot))
+        except Exception:  # noqa: BLE001 - the hub's next frame will do
+            pass
+        view.hub.queues.add(queue)
+
+        async def pump() -> None:
+            while True:
+                await ws.send_text(await queue.get())
+
+        sender = asyncio.create_task(pump())
+        limiter = TokenBucket(STATE_CLIENT_RATE_PER_S, STATE_CLIENT_BURST)
+        try:
+            while True:
+                message = await ws.receive()
+                if message["type"] == "websocket.disconnect":
+                    break
+                if not limiter.allow():
+                    continue
+                raw = message.get("text") if message.get("text") is not None else message.get("bytes") or b""
+                try:
+                    if len(raw) > STATE_CLIENT_MAX_BYTES:
+                        raise ValueError(f"message of {len(raw)} bytes; this socket takes only small "
+                                         '{"type": "ping"} messages')
+                    m.StateClientMessage.model_validate_json(raw)
+                except ValueError as exc:
+                    await ws.send_text(m.ServerNotice(type="error", code="invalid_message",
+                                                      error=_one_line(exc)).model_dump_json())
+                    continue
+                await ws.send_text(m.ServerNotice(type="pong").model_dump_json())
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass  # the client went away
+        finally:
+            view.hub.queues.discard(queue)
+            sender.cancel()
+
+    return router
