@@ -7,7 +7,7 @@ de-normalised, compensated angles y_J(t) are themselves the command (J(t+1) = y_
 the paper), plus the current and predicted attention points and SKNet's a, b per modality.
 The left feature extraction and the image decoder run only when the predicted image is asked for.
 
-:class:`PolicySource` wraps it as a :class:`~studio.teleop.base.CommandSource`, commanding
+:class:`PolicySource` wraps it as a :class:`~studio.control.source.CommandSource`, commanding
 hard mode throughout, so evaluation and the live demo drive the world through the one
 command path. It adds a velocity feed-forward to the predicted angles (see
 :class:`PolicySource`): compensation turns the demonstrations' static deflection under load
@@ -32,10 +32,10 @@ from policy.drive import TorqueFeedforward
 from policy.model import cpu
 from policy.model.layers import KERNEL_SIZE
 from policy.model.sarnn import SARNN, LSTMState
-from studio.control.impedance import joint_gains
+from studio.sim.impedance import joint_gains
 from studio.sim.types import N_JOINTS, Command, ImpedanceMode, Observation
 from studio.sim.world import CONTROL_PERIOD_S
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 # A feature-map pixel of three valid 3×3 convs is centred this many image pixels in.
 _FEATURE_OFFSET_PX = 3 * (KERNEL_SIZE // 2)

@@ -3,7 +3,7 @@
 Under impedance control the measured angle lags the commanded one by τ/K. As in the paper,
 the left arm's joints 1, 4 and 6 get ``angle += c × torque``. The paper's c = 0.001 rad/N·m is
 its robot's deviation per torque; ours is 1/K of our hard-mode gains
-(:func:`studio.control.impedance.compensation_rad_per_nm`): j1 1/440 = 0.0023, j4 1/264 = 0.0038,
+(:func:`studio.sim.impedance.compensation_rad_per_nm`): j1 1/440 = 0.0023, j4 1/264 = 0.0038,
 j6 1/52.8 = 0.019 rad/N·m. Hard mode because the policy runs in hard mode throughout. The torque
 reading is the torque the joint exerts against the contact, so q + τ/K is the angle the
 controller was commanded to hold.
@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from studio.control.impedance import compensation_rad_per_nm
+from studio.sim.impedance import compensation_rad_per_nm
 from studio.sim.types import N_JOINTS, ImpedanceMode
 
 #: Left-arm joints (1..7) whose angle is compensated by c × torque (paper §IV-B).

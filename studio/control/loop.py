@@ -13,7 +13,7 @@ from typing import Any, Protocol
 
 from studio.sim.types import Command, Observation
 from studio.sim.world import CONTROL_PERIOD_S, SLICE_S, World
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 
 SLICES_PER_STEP = int(round(CONTROL_PERIOD_S / SLICE_S))
 
@@ -101,7 +101,7 @@ class ControlLoop:
         if obs.impedance_mode != self._last_mode:
             events.append({"type": "mode", "mode": obs.impedance_mode.value})
             self._last_mode = obs.impedance_mode
-        phase = getattr(source, "phase", None)
+        phase = source.phase
         if phase is not None and phase != self._last_phase:
             events.append({"type": "phase", "phase": phase})
             self._last_phase = phase

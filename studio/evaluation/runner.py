@@ -21,7 +21,7 @@ from studio.evaluation.scenes import SceneDraw
 from studio.evaluation.success import Trajectory, TrialVerdict, judge
 from studio.sim.types import Observation
 from studio.sim.world import PLACEMENT_XY_M, MannequinPlacement, World, WorldConfig
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from studio.teleop.perturbed import NoiseSettings
 
 KNOWN_BED_HEIGHTS_CM = (59.0, 65.0, 71.0)

@@ -18,12 +18,9 @@ import studio  # noqa: F401  (MUJOCO_GL)
 import mujoco
 
 from studio.control.ik import ArmIK, IKResult
+from studio.control.source import CommandSource, LiveSourceInfo
 from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
-from studio.teleop.base import CommandSource
-
-
-class GizmoTargetError(ValueError):
-    """A palm target that cannot be used (unknown side, non-finite numbers, zero quaternion)."""
+from studio.teleop.exceptions import GizmoTargetError
 
 
 def wxyz_to_matrix(wxyz: np.ndarray) -> np.ndarray:
@@ -50,6 +47,7 @@ class GizmoSource(CommandSource):
     """
 
     name = "gizmo"
+    live = LiveSourceInfo(operator_driven=True, description="the gizmos")
 
     def __init__(self, model: mujoco.MjModel, initial_joint_angles_rad: np.ndarray,
                  mode: ImpedanceMode = ImpedanceMode.SOFT) -> None:
@@ -106,6 +104,9 @@ class GizmoSource(CommandSource):
                                    "wxyz": (quat / norm).tolist(), "ik_converged": result.converged,
                                    "ik_position_error_m": result.position_error_m}
         return result
+
+    def set_operator_mode(self, mode: ImpedanceMode) -> None:
+        self.mode = ImpedanceMode(mode)
 
     def take_input(self) -> dict[str, Any] | None:
         """The last gizmo target since the previous call (written into the recording)."""

@@ -36,10 +36,10 @@ from policy.data import RELABEL_ONLY_TAG, RELABEL_TAG_PREFIX
 from policy.drive import DriveSettings
 from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM
 from studio.evaluation.scenes import SceneDraw
-from studio.recording.demo import record_episode
+from studio.workflows.demo import record_episode
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.sim.world import MannequinPlacement, World, WorldConfig
-from studio.teleop.base import CommandSource
+from studio.control.source import CommandSource
 from studio.teleop.perturbed import NoiseSettings
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
 
