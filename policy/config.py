@@ -24,7 +24,7 @@ CONFIG_FILE = "config.json"
 
 
 def snapshot_name(epoch: int) -> str:
-    """File name of the snapshot kept after ``epoch`` (``--snapshot-every``)."""
+    """File name of the snapshot kept after ``epoch`` (``snapshot_every``)."""
     return f"epoch_{epoch:04d}.pt"
 
 #: Default epochs: 9 demos × 260 steps train in well under an hour on the 2-core CPU.
@@ -38,96 +38,102 @@ def utc_now() -> datetime:
 class TrainConfig(BaseModel):
     """Everything that determines a training run.
 
-    Attributes:
-        model: The architecture (``model.kind`` = ``sknet`` or ``baseline``).
-        data_dir: The episode library's data folder.
-        selection: Which episodes train and validate.
-        epochs: Passes over the training sequences.
-        batch_size: Sequences per optimiser step.
-        learning_rate: Adam's step size (at the start of the run).
-        lr_schedule: ``cosine``: the step size falls along a half cosine to
-            ``lr_final_fraction`` of it at the last epoch; ``constant``: it stays. With batch 1
-            and nine sequences, a constant step leaves the weights jittering about the
-            minimum by about one joint step per prediction — and a closed loop integrates that.
-        lr_final_fraction: Where the cosine ends, as a fraction of ``learning_rate``.
-        lr_schedule_epochs: Length of the cosine in epochs (None: ``epochs``). A resume to a
-            larger total keeps the first run's length, so the rate stays at its final value
-            instead of climbing back up.
-        grad_clip_norm: Largest gradient norm per step (None: no clipping).
-        joint_input_mix: α of EIPL's input_param: the LSTM reads α·J(t) + (1 − α)·ŷ_J(t),
-            part its own previous prediction, so it learns from the kind of state its
-            own commands lead to (1: pure teacher forcing; see ``SARNN.forward``).
-        loss_weights: Weights of image, joint and attention terms of E.
-        relabel_correction_gain: g of the relabelled rollouts' targets (DAgger): the
-            demonstrator's next step plus (g − 1) × (its nearest state − the rollout's state),
-            the pull back to the path g times as strong; a fitted policy learns only part of
-            a correction (~40 % measured), g > 1 asks for more (1: as demonstrated). It
-            applies to every relabelled rollout, validation ones too, so validation losses
-            of runs with different g are not comparable when rollouts validate.
-        augmentation: Input-only augmentation.
-        sequence_steps: Steps per sequence (260).
-        compensation: Which joints get angle += c × torque (``paper``: left j1, j4, j6;
-            ``all``: both arms; see :func:`policy.data.compensation_coefficients_rad_per_nm`).
-        validate_every: Compute the validation loss every this many epochs (and at the last).
-        snapshot_every: Also keep ``epoch_NNNN.pt`` every this many epochs (0: never), for
-            choosing among them by closed-loop evaluation: here the teacher-forced validation
-            loss does not rank policies by how well they do the task (each file is ~0.2 MB).
-        seed: Seeds initialisation, shuffling and augmentation.
-        threads: CPU threads for torch (None: all cores).
-        bf16_convolutions: Run the conv stacks and image decoder in bfloat16 (AMX/AVX-512
-            CPUs); the recurrent part stays float32.
-        init_checkpoint: Start from this checkpoint's weights and normalisation bounds (its
-            architecture replaces ``model``): fine-tuning, e.g. on relabelled rollouts.
-        anchor_weight: W of an L2 pull toward the start checkpoint's weights (L2-SP, Li et al.
-            2018): the training loss gains W × Σ (θ − θ_init)² over the model's parameters, so
-            a fine-tune on new data alone can keep what the start checkpoint learnt elsewhere.
-            Needs ``init_checkpoint``; 0: no pull. The logged losses leave it out (the log's
-            ``anchor_drift_sq`` is the sum itself).
-        drive: The drive its checkpoints name (:attr:`CheckpointMetadata.drive`); None: its
-            start's, i.e. a fine-tune's start checkpoint's, else none.
+    Every field says what it does in its ``description``: `studio train --list-settings` prints
+    them, and `studio train --set PATH=VALUE` / ``--config FILE`` set them by these names (nested
+    models by dotted paths, ``model.temperature``). What was measured with them is in
+    docs/research/train-knobs.md.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    model: ModelConfig = ModelConfig()
-    data_dir: str = "recordings"
-    selection: EpisodeSelection = EpisodeSelection()
-    epochs: int = Field(default=DEFAULT_EPOCHS, ge=1, le=1_000_000)
-    batch_size: int = Field(default=1, ge=1, le=1024)
-    learning_rate: float = Field(default=2e-3, gt=0.0, le=1.0)
-    lr_schedule: Literal["cosine", "constant"] = "cosine"
-    lr_final_fraction: float = Field(default=0.02, gt=0.0, le=1.0)
-    lr_schedule_epochs: int | None = Field(default=None, ge=1)
-    grad_clip_norm: float | None = Field(default=1.0, gt=0.0)
-    joint_input_mix: float = Field(default=1.0, gt=0.0, le=1.0)
-    loss_weights: LossWeights = LossWeights()
-    relabel_correction_gain: float = Field(default=1.0, ge=0.0, le=10.0, allow_inf_nan=False)
-    augmentation: Augmentation = Augmentation()
-    sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2)
-    compensation: CompensationScheme = "paper"
-    validate_every: int = Field(default=5, ge=1)
-    snapshot_every: int = Field(default=50, ge=0)
-    seed: int = 0
-    threads: int | None = Field(default=None, ge=1, le=256)
-    bf16_convolutions: bool = True
-    init_checkpoint: str | None = None
-    anchor_weight: float = Field(default=0.0, ge=0.0, le=1e6, allow_inf_nan=False)
-    drive: DriveSettings | None = None
+    model: ModelConfig = Field(
+        default=ModelConfig(),
+        description="The architecture (model.kind: sknet or baseline). With init_checkpoint, that checkpoint's "
+                    "architecture replaces it.")
+    data_dir: str = Field(default="recordings", description="The episode library's data folder.")
+    selection: EpisodeSelection = Field(default=EpisodeSelection(),
+                                        description="Which episodes train and which validate.")
+    epochs: int = Field(default=DEFAULT_EPOCHS, ge=1, le=1_000_000,
+                        description="Passes over the training sequences (on a resume: the new total).")
+    batch_size: int = Field(default=1, ge=1, le=1024, description="Sequences per optimiser step.")
+    learning_rate: float = Field(default=2e-3, gt=0.0, le=1.0,
+                                 description="Adam's step size at the start of the run.")
+    lr_schedule: Literal["cosine", "constant"] = Field(
+        default="cosine",
+        description="cosine: the step size falls along a half cosine to lr_final_fraction of learning_rate at the "
+                    "last epoch; constant: it stays at learning_rate.")
+    lr_final_fraction: float = Field(default=0.02, gt=0.0, le=1.0,
+                                     description="Where the cosine ends, as a fraction of learning_rate.")
+    lr_schedule_epochs: int | None = Field(
+        default=None, ge=1,
+        description="Length of the cosine in epochs (null: epochs). A resume to a larger total keeps the first "
+                    "run's length, so the rate stays at its final value instead of climbing back up.")
+    grad_clip_norm: float | None = Field(default=1.0, gt=0.0,
+                                         description="Largest gradient norm per step (null: no clipping).")
+    joint_input_mix: float = Field(
+        default=1.0, gt=0.0, le=1.0,
+        description="alpha of EIPL's input_param: the LSTM reads alpha * J(t) + (1 - alpha) * its own previous "
+                    "prediction, back-propagated through, so it learns from the kind of state its own commands "
+                    "lead to (1: pure teacher forcing). Below 1 it needs the absolute joint head.")
+    loss_weights: LossWeights = Field(default=LossWeights(),
+                                      description="Weights of the terms of the training loss E.")
+    relabel_correction_gain: float = Field(
+        default=1.0, ge=0.0, le=10.0, allow_inf_nan=False,
+        description="g of the relabelled rollouts' targets (studio dagger): the demonstrator's next step plus "
+                    "(g - 1) * (its nearest state - the rollout's state), so the pull back to the demonstrated "
+                    "path is g times as strong (1: as demonstrated). It applies to every relabelled rollout, "
+                    "validation ones too, so validation losses of runs with different g are not comparable.")
+    augmentation: Augmentation = Field(default=Augmentation(),
+                                       description="Input-only augmentation, drawn anew per sequence and epoch.")
+    sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2,
+                                description="Steps per training sequence (each episode's first this many).")
+    compensation: CompensationScheme = Field(
+        default="paper",
+        description="Which joints' angle input gets += torque / K_hard: paper = left j1, j4, j6; all = every "
+                    "joint of both arms. With init_checkpoint, that checkpoint's scheme replaces it.")
+    validate_every: int = Field(default=5, ge=1,
+                                description="Compute the validation loss every this many epochs (and at the last).")
+    snapshot_every: int = Field(
+        default=50, ge=0,
+        description="Also keep RUN_DIR/epoch_NNNN.pt every this many epochs (0: only best.pt and last.pt), to "
+                    "choose among them by closed-loop evaluation (studio eval).")
+    seed: int = Field(default=0, description="Seeds initialisation, shuffling and augmentation.")
+    threads: int | None = Field(
+        default=None, ge=1, le=256,
+        description="CPU threads for torch (null: the faster of 1 and all cores, measured while training).")
+    bf16_convolutions: bool = Field(
+        default=True,
+        description="Run the conv stacks and the image decoder in bfloat16 where the CPU has it (AMX/AVX-512); "
+                    "the recurrent part stays float32.")
+    init_checkpoint: str | None = Field(
+        default=None,
+        description="Start from this checkpoint's weights, normalisation bounds, architecture and compensation: "
+                    "fine-tuning, e.g. on relabelled rollouts.")
+    anchor_weight: float = Field(
+        default=0.0, ge=0.0, le=1e6, allow_inf_nan=False,
+        description="W of an L2 pull toward the start checkpoint's weights (L2-SP, Li et al. 2018): the training "
+                    "loss gains W * sum((theta - theta_init)^2) over the model's parameters, so a fine-tune on new "
+                    "data keeps what the start learnt elsewhere. Needs init_checkpoint; 0: no pull. The logged "
+                    "losses leave it out (the log's anchor_drift_sq is the sum itself).")
+    drive: DriveSettings | None = Field(
+        default=None,
+        description="The drive its checkpoints name, which studio eval and studio dagger use where not told "
+                    "otherwise. null: the start's (a fine-tune's start checkpoint's, else the defaults). A drive "
+                    "setting not given is the init checkpoint's.")
 
     @model_validator(mode="after")
     def _mixing_needs_the_absolute_head(self) -> "TrainConfig":
         if self.anchor_weight > 0.0 and self.init_checkpoint is None:
-            raise ValueError("anchor_weight > 0 (--anchor-weight) pulls toward a start checkpoint: "
-                             "give one with --init")
+            raise ValueError("anchor_weight > 0 pulls toward a start checkpoint: give one with --init")
         if self.joint_input_mix < 1.0 and self.model.joint_prediction != "absolute":
-            raise ValueError("joint_input_mix < 1 (--joint-input-mix) needs the absolute joint head "
-                             f"(--joint-head absolute), not {self.model.joint_prediction!r}")
+            raise ValueError("joint_input_mix < 1 needs the absolute joint head "
+                             f"(model.joint_prediction absolute), not {self.model.joint_prediction!r}")
         if self.drive is not None and self.drive.temporal_ensemble is not None and self.model.joint_horizon < 2:
-            raise ValueError("a drive with temporal ensembling (--temporal-ensemble) needs a multi-step joint head "
-                             f"(--joint-horizon H, H > 1); this model predicts {self.model.joint_horizon} step")
+            raise ValueError("a drive with temporal ensembling (drive.temporal_ensemble) needs a multi-step joint "
+                             f"head (model.joint_horizon > 1); this model predicts {self.model.joint_horizon} step")
         channels = self.loss_weights.angle_channels
         if channels is not None and len(channels) != self.model.joints:
-            raise ValueError(f"--angle-channel-weights needs {self.model.joints} weights (one per angle channel: "
+            raise ValueError(f"loss_weights.angle_channels needs {self.model.joints} weights (one per angle channel: "
                              f"left joints 1–7, then right), got {len(channels)}")
         return self
 
@@ -204,11 +210,12 @@ class EpochLogRow(BaseModel):
         validation_loss: E on the validation sequences (None on epochs without validation).
         validation_joint_loss, validation_angle_loss: Its joint and angle terms.
         train_palm_loss_cm2, validation_palm_loss_cm2: The palm term (mean squared palm
-            displacement, cm²) when the run weighs it (``--palm-loss``), else None.
+            displacement, cm²) when the run weighs it (``loss_weights.palm``), else None.
         train_placement_loss_cm2, validation_placement_loss_cm2: The placement readout's
-            squared error (cm², dyaw in degrees) when the run weighs it (``--placement-loss``).
+            squared error (cm², dyaw in degrees) when the run weighs it
+            (``loss_weights.placement``).
         anchor_drift_sq: Σ (θ − θ_init)² over the model's parameters at the epoch's end, when
-            the run pulls toward its start checkpoint (``--anchor-weight``), else None.
+            the run pulls toward its start checkpoint (``anchor_weight``), else None.
         best: This epoch's checkpoint became ``best.pt``.
         epoch_s: Wall time of the epoch (training + validation).
         elapsed_s: Wall time since the run (or its resumption) started, summed over epochs.

@@ -6,7 +6,7 @@ A run folder holds::
         config.json    the TrainConfig
         log.jsonl      one EpochLogRow per epoch (the UI tails it)
         best.pt        the checkpoint of the best validation loss so far
-        last.pt        the latest epoch, with optimiser and random states (for --resume)
+        last.pt        the latest epoch, with optimiser and random states (for studio train --resume)
         epoch_NNNN.pt  snapshots every ``snapshot_every`` epochs (50 by default)
 
 Why it is fast: with teacher forcing the conv stacks never see the LSTM state, so
@@ -348,7 +348,7 @@ def fit_dx_direction(points: torch.Tensor, placement_cm: torch.Tensor) -> torch.
     n = len(points)
     spread_cm = float(placement_cm[:, 0].std()) if n > 1 else 0.0
     if n < 5 or spread_cm < 1e-3:
-        raise MismatchedEpisodes("right_dx_noise_cm (--right-dx-noise-cm) needs episodes whose mannequin lay at "
+        raise MismatchedEpisodes("augmentation.right_dx_noise_cm needs episodes whose mannequin lay at "
                                  "different places along the body (their metadata's placement_dx_m); "
                                  f"{n} episode(s), dx spread {spread_cm:.3g} cm")
     design = torch.cat([torch.ones(n, 1), placement_cm.float()], dim=1).double()
@@ -419,12 +419,12 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if previous is None and config.init_checkpoint is not None:
         init = load_checkpoint(config.init_checkpoint)
         config = _initialised_config(config, init.metadata)
-    anchor = None  # what --anchor-weight pulls toward: the start checkpoint, on a resumed run too
+    anchor = None  # what anchor_weight pulls toward: the start checkpoint, on a resumed run too
     if config.anchor_weight > 0.0:
         try:
             anchor = init or load_checkpoint(config.init_checkpoint)
         except CheckpointError as exc:
-            raise RunDirError(f"cannot resume {run_dir}: its --anchor-weight pulls toward its start checkpoint, "
+            raise RunDirError(f"cannot resume {run_dir}: its anchor_weight pulls toward its start checkpoint, "
                               f"and {exc}") from None
     own_library = library is None
     if own_library:

@@ -100,7 +100,7 @@ def test_one_bed_height_or_bad_windows_are_clear_errors(dataset):
 def test_the_probe_command_reads_the_checkpoints_own_demonstrations(data_dir, tmp_path, capsys):
     run_dir = tmp_path / "run"
     assert studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir),
-                        "--threads", "1", "--snapshot-every", "0"]) == 0
+                        "--threads", "1", "--set", "snapshot_every=0"]) == 0
     capsys.readouterr()
     assert studio_main(["probe", "--checkpoint", str(run_dir / "best.pt"), "--data", str(data_dir),
                         "--windows", "0,40,120", "--json"]) == 0

@@ -85,14 +85,16 @@ def test_an_existing_run_is_not_overwritten_without_resume(trained, capsys):
 
 
 def test_training_options_reach_the_run_config(data_dir, tmp_path):
-    """--joint-head, --compensation, --angle-drift, --joint-noise, --snapshot-every, --angle-channel-weights
-    --palm-loss and --relabel-gain land in config.json and the checkpoint (the palm term in the log, in cm²);
-    the snapshot is a loadable checkpoint of its epoch."""
+    """model.joint_prediction, compensation, augmentation.angle_drift_std and .joint_noise_std, snapshot_every,
+    loss_weights.angle_channels and .palm and relabel_correction_gain (--set) land in config.json and the
+    checkpoint (the palm term in the log, in cm²); the snapshot is a loadable checkpoint of its epoch."""
     run_dir = tmp_path / "change"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
-                        "--joint-head", "change", "--compensation", "all", "--angle-drift", "0.01",
-                        "--joint-noise", "0.002", "--snapshot-every", "1", "--lr-schedule", "constant",
-                        "--angle-channel-weights", ",".join(["3"] + ["1"] * 13), "--palm-loss", "0.02", "--relabel-gain", "1.5"])
+                        "--set", "model.joint_prediction=change", "--set", "compensation=all",
+                        "--set", "augmentation.angle_drift_std=0.01", "--set", "augmentation.joint_noise_std=0.002",
+                        "--set", "snapshot_every=1", "--set", "lr_schedule=constant",
+                        "--set", "loss_weights.angle_channels=[" + ",".join(["3"] + ["1"] * 13) + "]",
+                        "--set", "loss_weights.palm=0.02", "--set", "relabel_correction_gain=1.5"])
     assert code == 0
     snapshot = load_checkpoint(run_dir / "epoch_0001.pt")
     assert snapshot.metadata.epoch == 1 and snapshot.resume == {}  # weights only, not for --resume
@@ -123,8 +125,9 @@ def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_mo
     monkeypatch.setattr(SARNN, "_mixed_recurrence", recording)
     run_dir = tmp_path / "mixed"
     code = studio_main(["train", "--epochs", "1", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
-                        "--joint-input-mix", "0.8", "--attention-temperature", "0.05", "--joint-horizon", "4",
-                        "--attention-points", "3", "--right-point-norm", "--snapshot-every", "0"])
+                        "--set", "joint_input_mix=0.8", "--set", "model.temperature=0.05",
+                        "--set", "model.joint_horizon=4", "--set", "model.attention_points=3",
+                        "--set", "model.right_point_norm=true", "--set", "snapshot_every=0"])
     assert code == 0
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.joint_input_mix == 0.8
@@ -138,20 +141,25 @@ def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_mo
     with torch.no_grad():
         points = model.attention_points(clean, right=True).reshape(2, -1)
     assert torch.allclose(model.right_point_mean, points.mean(dim=0), atol=2e-3)
-    for bad, says in ((["--joint-input-mix", "0"], "joint_input_mix"),
-                      (["--joint-input-mix", "0.8", "--joint-head", "change"], "absolute joint head"),
-                      (["--attention-temperature", "-1"], "temperature"),
-                      (["--attention-points", "0"], "attention_points"),
-                      (["--joint-horizon", "3", "--joint-head", "velocity"], "absolute joint head"),
-                      (["--angle-channel-weights", "1,2,3"], "needs 14 weights"),
-                      (["--angle-channel-weights=" + ",".join(["-1"] + ["1"] * 13)], "angle_channels"),
-                      (["--palm-loss", "-0.1"], "setting palm"), (["--palm-loss", "nan"], "setting palm"),
-                      (["--relabel-gain", "-1"], "relabel_correction_gain")):
-        assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), *bad]) == 2
-        assert says in capsys.readouterr().err
-    with pytest.raises(SystemExit):  # a usage error, from argparse
-        studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), "--angle-channel-weights", "1,x"])
-    assert "comma-separated numbers" in capsys.readouterr().err
+    for bad, says in ((["joint_input_mix=0"], "joint_input_mix"),
+                      (["joint_input_mix=0.8", "model.joint_prediction=change"], "absolute joint head"),
+                      (["model.temperature=-1"], "temperature"),
+                      (["model.attention_points=0"], "attention_points"),
+                      (["model.joint_horizon=3", "model.joint_prediction=velocity"], "absolute joint head"),
+                      (["loss_weights.angle_channels=[1,2,3]"], "needs 14 weights"),
+                      (["loss_weights.angle_channels=[" + ",".join(["-1"] + ["1"] * 13) + "]"], "angle_channels"),
+                      (["loss_weights.palm=-0.1"], "setting loss_weights.palm"),
+                      (["loss_weights.palm=nan"], "setting loss_weights.palm"),
+                      (["relabel_correction_gain=-1"], "relabel_correction_gain")):
+        sets = [arg for setting in bad for arg in ("--set", setting)]
+        assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), *sets]) == 2
+        err = capsys.readouterr().err
+        assert says in err and len(err.strip().splitlines()) == 1
+    # a value that is not what the setting takes: one line naming the setting and what it expected
+    assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"),
+                        "--set", "loss_weights.angle_channels=1,x"]) == 2
+    err = capsys.readouterr().err
+    assert "loss_weights.angle_channels" in err and "valid tuple" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
 
 
@@ -165,14 +173,14 @@ def test_train_errors_are_one_line(tmp_path, capsys):
     assert "nothing to resume" in capsys.readouterr().err
     assert studio_main(["train", "--epochs", "0", "--out", str(tmp_path / "run")]) == 2
     assert "epochs" in capsys.readouterr().err
-    assert studio_main(["train", "--right-dx-noise-cm", "-1", "--out", str(tmp_path / "run")]) == 2
+    assert studio_main(["train", "--set", "augmentation.right_dx_noise_cm=-1", "--out", str(tmp_path / "run")]) == 2
     assert "right_dx_noise_cm" in capsys.readouterr().err
 
 
 def test_right_dx_noise_on_too_few_scenes_is_refused_in_one_line(data_dir, tmp_path, capsys):
     # two demonstrations: too few placements to fit how the right points move along the body
     assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "run"), "--epochs", "1",
-                        "--threads", "1", "--right-dx-noise-cm", "2"]) == 2
+                        "--threads", "1", "--set", "augmentation.right_dx_noise_cm=2"]) == 2
     err = capsys.readouterr().err
     assert "different places along the body" in err and "Traceback" not in err
 
@@ -282,7 +290,7 @@ def test_restoring_a_run_restores_its_placement_readout_and_a_run_saved_before_i
 
 def test_a_placement_loss_run_logs_the_term_resumes_its_readout_and_saves_a_plain_policy(data_dir, tmp_path, capsys):
     run_dir = tmp_path / "placement"
-    args = ["train", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1", "--placement-loss", "0.05"]
+    args = ["train", "--data", str(data_dir), "--out", str(run_dir), "--threads", "1", "--set", "loss_weights.placement=0.05"]
     assert studio_main([*args, "--epochs", "1"]) == 0
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.loss_weights.placement == 0.05
@@ -297,8 +305,9 @@ def test_a_placement_loss_run_logs_the_term_resumes_its_readout_and_saves_a_plai
     assert studio_main(["train", "--resume", "--epochs", "2", "--out", str(run_dir)]) == 0
     assert [r.epoch for r in read_log(run_dir)] == [1, 2]
     for bad in ("-0.1", "nan"):
-        assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"), "--placement-loss", bad]) == 2
-        assert "setting placement" in capsys.readouterr().err
+        assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"),
+                            "--set", f"loss_weights.placement={bad}"]) == 2
+        assert "setting loss_weights.placement" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
 
@@ -415,7 +424,7 @@ def _drift_sq(state: dict, start: dict, model) -> float:
 
 
 def test_an_anchored_fine_tune_stays_nearer_its_start_weights_than_a_free_one(data_dir):
-    """The L2-SP pull (--anchor-weight): from the same start, seed and data, the anchored run's
+    """The L2-SP pull (anchor_weight): from the same start, seed and data, the anchored run's
     weights end far nearer the start's; with the prediction terms off, the pull alone walks
     weights that were moved away back toward the start."""
     from policy.model.sarnn import LossWeights
@@ -459,7 +468,7 @@ def test_an_anchored_fine_tune_stays_nearer_its_start_weights_than_a_free_one(da
 
 def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_on_resume(trained, data_dir, tmp_path,
                                                                                         capsys):
-    """`studio train --init CK --anchor-weight W` records W, logs each epoch's squared distance from
+    """`studio train --init CK --set anchor_weight=W` records W, logs each epoch's squared distance from
     CK's weights (and only CK's: a resumed run measures from CK, not from where it resumed); with CK
     gone a resume is refused in one line; without --init the option is refused in one line before
     any folder is made."""
@@ -469,7 +478,7 @@ def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_o
     shutil.copy(trained / "best.pt", init)
     run_dir = tmp_path / "anchored"
     args = ["train", "--init", str(init), "--data", str(data_dir), "--out", str(run_dir), "--threads", "1",
-            "--anchor-weight", "0.5"]
+            "--set", "anchor_weight=0.5"]
     assert studio_main([*args, "--epochs", "1"]) == 0
     config = TrainConfig.model_validate_json((run_dir / "config.json").read_text())
     assert config.anchor_weight == 0.5 and config.init_checkpoint == str(init)
@@ -486,14 +495,15 @@ def test_anchor_weight_runs_pull_toward_the_init_checkpoint_and_keep_that_pull_o
     capsys.readouterr()
     assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run_dir)]) == 2
     err = capsys.readouterr().err
-    assert "cannot resume" in err and "--anchor-weight" in err and str(init) in err
+    assert "cannot resume" in err and "anchor_weight pulls toward its start checkpoint" in err and str(init) in err
     assert len(err.strip().splitlines()) == 1 and len(read_log(run_dir)) == 2  # nothing trained
     assert studio_main(["train", "--data", str(data_dir), "--out", str(tmp_path / "bad"),
-                        "--anchor-weight", "0.5"]) == 2
+                        "--set", "anchor_weight=0.5"]) == 2
     err = capsys.readouterr().err
-    assert "--anchor-weight" in err and "--init" in err and len(err.strip().splitlines()) == 1
+    assert "anchor_weight > 0 pulls toward a start checkpoint" in err and "--init" in err
+    assert len(err.strip().splitlines()) == 1
     for bad in ("-1", "nan"):
-        assert studio_main([*args[:-2], "--out", str(tmp_path / "bad"), "--anchor-weight", bad]) == 2
+        assert studio_main([*args[:-2], "--out", str(tmp_path / "bad"), "--set", f"anchor_weight={bad}"]) == 2
         assert "anchor_weight" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 
@@ -520,8 +530,8 @@ def test_a_fine_tune_and_its_resume_keep_the_drive_their_start_checkpoint_names(
 
 def test_drive_options_given_to_train_are_named_by_its_checkpoints_over_the_start_s(trained, data_dir, tmp_path,
                                                                                     capsys):
-    """A fine-tune on rollouts driven with the torque lead names it (`studio train --torque-feedforward
-    right`), so `studio eval` drives it so untold; an option not given is still the start's."""
+    """A fine-tune on rollouts driven with the torque lead names it (`studio train --set
+    drive.torque_feedforward=right`), so `studio eval` drives it so untold; an option not given is still the start's."""
     from policy.checkpoint import save_checkpoint
     from policy.drive import DriveSettings
 
@@ -531,26 +541,27 @@ def test_drive_options_given_to_train_are_named_by_its_checkpoints_over_the_star
                     start.metadata.model_copy(update={"drive": DriveSettings(velocity_feedforward=False)}))
     base = ["train", "--data", str(data_dir), "--threads", "1", "--epochs", "1"]
     run_dir = tmp_path / "led"
-    assert studio_main([*base, "--init", str(unfed), "--out", str(run_dir), "--torque-feedforward", "right"]) == 0
+    assert studio_main([*base, "--init", str(unfed), "--out", str(run_dir), "--set",
+                        "drive.torque_feedforward=right"]) == 0
     both = DriveSettings(velocity_feedforward=False, torque_feedforward="right")
     assert load_checkpoint(run_dir / "last.pt").metadata.drive == both
     assert studio_main(["train", "--resume", "--epochs", "2", "--out", str(run_dir)]) == 0
     assert load_checkpoint(run_dir / "last.pt").metadata.drive == both
     # from scratch: the options given over the defaults
     fresh = tmp_path / "fresh"
-    assert studio_main([*base, "--out", str(fresh), "--torque-feedforward", "both"]) == 0
+    assert studio_main([*base, "--out", str(fresh), "--set", "drive.torque_feedforward=both"]) == 0
     assert load_checkpoint(fresh / "last.pt").metadata.drive == DriveSettings(torque_feedforward="both")
     capsys.readouterr()
     # refused in one line, nothing trained: a resume told another drive; ensembling a one-step head
-    assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run_dir), "--torque-feedforward",
-                        "none"]) == 2
+    assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run_dir), "--set",
+                        "drive.torque_feedforward=none"]) == 2
     err = capsys.readouterr().err
     assert "keeps the drive it names" in err and len(err.strip().splitlines()) == 1
     assert len(read_log(run_dir)) == 2
-    assert studio_main([*base, "--out", str(tmp_path / "bad"), "--temporal-ensemble", "0.5"]) == 2
+    assert studio_main([*base, "--out", str(tmp_path / "bad"), "--set", "drive.temporal_ensemble=0.5"]) == 2
     err = capsys.readouterr().err
     assert "multi-step joint head" in err and len(err.strip().splitlines()) == 1
-    assert studio_main([*base, "--out", str(tmp_path / "bad"), "--temporal-ensemble", "nan"]) == 2
+    assert studio_main([*base, "--out", str(tmp_path / "bad"), "--set", "drive.temporal_ensemble=nan"]) == 2
     assert "finite" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
 

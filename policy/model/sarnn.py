@@ -99,39 +99,39 @@ class SarnnOutput:
 
 
 class LossWeights(BaseModel):
-    """Weights of the terms of E = Σ_t (image MSE + joint MSE) + E_a, the joint MSE split
+    """Weights of the terms of E = sum over t of (image MSE + joint MSE) + E_a, the joint MSE split
     into its angle and torque halves.
 
-    Why not all 1 (the paper's E): the joints are what the robot is commanded with, and with
-    all weights 1 the image term (~1e-2) outweighs the joint term (~5e-4 after a few hundred
-    epochs, a 1–2° error) 20:1, so within a CPU budget of a few hundred epochs the joints
-    stay loosely fitted; angles weigh 30 and torques 3 (a tenth: their step-to-step change
-    is mostly contact noise). With a change-predicting head (``ModelConfig.joint_prediction``)
+    The paper's E weighs them all 1; the joints get more weight here (angles 30, torques 3) so
+    that they are fitted within a CPU budget of a few hundred epochs (why, measured:
+    docs/research/train-knobs.md). With a change-predicting head (``ModelConfig.joint_prediction``)
     the joint errors are measured in units of each channel's typical step
     (``SarnnOutput.joint_scale``) instead, where "no change" costs about 1.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    image: float = Field(default=1.0, ge=0.0)
-    angle: float = Field(default=30.0, ge=0.0)
-    torque: float = Field(default=3.0, ge=0.0)
-    attention: float = Field(default=1.0, ge=0.0)
-    #: Relative weight of each angle channel (left arm's joints 1–7, then the right arm's)
-    #: inside the angle MSE, rescaled to mean 1 so ``angle`` keeps its meaning; None: all
-    #: alike. E.g. more weight on the joints that move the palm most (README, Training).
-    angle_channels: tuple[float, ...] | None = None
-    #: Weight of the palms' position error in cm² (0: off): the angle error mapped through
-    #: each target state's palm Jacobian (:mod:`policy.kinematics`), so a joint's error counts
-    #: as much as it moves a palm in that pose. ~0.01 weighs like the angle term at 30.
-    palm: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
-    #: Weight of the mannequin-placement term in cm² (0: off): a linear readout of the LSTM
-    #: state (:class:`PlacementReadout`, trained beside the model, not part of the policy)
-    #: asked at every step where the mannequin lies (dx, dy in cm, dyaw in degrees, from the
-    #: episode's metadata), so the state has to carry it — mainly from the images (teacher
-    #: forced, the demonstrator's joints, which follow the mannequin, tell some of it too).
-    #: 0.01 × a readout that ignores the state (~9) is about a fine-tuning run's total loss.
-    placement: float = Field(default=0.0, ge=0.0, allow_inf_nan=False)
+    image: float = Field(default=1.0, ge=0.0, description="Weight of the image term.")
+    angle: float = Field(default=30.0, ge=0.0, description="Weight of the joint-angle half of the joint term.")
+    torque: float = Field(default=3.0, ge=0.0, description="Weight of the torque half of the joint term.")
+    attention: float = Field(default=1.0, ge=0.0, description="Weight of the attention term E_a.")
+    angle_channels: tuple[float, ...] | None = Field(
+        default=None,
+        description="Relative weight of each angle channel inside the angle term (left arm's joints 1-7, then "
+                    "the right arm's), rescaled to mean 1 so angle keeps its meaning; null: all alike. E.g. more "
+                    "weight on the joints that move the palm most.")
+    palm: float = Field(
+        default=0.0, ge=0.0, allow_inf_nan=False,
+        description="Weight of the palms' position error in cm^2 (0: off): the angle error mapped through each "
+                    "target state's palm Jacobian (policy.kinematics), so a joint's error counts as much as it "
+                    "moves a palm in that pose. The log gets train_palm_loss_cm2 / validation_palm_loss_cm2.")
+    placement: float = Field(
+        default=0.0, ge=0.0, allow_inf_nan=False,
+        description="Weight of the mannequin-placement term in cm^2 (0: off): a linear readout of the LSTM state "
+                    "(PlacementReadout, trained beside the model at 10x its learning rate and kept in last.pt's "
+                    "resume state, not in the policy) is asked at every step where the mannequin lies (dx, dy in "
+                    "cm, dyaw in degrees, from the episode's metadata), so the state has to carry it. The log gets "
+                    "train_placement_loss_cm2 / validation_placement_loss_cm2.")
 
     @model_validator(mode="after")
     def _channel_weights_usable(self) -> "LossWeights":
