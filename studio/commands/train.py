@@ -146,6 +146,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         sources[path] = option
     if data.get("init_checkpoint"):
         _with_init(data, data["init_checkpoint"])
+        sources.update(model=f"--init {data['init_checkpoint']}", compensation=f"--init {data['init_checkpoint']}")
     return validated(TrainConfig, data, sources, LIST_HINT)
 
 
