@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from typing import Any
 
 from policy.config import CONFIG_FILE, TrainConfig
@@ -32,12 +33,6 @@ from studio.commands.settings import (
 )
 
 LIST_HINT = "studio train --list-settings"
-
-#: the settings the user options set, over --config and --set (for --list-settings)
-USER_OPTIONS = {"data_dir": "--data", "model.kind": "--model", "init_checkpoint": "--init", "epochs": "--epochs",
-                "seed": "--seed", "threads": "--threads", "selection.ids": "--episodes",
-                "selection.validation_ids": "--validation-episodes", "selection.success_only": "--success-only",
-                "selection.tags": "--tag", "selection.source": "--source"}
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -85,28 +80,32 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(func=_train)
 
 
-def _ids(values: list[str] | None, option: str) -> tuple[str, ...] | None:
-    """``["a,b", "c"]`` → ``("a", "b", "c")``; None stays None (the option was not given)."""
+def _ids(values: list[str] | None, option: str) -> list[str] | None:
+    """``["a,b", "c"]`` → ``["a", "b", "c"]``; None stays None (the option was not given)."""
     if values is None:
         return None
-    ids = tuple(v.strip() for value in values for v in value.split(",") if v.strip())
+    ids = list(v.strip() for value in values for v in value.split(",") if v.strip())
     if values and not ids:
         raise CommandError(f"{option} needs at least one episode id")
     return ids
 
 
-def _user_settings(args: argparse.Namespace) -> dict[str, tuple[str, Any]]:
-    """The settings the user options give: dotted path → (option, value), only those given."""
-    given = {"data_dir": ("--data", args.data), "model.kind": ("--model", args.model),
-             "init_checkpoint": ("--init", args.init), "epochs": ("--epochs", args.epochs),
-             "seed": ("--seed", args.seed), "threads": ("--threads", args.threads),
-             "selection.ids": ("--episodes", _ids(args.episodes, "--episodes")),
-             "selection.validation_ids": ("--validation-episodes",
-                                          _ids(args.validation_episodes, "--validation-episodes")),
-             "selection.success_only": ("--success-only", True if args.success_only else None),
-             "selection.tags": ("--tag", tuple(args.tag) if args.tag else None),
-             "selection.source": ("--source", args.source)}
-    return {path: (option, value) for path, (option, value) in given.items() if value is not None}
+#: the settings the user options set, over --config and --set: dotted path → (option, its value
+#: from the parsed arguments; None: not given)
+USER_SETTINGS: dict[str, tuple[str, Callable[[argparse.Namespace], Any]]] = {
+    "data_dir": ("--data", lambda a: a.data),
+    "model.kind": ("--model", lambda a: a.model),
+    "init_checkpoint": ("--init", lambda a: a.init),
+    "epochs": ("--epochs", lambda a: a.epochs),
+    "seed": ("--seed", lambda a: a.seed),
+    "threads": ("--threads", lambda a: a.threads),
+    "selection.ids": ("--episodes", lambda a: _ids(a.episodes, "--episodes")),
+    "selection.validation_ids": ("--validation-episodes",
+                                 lambda a: _ids(a.validation_episodes, "--validation-episodes")),
+    "selection.success_only": ("--success-only", lambda a: True if a.success_only else None),
+    "selection.tags": ("--tag", lambda a: list(a.tag) if a.tag else None),
+    "selection.source": ("--source", lambda a: a.source),
+}
 
 
 def _with_init(data: dict, init: str) -> None:
@@ -141,10 +140,12 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         check_path(TrainConfig, path, f"--set {text}", LIST_HINT)
         put(data, path, value)
         sources[path] = f"--set {text}"
-    for path, (option, value) in _user_settings(args).items():
-        put(data, path, list(value) if isinstance(value, tuple) else value)
-        sources[path] = option
-    if data.get("init_checkpoint"):
+    for path, (option, value_of) in USER_SETTINGS.items():
+        value = value_of(args)
+        if value is not None:
+            put(data, path, value)
+            sources[path] = option
+    if isinstance(data.get("init_checkpoint"), str):
         _with_init(data, data["init_checkpoint"])
         sources.update(model=f"--init {data['init_checkpoint']}", compensation=f"--init {data['init_checkpoint']}")
     return validated(TrainConfig, data, sources, LIST_HINT)
@@ -164,12 +165,13 @@ def _saved_kind(run_dir: str) -> str | None:
 
 def _list_settings(args: argparse.Namespace) -> int:
     defaults = TrainConfig()
+    options = {path: option for path, (option, _) in USER_SETTINGS.items()}
     if args.json:
-        rows = [{**row.model_dump(), **({"option": USER_OPTIONS[row.path]} if row.path in USER_OPTIONS else {})}
+        rows = [{**row.model_dump(), **({"option": options[row.path]} if row.path in options else {})}
                 for row in settings(TrainConfig, defaults)]
         print(json.dumps(rows, indent=1))
     else:
-        print(format_settings(TrainConfig, defaults, {path: f"also {option}" for path, option in USER_OPTIONS.items()}))
+        print(format_settings(TrainConfig, defaults, {path: f"also {option}" for path, option in options.items()}))
     return 0
 
 
