@@ -128,19 +128,19 @@ def test_the_headline_chain_trains_what_the_record_says_then_improves_13xs(chain
                      "it13xs", "ft1", "ft2"]
     train_calls = trainings(calls)
     assert train_calls[0] == (f"train --model sknet --data {out}/data --out {out}/it0 --epochs 100 "
-                              "--attention-temperature 0.05 --joint-horizon 10 --threads 1")
+                              "--set model.temperature=0.05 --set model.joint_horizon=10 --threads 1")
     # iteration 1 starts from the start policy's best epoch, with half the demonstrator's command and none
     assert [c for c in calls if c.startswith(f"dagger --checkpoint {out}/it0/best.pt ")] == [
         f"dagger --checkpoint {out}/it0/best.pt --data {out}/data --bed-heights 59,65,71 --rollouts 4 --beta {b} "
         f"--seed 7" for b in ("0.5", "0")]
     assert f"average {out}/it9w/last.pt {out}/it10s/last.pt --out {out}/soup9_10.pt" in calls
     assert train_calls[12] == (f"train --init {out}/it12/last.pt --data {out}/data --out {out}/it13xs --epochs 12 "
-                               "--lr 0.0005 --threads 1 --angle-channel-weights 6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1")
+                               "--set learning_rate=0.0005 --threads 1 --set loss_weights.angle_channels=[6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1]")
     assert f"dagger --checkpoint {out}/it12/last.pt --data {out}/data --bed-heights 65 --rollouts 8 --beta 0 " \
            f"--seed 22 --min-along-cm 1.5" in calls
     assert train_calls[13].startswith(f"train --init {out}/it13xs/last.pt --data {out}/data1 --out {out}/ft1 ")
-    assert train_calls[13].endswith("--threads 1 --angle-channel-weights 6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1 "
-                                    "--anchor-weight 0.05 --torque-feedforward right")
+    assert train_calls[13].endswith("--threads 1 --set loss_weights.angle_channels=[6,1.5,3,5,1,1.5,1,6,1.5,3,5,1,1.5,1] "
+                                    "--set anchor_weight=0.05 --set drive.torque_feedforward=right")
 
 
 def test_the_fine_tune_drives_13xs_then_its_fine_tune_with_the_lead_over_the_same_scenes(chain):
@@ -163,11 +163,11 @@ def test_the_fine_tune_drives_13xs_then_its_fine_tune_with_the_lead_over_the_sam
         f"demo --episodes 9 --data {out}/data{n}" if k == 0 else f"demo --episodes 3 --seed 100 --data {out}/data{n}"
         for n in (1, 2) for k in (0, 1)]
     one, two = trainings(calls)
-    assert one.startswith(f"train --init {start} --data {out}/data1 --out {out}/ft1 --epochs 6 --lr 0.0005 ")
-    assert two.startswith(f"train --init {first} --data {out}/data2 --out {out}/ft2 --epochs 6 --lr 0.0005 ")
+    assert one.startswith(f"train --init {start} --data {out}/data1 --out {out}/ft1 --epochs 6 --set learning_rate=0.0005 ")
+    assert two.startswith(f"train --init {first} --data {out}/data2 --out {out}/ft2 --epochs 6 --set learning_rate=0.0005 ")
     assert all(" --threads 2 " in t for t in (one, two))  # the default
     # held near the start; the checkpoints name the lead their rollouts were driven with
-    assert all(t.endswith("--anchor-weight 0.05 --torque-feedforward right") for t in (one, two))
+    assert all(t.endswith("--set anchor_weight=0.05 --set drive.torque_feedforward=right") for t in (one, two))
     assert (out / ".steps" / "ft2").exists()
     assert f"{out}/ft2/last.pt" in done.stdout.splitlines()[-1]  # the last line says what to evaluate
 

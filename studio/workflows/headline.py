@@ -3,7 +3,7 @@
 **improve** (what made ``policy/pretrained/sknet_dagger.pt`` from ``sknet_13xs.pt``): rounds of
 the same DAgger step. Each round drives its start policy over fresh scenes at the training
 heights with the right arm's torque lead, has the scripted demonstrator relabel them, then
-trains the start policy 6 epochs on them, held near its weights (``--anchor-weight 0.05``).
+trains the start policy 6 epochs on them, held near its weights (``--set anchor_weight=0.05``).
 Round 1 starts from ``start`` (``OUT/ft1``; from 13xs it is ``sknet_ft1.pt``), round n from round
 n - 1 on its own rollouts of the same scenes (``OUT/ftN``; round 2 from 13xs is the shipped
 ``sknet_dagger.pt``). Per round, in ``OUT/dataN``: 12 demonstrations (9 to train on, 3 for
@@ -47,6 +47,11 @@ DEFAULT_ROUNDS = 2
 DEFAULT_THREADS = 2
 
 
+def palm_weights(weights: str) -> tuple[str, str]:
+    """``studio train``'s setting of the joint loss's per-channel angle weights."""
+    return "--set", f"loss_weights.angle_channels=[{weights}]"
+
+
 def demonstration_steps(data: Path, suffix: str = "") -> list[Step]:
     """Nine scripted demonstrations (3 per training height), three more for validation, labelled so."""
     return [Commands(f"demos{suffix}", (("demo", "--episodes", "9", "--data", str(data)),)),
@@ -68,8 +73,8 @@ def improve_round(out_dir: Path, n: int, start: Path, threads: int) -> list[Step
             Commands(f"foot_end{n}", (dagger(30, 32, "--min-along-cm", "1.5", "--along-side", "feet"),)),
             # the checkpoints name the lead their rollouts were driven with
             Training(f"ft{n}", out_dir / f"ft{n}", IMPROVE_EPOCHS, data, ("--init", str(start)),
-                     ("--lr", LR, "--threads", str(threads), "--angle-channel-weights", PALM2S,
-                      "--anchor-weight", "0.05", "--torque-feedforward", "right"))]
+                     ("--set", f"learning_rate={LR}", "--threads", str(threads), *palm_weights(PALM2S),
+                      "--set", "anchor_weight=0.05", "--set", "drive.torque_feedforward=right"))]
 
 
 def improve_steps(out_dir: Path, start: Path, rounds: int, threads: int) -> list[Step]:
@@ -96,7 +101,7 @@ def dagger_chain_steps(out_dir: Path, threads: int) -> list[Step]:
     def train(name: str, init: Path, epochs: int, *options: str) -> Training:
         """Fine-tune ``init`` on everything recorded so far."""
         return Training(name, out_dir / name, epochs, data, ("--init", str(init)),
-                        ("--lr", LR, "--threads", str(threads), *options))
+                        ("--set", f"learning_rate={LR}", "--threads", str(threads), *options))
 
     def collect(name: str, seed: int, checkpoint: Path, beta: str, *groups: tuple[str, int],
                 options: tuple[str, ...] = ()) -> Commands:
@@ -115,7 +120,7 @@ def dagger_chain_steps(out_dir: Path, threads: int) -> list[Step]:
     steps: list[Step] = demonstration_steps(data)
     # the start policy from the demonstrations alone
     steps.append(Training("it0", out_dir / "it0", 100, data, ("--model", "sknet"),
-                          ("--attention-temperature", "0.05", "--joint-horizon", "10", "--threads", str(threads))))
+                          ("--set", "model.temperature=0.05", "--set", "model.joint_horizon=10", "--threads", str(threads))))
     prev = out_dir / "it0" / "best.pt"
     # iterations 1-4 at the three training heights: number, betas, scenes per height, epochs
     for n, betas, scenes, epochs in ((1, ("0.5", "0"), 4, 30), (2, ("0.5", "0"), 4, 20), (3, ("0",), 8, 15),
@@ -138,19 +143,19 @@ def dagger_chain_steps(out_dir: Path, threads: int) -> list[Step]:
     split = (("71", 12), ("59", 8), ("65", 4))  # iterations 8-11: 12, 8, 4 scenes
     steps += [collect("collect8", 15, it("it7"), "0", *split),
               collect("collect9", 16, out_dir / "soup6_7.pt", "0", *split),
-              train("it9w", out_dir / "soup6_7.pt", 12, "--angle-channel-weights", PALM),
+              train("it9w", out_dir / "soup6_7.pt", 12, *palm_weights(PALM)),
               collect("collect10", 17, it("it9w"), "0", *split),
-              train("it10s", it("it9w"), 12, "--angle-channel-weights", PALM2),
+              train("it10s", it("it9w"), 12, *palm_weights(PALM2)),
               soup("soup9_10", it("it9w"), it("it10s")),
               collect("collect11", 18, out_dir / "soup9_10.pt", "0", *split),
-              train("it11s", out_dir / "soup9_10.pt", 12, "--angle-channel-weights", PALM2)]
+              train("it11s", out_dir / "soup9_10.pt", 12, *palm_weights(PALM2))]
     # iteration 12: twice the scenes, driven by iteration 11
     steps += [collect("collect12", 19, it("it11s"), "0", ("71", 24), ("59", 16), ("65", 8)),
-              train("it12", it("it11s"), 12, "--angle-channel-weights", PALM2)]
+              train("it12", it("it11s"), 12, *palm_weights(PALM2))]
     # iteration 13xs: scenes with the mannequin >= 1.5 cm along the body, the palm weights on both arms
     steps += [collect("collect13x", 22, it("it12"), "0", ("71", 26), ("59", 17), ("65", 8),
                       options=("--min-along-cm", "1.5")),
-              train("it13xs", it("it12"), 12, "--angle-channel-weights", PALM2S)]
+              train("it13xs", it("it12"), 12, *palm_weights(PALM2S))]
     return steps
 
 
