@@ -33,3 +33,7 @@ class DisagreeingDrives(PolicyError):
     def __init__(self, message: str, setting: str) -> None:
         super().__init__(message)
         self.setting = setting
+
+
+class ProbeError(ValueError):
+    """The episodes cannot be probed (one bed height only, windows outside the sequences)."""

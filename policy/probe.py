@@ -27,6 +27,7 @@ from pydantic import BaseModel, ConfigDict
 
 from policy.data import SequenceDataset
 from policy.model.sarnn import SARNN
+from policy.exceptions import ProbeError
 
 # window edges in steps: the start, the swing out, the approach, the descent, the stop and slide
 DEFAULT_WINDOW_EDGES = (0, 10, 25, 40, 80, 130)
@@ -63,8 +64,6 @@ class RelianceReport(BaseModel):
     windows: tuple[WindowReliance, ...]
 
 
-class ProbeError(ValueError):
-    """The episodes cannot be probed (one bed height only, windows outside the sequences)."""
 
 
 def _pairs(heights_cm: Sequence[float]) -> list[tuple[int, int]]:

@@ -32,7 +32,8 @@ from studio.evaluation.runner import TrialResult
 from studio.evaluation.scenes import along_body_m
 from studio.evaluation.success import WRIST_TORQUE_THRESHOLD_NM, reach_end_step
 from studio.commands.options import named_trial_files
-from studio.evaluation.trials import Scene, TrialsFileError, read_trials
+from studio.evaluation.exceptions import TrialsFileError
+from studio.evaluation.trials import Scene, read_trials
 from studio.sim.world import MannequinPlacement
 
 # a reach pressed "on the way down" where the palm was at least this high over the mattress when

@@ -26,7 +26,8 @@ import numpy as np
 from studio.evaluation.runner import TrialResult
 from studio.evaluation.success import reach_end_step
 from studio.commands.options import named_trial_files
-from studio.evaluation.trials import Scene, TrialsFileError, read_trials
+from studio.evaluation.exceptions import TrialsFileError
+from studio.evaluation.trials import Scene, read_trials
 
 
 def reach_low_cm(trial: TrialResult) -> float | None:

@@ -58,7 +58,7 @@ def test_the_default_training_configuration_trains_in_float32_without_bf16(no_bf
     assert np.isfinite(result.best_validation_loss)
     assert (tmp_path / "run" / "best.pt").is_file()
     assert dtypes == {torch.float32}  # every convolution of the run saw float32
-    if layers.fused_convolutions_available():
+    if cpu.fused_convolutions_available():
         assert no_bf16_cpu["fused"] > 0  # the float32 fused path is still taken where the build has it
 
 

@@ -8,7 +8,7 @@ import torch
 from policy.model import SARNN, LossWeights, ModelConfig, cpu, prediction_loss
 from policy.model.sarnn import SarnnOutput
 from policy.model.layers import (ConvStack, ImageDecoder, InverseSpatialSoftmax, SpatialSoftmax, conv3x3,
-                                 conv_output_size, fused_convolutions_available)
+                                 conv_output_size)
 from policy.model.sknet import SelectiveKernel
 from policy_support import one_torch_thread  # noqa: F401  (autouse fixture)
 
@@ -157,7 +157,7 @@ def _conv_pass(conv, images, slope, fused, bf16):
     return out.detach().float(), images.grad.float(), conv.weight.grad.clone(), conv.bias.grad.clone()
 
 
-needs_fused = pytest.mark.skipif(not fused_convolutions_available(),
+needs_fused = pytest.mark.skipif(not cpu.fused_convolutions_available(),
                                  reason="this torch build has no oneDNN fused convolutions")
 needs_bf16 = pytest.mark.skipif(not cpu.bf16_supported(), reason=cpu.bf16_missing_reason())
 

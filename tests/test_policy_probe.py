@@ -10,7 +10,8 @@ import torch
 
 from policy.data import load_dataset
 from policy.model import SARNN, ModelConfig
-from policy.probe import ProbeError, input_reliance
+from policy.exceptions import ProbeError
+from policy.probe import input_reliance
 from studio.commands.main import main as studio_main
 from studio.episodes import EpisodeLibrary
 from policy_support import one_torch_thread, two_demonstrations  # noqa: F401  (autouse fixture)

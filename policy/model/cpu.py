@@ -56,10 +56,21 @@ def _flag(name: str) -> bool:
         return False
 
 
+@functools.cache
+def _fused_ops_in_build() -> bool:
+    ops = torch.ops.mkldnn
+    return (torch.backends.mkldnn.is_available() and hasattr(ops, "_convolution_pointwise")
+            and hasattr(ops, "_convolution_transpose_pointwise"))
+
+
+def fused_convolutions_available() -> bool:
+    """True where oneDNN's convolution + activation ops are in this torch build (CPU builds
+    with mkldnn) and oneDNN is not switched off (``torch.backends.mkldnn.flags``)."""
+    return torch.backends.mkldnn.enabled and _fused_ops_in_build()
+
+
 def host_features() -> dict[str, object]:
     """The CPU facts the code acts on, for benchmarks' JSON and CI's first line."""
-    from policy.model.layers import fused_convolutions_available
-
     return {
         "cpu_model": cpu_model_name(),
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),

@@ -7,8 +7,6 @@ bottom-right one.
 
 from __future__ import annotations
 
-import functools
-
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -59,19 +57,6 @@ class ConvStack(nn.Module):
         for conv in self.convs:
             x = conv3x3(x, conv, self.act.negative_slope, self.fused)
         return x
-
-
-@functools.cache
-def _fused_ops_in_build() -> bool:
-    ops = torch.ops.mkldnn
-    return (torch.backends.mkldnn.is_available() and hasattr(ops, "_convolution_pointwise")
-            and hasattr(ops, "_convolution_transpose_pointwise"))
-
-
-def fused_convolutions_available() -> bool:
-    """True where oneDNN's convolution + activation ops are in this torch build (CPU builds
-    with mkldnn) and oneDNN is not switched off (``torch.backends.mkldnn.flags``)."""
-    return torch.backends.mkldnn.enabled and _fused_ops_in_build()
 
 
 def _fusable(images: torch.Tensor, conv: nn.Conv2d | nn.ConvTranspose2d) -> bool:
@@ -138,7 +123,7 @@ def conv3x3(images: torch.Tensor, conv: nn.Conv2d | nn.ConvTranspose2d, negative
     without bf16 convolutions (:func:`policy.model.cpu.bf16_supported`) runs PyTorch's modules."""
     transposed = isinstance(conv, nn.ConvTranspose2d)
     weight, bias = conv.weight, conv.bias
-    fusable = fused and torch.is_grad_enabled() and fused_convolutions_available() and _fusable(images, conv)
+    fusable = fused and torch.is_grad_enabled() and cpu.fused_convolutions_available() and _fusable(images, conv)
     dtype = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else images.dtype
     # oneDNN's fused bf16 call raises on a CPU without bf16 kernels; PyTorch's modules run there
     runnable = dtype == torch.float32 or (dtype == torch.bfloat16 and cpu.bf16_supported())

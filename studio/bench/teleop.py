@@ -27,7 +27,7 @@ import numpy as np
 import viser
 import websockets
 
-from studio.progress import bar
+from studio.core.progress import bar
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.retarget import joint_angles_to_segments
 

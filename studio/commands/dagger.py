@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         scene_options,
     )
     from studio.episodes import EpisodeLibraryError
-    from studio.progress import bar
+    from studio.core.progress import bar
     from studio.recording.exceptions import RecordingError
     from studio.workflows.dagger import RolloutSettings, collect_rollouts, summarise
 

@@ -8,7 +8,7 @@ import json
 from studio.commands.errors import CommandError, one_line
 from studio.commands.options import open_library, parse_bed_heights
 from studio.episodes.library import DEFAULT_DATA_DIR
-from studio.progress import bar
+from studio.core.progress import bar
 from studio.workflows.demo import TRAINING_BED_HEIGHTS_CM, record_scripted_episodes
 from studio.recording.exceptions import RecordingError
 from studio.teleop.scripted import EPISODE_STEPS

@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from studio.progress import bar
+from studio.core.progress import bar
 
 
 def _heights(text: str) -> tuple[float, ...]:

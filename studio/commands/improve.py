@@ -52,7 +52,7 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
 def run_recipe_command(recipe, json_output: bool) -> int:
     """Run ``recipe`` with a bar over its steps on a terminal, step lines on stderr, and the
     result (or, with ``json_output``, one JSON line per step and the summary) on stdout."""
-    from studio.progress import bar
+    from studio.core.progress import bar
     from studio.workflows.exceptions import RecipeError
     from studio.workflows.recipe import run_recipe
 

@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     from policy.checkpoint import load_checkpoint
     from policy.data import load_dataset
     from policy.exceptions import PolicyError
-    from policy.probe import ProbeError, input_reliance
+    from policy.exceptions import ProbeError
+    from policy.probe import input_reliance
     from studio.episodes import EpisodeLibrary, EpisodeLibraryError
     from studio.recording import RecordingError
 

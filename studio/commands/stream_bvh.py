@@ -16,7 +16,7 @@ from pathlib import Path
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
 from studio.commands.errors import CommandError
-from studio.progress import bar
+from studio.core.progress import bar
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/pose"
 CONNECT_TIMEOUT_S = 5.0

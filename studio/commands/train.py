@@ -183,7 +183,7 @@ def _train(args: argparse.Namespace) -> int:
     from policy.exceptions import PolicyError
     from policy.train import read_log, train
     from studio.episodes import EpisodeLibraryError
-    from studio.progress import bar
+    from studio.core.progress import bar
     from studio.recording import RecordingError
 
     if args.resume:

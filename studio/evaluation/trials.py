@@ -12,12 +12,11 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from studio.evaluation.runner import TrialResult
+from studio.evaluation.exceptions import TrialsFileError
 
 Scene = tuple[float, int]  # (bed height cm, trial seed)
 
 
-class TrialsFileError(ValueError):
-    """A trials file that cannot be read, or is not `--trials-out` JSON lines (the message names the line)."""
 
 
 def read_trials(paths: Iterable[Path]) -> dict[Scene, TrialResult]:

@@ -17,8 +17,8 @@ from fastapi.responses import JSONResponse
 import studio
 from studio.core.validation import validation_error_line
 from studio.server.api_docs import offline_app
-from studio.server.auth import BodyTooLarge, GuardMiddleware
-from studio.server.exceptions import StudioServerError
+from studio.server.auth import GuardMiddleware
+from studio.server.exceptions import BodyTooLarge, StudioServerError
 from studio.server.messages import http as m
 from studio.server.routes.control import control_router
 from studio.server.routes.page import mount_page

@@ -19,6 +19,7 @@ from http.cookies import SimpleCookie
 from urllib.parse import parse_qs
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from studio.server.exceptions import BodyTooLarge
 
 TOKEN_COOKIE = "studio_token"
 MAX_BODY_BYTES = 64 * 1024
@@ -151,10 +152,3 @@ class GuardMiddleware:
 
         return send_with_cookie
 
-
-class BodyTooLarge(Exception):
-    """A request body over the limit (answered 413 by the app's handler)."""
-
-    def __init__(self, limit: int) -> None:
-        super().__init__(f"request body over {limit} bytes")
-        self.limit = limit

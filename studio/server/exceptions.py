@@ -47,3 +47,11 @@ class RateLimited(StudioServerError):
 
 class WeakToken(StudioServerError):
     """An access token (``--token`` or ``$STUDIO_TOKEN``) too short to keep others out."""
+
+
+class BodyTooLarge(Exception):
+    """A request body over the limit (answered 413 by the app's handler)."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(f"request body over {limit} bytes")
+        self.limit = limit
