@@ -1,4 +1,4 @@
-"""Shared by the tests/test_policy_*.py modules (imported, not collected)."""
+"""Shared by the policy and workflow tests (imported, not collected)."""
 
 from __future__ import annotations
 

@@ -23,7 +23,7 @@ from studio.teleop.retarget import quat_to_matrix
 pytestmark = pytest.mark.browser
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-PHONE_HTML = Path(__file__).resolve().parent.parent / "studio_web" / "phone.html"
+PHONE_HTML = Path(__file__).resolve().parents[2] / "studio_web" / "phone.html"
 
 
 class PhoneServer(LoopbackServer):

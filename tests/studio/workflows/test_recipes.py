@@ -19,7 +19,7 @@ from studio.workflows.exceptions import RecipeError
 from studio.workflows.recipe import (COMMAND_ENV, Commands, LabelValidation, Recipe, run_recipe,
                                      studio_command)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 START = "policy/pretrained/sknet_13xs.pt"  # relative: the recipes pass it on as given
 
 # A stand-in for the CLI: logs its arguments; `train` leaves last.pt/best.pt in --out and

@@ -13,7 +13,7 @@ import pytest
 from studio.server.exceptions import WeakToken
 from studio.server.service import MIN_TOKEN_CHARS, TOKEN_ENV, StudioConfig
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def test_off_loopback_without_a_token_a_random_one_is_generated(monkeypatch):
