@@ -3,7 +3,7 @@
 Checkpoints fine-tuned from the same initialisation on overlapping data usually lie in one
 basin of the loss, so the weighted mean of their weights is itself a policy, and often a better
 one than each: here the mean of two DAgger iterations beat both in closed loop
-(docs/headline_run.md, "Closed-loop relabelling"). The average is only defined where the
+(docs/research/dagger-iterations.md). The average is only defined where the
 networks read their inputs the same way, so the checkpoints must agree on the architecture,
 the normalisation bounds (with the compensation) and the sequence length, and, since the average
 names one drive, on the drive they name; anything else is refused with the field that differs.

@@ -170,7 +170,7 @@ class CheckpointMetadata(BaseModel):
         averaged_from: For a weight average (``studio average``), the checkpoints it
             averages and their weights; empty for a trained one.
         drive: How the policy is meant to be driven (:class:`policy.drive.DriveSettings`):
-            `studio eval`, `studio dagger` and `scripts/placement_tracking.py` take each drive
+            `studio eval`, `studio dagger` and `python -m research.placement_tracking` take each drive
             option not given from it. A training names ``TrainConfig.drive`` where given, else
             a fine-tune (``--init``, and a resumed run) its start's; a weight average its
             sources' (which must agree); None: the defaults.

@@ -98,7 +98,7 @@ class PolicyRunner:
         self._previous_joints: torch.Tensor | None = None
         self.steps = 0
         #: a probe's edit of I_r(0)'s attention points ``[K, 2]`` before the LSTM sees them
-        #: (``scripts/placement_tracking.py --right-dx-gain``); None, as in every drive
+        #: (``python -m research.placement_tracking --right-dx-gain``); None, as in every drive
         self.right_points_transform: Callable[[torch.Tensor], torch.Tensor] | None = None
 
     @classmethod
@@ -114,14 +114,14 @@ class PolicyRunner:
     def recurrent_state(self) -> LSTMState | None:
         """The LSTM's (h, c) after the latest step, each ``[1, 1, hidden]`` (None before the first step).
 
-        Read-only use, for probes of what the state carries (``scripts/placement_decoding.py``)."""
+        Read-only use, for probes of what the state carries (``python -m research.placement_decoding``)."""
         return self._state
 
     @property
     def right_points(self) -> torch.Tensor | None:
         """I_r(0)'s attention points ``[K, 2]`` (0–1) as the LSTM gets them (None before :meth:`reset`).
 
-        Read-only use, for probes (``scripts/placement_tracking.py``)."""
+        Read-only use, for probes (``python -m research.placement_tracking``)."""
         return self._points_right
 
     def _image(self, image: np.ndarray | None, which: str) -> torch.Tensor:

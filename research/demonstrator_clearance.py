@@ -6,7 +6,7 @@ Drives the scripted demonstrator through the world (mannequin displaced as in `s
 at bed heights spread over 56-71 cm and prints, per body (upper back, head, neck, mattress),
 the smallest distance from the left palm/fingers in the descent beside the neck and
 slide under it (step 40 to the lift's start) and in the lift — the margins a policy that
-imitates to about a centimetre has. Figures in the README's "Scripted demonstrator" section.
+imitates to about a centimetre has. Figures in docs/world.md and docs/research/demonstrator.md.
 """
 from __future__ import annotations
 

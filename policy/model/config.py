@@ -68,7 +68,7 @@ class ModelConfig(BaseModel):
         default=False,
         description="The joint head also reads this step's attention points (left f(t) and the right points, "
                     "as the LSTM gets them) through a linear map added to its output, a path past the LSTM. The "
-                    "map starts at zero, so a policy given one (scripts/widen_lstm.py --point-skip) drives as "
+                    "map starts at zero, so a policy given one (python -m research.widen_lstm --point-skip) drives as "
                     "before until fine-tuned; it trains at POINT_SKIP_LR_FACTOR (10) times the model's learning "
                     "rate, as it starts from nothing beside a trained model.")
 

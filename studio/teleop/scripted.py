@@ -52,7 +52,7 @@ SLIDE_X_JITTER = 0.5
 # the head end; so the descent starts (the via point, 30 cm up) 2.5 cm from the neck's centre toward
 # the head and rounds its corner above the slide height (the hover) 1 cm further toward the head
 # than the slide starts: 4.0-4.2 cm from the back there (median; at least 2.9), against 2.7-2.9
-# (1.5) with both at 0 (docs/headline_run.md, "The descent moved toward the head")
+# (1.5) with both at 0 (docs/research/fine-tune-rounds.md, "The descent moved toward the head")
 VIA_X_OFFSET_M = -0.025
 HOVER_X_OFFSET_M = -0.01
 # across the bed: the left hand comes down this far to the side of the neck, then slides in

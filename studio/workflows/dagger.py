@@ -2,7 +2,7 @@
 
 A policy trained on demonstrations alone learns from the demonstrator's own history: teacher
 forced, the past angles already tell the bed height, so the image is hardly needed — until
-the policy drives and its history is its own (docs/headline_run.md, "The target is not
+the policy drives and its history is its own (docs/research/why-demonstrations-alone-fall-short.md, "The target is not
 reached"). DAgger (Ross et al., 2011) trains on the states the policy visits, with the
 demonstrator saying what it would have done there. Here, per scene (bed height, mannequin
 placement, seed):
