@@ -127,8 +127,8 @@ def test_only_loopback_hosts_go_without_a_token(monkeypatch):
     for host in ("0.0.0.0", "192.168.1.20", "::", "studio.example"):
         token = StudioConfig(host=host).resolved_token()
         assert not is_loopback(host) and token and len(token) >= 24
-    monkeypatch.setenv("STUDIO_TOKEN", "from-env")
-    assert StudioConfig(host="0.0.0.0").resolved_token() == "from-env"
+    monkeypatch.setenv("STUDIO_TOKEN", "from-the-environment")
+    assert StudioConfig(host="0.0.0.0").resolved_token() == "from-the-environment"
 
 
 def test_studio_serve_command_runs_and_stops_on_ctrl_c(tmp_path):
