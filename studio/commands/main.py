@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from studio.commands.errors import CommandError
@@ -58,6 +59,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"studio {command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader left early (`studio train --list-settings | head`): not an error of ours;
+        # point stdout at /dev/null so the interpreter's final flush does not raise again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 def _help_parser() -> argparse.ArgumentParser:

@@ -180,3 +180,20 @@ def test_the_walk_finds_optional_nested_models():
                                                          "torque_feedforward"}
     with pytest.raises(CommandError, match="no setting"):
         config_from_args(_args("--set", "drive.lead=1"))
+
+
+def test_a_reader_that_stops_early_ends_the_listing_quietly():
+    """`studio train --list-settings | head -3` prints three lines and no traceback; with a reader
+    gone before the first write (`| true`, the command takes a second to start) the pipe is surely broken."""
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run(f"{sys.executable} -m studio train --list-settings | head -3", shell=True,
+                          capture_output=True, text=True, timeout=120, env={**os.environ, "MUJOCO_GL": "egl"})
+    assert len(done.stdout.splitlines()) == 3
+    assert "Traceback" not in done.stderr and "BrokenPipe" not in done.stderr, done.stderr
+    gone = subprocess.run(f"set -o pipefail; {sys.executable} -m studio train --list-settings | true", shell=True,
+                          executable="/bin/bash", capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "MUJOCO_GL": "egl"})
+    assert gone.returncode == 0 and gone.stderr == "", gone.stderr
