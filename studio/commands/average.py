@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 from studio.commands.options import comma_separated
 
 

@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.commands.errors import CommandError, option_error
+from studio.commands.exceptions import CommandError, option_error
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     from policy.checkpoint import check_drivable, load_checkpoint
     from policy.exceptions import PolicyError
-    from studio.commands.errors import one_line
+    from studio.commands.exceptions import one_line
     from studio.commands.options import (
         SCENE_OPTION_NAMES,
         drive_settings_from,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from studio.commands.errors import CommandError, one_line
+from studio.commands.exceptions import CommandError, one_line
 from studio.commands.options import open_library, parse_bed_heights
 from studio.episodes.library import DEFAULT_DATA_DIR
 from studio.core.progress import bar

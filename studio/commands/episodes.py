@@ -8,7 +8,7 @@ import sys
 
 from pydantic import ValidationError
 
-from studio.commands.errors import CommandError, one_line
+from studio.commands.exceptions import CommandError, one_line
 from studio.commands.options import open_library
 from studio.episodes.exceptions import EpisodeLibraryError
 from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
     from policy.checkpoint import check_drivable
     from policy.exceptions import PolicyError
-    from studio.commands.errors import CommandError, one_line, option_error
+    from studio.commands.exceptions import CommandError, one_line, option_error
     from studio.commands.options import SCENE_OPTION_NAMES, drive_settings_from, scene_options
     from studio.evaluation.runner import PolicySpec, evaluate
     from studio.evaluation.scenes import SceneDraw
@@ -155,7 +155,7 @@ def _check_ensemble(paths) -> None:
     """Refuse, before any trial, an ensemble whose checkpoints cannot drive one world together."""
     from policy.checkpoint import load_checkpoint
     from policy.exceptions import PolicyError
-    from studio.commands.errors import CommandError, one_line
+    from studio.commands.exceptions import CommandError, one_line
 
     seen = []
     for path in paths:

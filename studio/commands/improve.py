@@ -12,7 +12,7 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -10,7 +10,7 @@ import importlib
 import os
 import sys
 
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 
 # command -> (module with register(subparsers), one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

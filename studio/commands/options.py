@@ -16,7 +16,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from studio.commands.errors import CommandError, one_line
+from studio.commands.exceptions import CommandError, one_line
 
 if TYPE_CHECKING:  # the library, the world and the policy load only for the commands that use them
     from policy.drive import DriveSettings

@@ -11,7 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 from studio.commands.options import comma_separated
 
 

@@ -18,7 +18,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from studio.commands.errors import CommandError
+    from studio.commands.exceptions import CommandError
     from studio.server.exceptions import WeakToken
     from studio.server.runner import StudioServer
     from studio.server.service import StudioConfig

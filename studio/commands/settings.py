@@ -27,7 +27,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError
 from pydantic_core import to_jsonable_python
 
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 
 
 class Setting(BaseModel):

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from urllib.parse import parse_qsl, urlencode, urlsplit, urlunsplit
 
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 from studio.core.progress import bar
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/pose"

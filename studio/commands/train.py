@@ -20,7 +20,7 @@ from collections.abc import Callable
 from typing import Any
 
 from policy.config import CONFIG_FILE, TrainConfig
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 from studio.commands.settings import (
     check_path,
     format_settings,

@@ -15,7 +15,7 @@ from policy.checkpoint import load_checkpoint
 from policy.config import TrainConfig
 from policy.drive import DriveSettings
 from policy.pretrained import PRETRAINED_13XS, PRETRAINED_FT1, PRETRAINED_SKNET
-from studio.commands.errors import CommandError
+from studio.commands.exceptions import CommandError
 from studio.commands.main import build_parser
 from studio.commands.main import main as studio_main
 from studio.commands.settings import nested_model, settings
