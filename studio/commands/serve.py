@@ -35,11 +35,10 @@ def _serve(args: argparse.Namespace) -> int:
     config = StudioConfig(host=args.host, port=args.port, viser_port=args.viser_port, data_dir=args.data,
                           bed_height_cm=bed)
     try:
-        config.resolved_token()  # a weak token is refused before anything binds
+        # the service resolves the token first, so a weak one is refused before anything binds
+        StudioServer(config).serve_forever()
     except WeakToken as exc:
         raise CommandError(str(exc)) from None
-    try:
-        StudioServer(config).serve_forever()
     except OSError as exc:
         raise CommandError(f"cannot serve on {args.host}:{args.port}: {exc.strerror or exc}") from None
     return 0
