@@ -9,7 +9,14 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from policy.data import SEQUENCE_STEPS, Augmentation, CompensationScheme, EpisodeSelection, NormalisationBounds
+from policy.data import (
+    SEQUENCE_STEPS,
+    Augmentation,
+    CompensationScheme,
+    EpisodeSelection,
+    Imitate,
+    NormalisationBounds,
+)
 from policy.drive import DriveSettings
 from policy.model.config import ModelConfig
 from policy.model.sarnn import LossWeights
@@ -83,6 +90,12 @@ class TrainConfig(BaseModel):
                     "(g - 1) * (its nearest state - the rollout's state), so the pull back to the demonstrated "
                     "path is g times as strong (1: as demonstrated). It applies to every relabelled rollout, "
                     "validation ones too, so validation losses of runs with different g are not comparable.")
+    imitate: Imitate = Field(
+        default="all",
+        description="Which steps the loss learns from. all: every step. operator: HG-DAgger (Kelly et al. 2019), "
+                    "only the steps an operator drove (the recorded driver is not a policy kind, sknet or "
+                    "baseline): a policy rollout's own steps weigh 0 in every term (joints, image, attention), "
+                    "though the model still runs over them. Demonstrations and relabelled rollouts count whole.")
     augmentation: Augmentation = Field(default=Augmentation(),
                                        description="Input-only augmentation, drawn anew per sequence and epoch.")
     sequence_steps: int = Field(default=SEQUENCE_STEPS, ge=2,

@@ -41,7 +41,7 @@ from policy.config import (
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
 from policy.drive import DriveSettings
-from policy.exceptions import CheckpointError, MismatchedEpisodes, RunDirError
+from policy.exceptions import CheckpointError, EmptySelection, MismatchedEpisodes, RunDirError
 from policy.model import cpu
 from policy.model.sarnn import (
     PLACEMENT_READOUT_LR_FACTOR,
@@ -84,6 +84,9 @@ class TrainResult:
     epochs: int
     best_epoch: int
     best_validation_loss: float
+    #: ``validation`` (held-out episodes) or ``train``: with no validation episodes the "best" loss
+    #: is the training loss (un-augmented), and says so
+    validation_source: str = "validation"
 
 
 def configure_threads(threads: int | None) -> int:
@@ -149,6 +152,15 @@ class Trainer:
         train_set: Training sequences (their bounds normalise everything).
         validation_set: Held-out sequences with the training bounds, or None: then the
             un-augmented training loss stands in for validation.
+
+    With ``config.imitate`` ``operator`` (HG-DAgger) the loss weighs only the steps no policy
+    drove (:attr:`SequenceDataset.imitated`; see :func:`prediction_loss`'s ``step_weights``),
+    training and validation alike; a batch with none is skipped (no optimiser step), and the
+    epoch's losses are means over the imitated steps.
+
+    Raises:
+        EmptySelection: ``imitate`` is ``operator`` and the training (or validation) sequences
+            have no step an operator drove.
     """
 
     def __init__(self, config: TrainConfig, train_set: SequenceDataset,
@@ -156,6 +168,12 @@ class Trainer:
         if config.model.image_size_px != train_set.image_size_px:
             config = config.model_copy(update={"model": config.model.model_copy(
                 update={"image_size_px": train_set.image_size_px})})
+        if config.imitate == "operator":
+            for name, dataset in (("training", train_set), ("validation", validation_set)):
+                if dataset is not None and not bool(dataset.imitated[:, 1:].any()):
+                    raise EmptySelection(
+                        f"imitate=operator: no step of the {len(dataset)} {name} episode(s) was driven by an operator "
+                        "(every one by a policy); select rollouts with takeovers (--tag takeover) or demonstrations")
         self.config = config
         self.train_set = train_set
         self.validation_set = validation_set
@@ -216,12 +234,20 @@ class Trainer:
         """What the optimiser steps: the model's weights (and the placement readout's)."""
         return [p for group in self.optimizer.param_groups for p in group["params"]]
 
-    def _loss(self, output, batch) -> LossTerms:
+    def step_weights(self, batch) -> torch.Tensor | None:
+        """``[B, T-1]`` the weight of each target step: 1 where no policy drove it, else 0, when
+        the run imitates the operator only; None (every step alike) when it imitates all."""
+        if self.config.imitate == "all":
+            return None
+        return batch.next_imitated.to(torch.float32)
+
+    def _loss(self, output, batch, step_weights: torch.Tensor | None = None) -> LossTerms:
         readout = self.placement_readout
         return prediction_loss(output, batch.next_images, batch.next_joints, self.config.loss_weights,
                                batch.next_palm_sensitivity,
                                placement_predicted=readout(output.hidden) if readout is not None else None,
-                               placement_cm=batch.placement_cm if readout is not None else None)
+                               placement_cm=batch.placement_cm if readout is not None else None,
+                               step_weights=step_weights)
 
     # ------------------------------------------------------------- stepping
     def learning_rate(self, epoch: int) -> float:
@@ -234,8 +260,9 @@ class Trainer:
         low = cfg.learning_rate * cfg.lr_final_fraction
         return low + (cfg.learning_rate - low) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
-    def train_epoch(self) -> EpochLosses:
-        """One pass over the training sequences in shuffled batches."""
+    def train_epoch(self, on_step: Callable[[int, int], None] | None = None) -> EpochLosses:
+        """One pass over the training sequences in shuffled batches; ``on_step(step, steps)`` after
+        each optimiser step (1-based, of this epoch's)."""
         self.model.train()
         cfg = self.config
         if cfg.anchor_weight > 0.0 and not self.anchor:
@@ -244,14 +271,20 @@ class Trainer:
             group["lr"] = self.learning_rate(self.epoch) * group.get("lr_factor", 1.0)
         order = torch.randperm(len(self.train_set), generator=self.generator).tolist()
         terms: list[tuple[LossTerms, int]] = []
-        for start in range(0, len(order), cfg.batch_size):
+        steps = math.ceil(len(order) / cfg.batch_size)
+        for step, start in enumerate(range(0, len(order), cfg.batch_size), start=1):
             chunk = order[start:start + cfg.batch_size]
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
+            weights = self.step_weights(batch)
+            if weights is not None and not bool(weights.any()):  # only a policy's steps: nothing to imitate
+                if on_step is not None:
+                    on_step(step, steps)
+                continue
             points_right = self._shifted_right_points(batch.image_right0)
             output = self.model(batch.images_left, batch.image_right0 if points_right is None else None, batch.joints,
                                 prior_joints=batch.prior_joints, joint_input_mix=cfg.joint_input_mix,
                                 points_right=points_right)
-            loss = self._loss(output, batch)
+            loss = self._loss(output, batch, weights)
             total = loss.total
             if cfg.anchor_weight > 0.0:
                 total = total + cfg.anchor_weight * self._anchor_drift()
@@ -260,7 +293,9 @@ class Trainer:
             if cfg.grad_clip_norm is not None:
                 torch.nn.utils.clip_grad_norm_(self._parameters(), cfg.grad_clip_norm)
             self.optimizer.step()
-            terms.append((_detached(loss), len(chunk)))
+            terms.append((_detached(loss), len(chunk) if weights is None else int(weights.sum())))
+            if on_step is not None:
+                on_step(step, steps)
         self._refit_right_view()
         self.epoch += 1
         return EpochLosses.mean(terms)
@@ -294,8 +329,11 @@ class Trainer:
         for start in range(0, len(dataset), self.config.batch_size):
             chunk = list(range(start, min(start + self.config.batch_size, len(dataset))))
             batch = dataset.batch(chunk, None, self.input_dtype)
+            weights = self.step_weights(batch)
+            if weights is not None and not bool(weights.any()):
+                continue
             output = self.model(batch.images_left, batch.image_right0, batch.joints)
-            terms.append((self._loss(output, batch), len(chunk)))
+            terms.append((self._loss(output, batch, weights), len(chunk) if weights is None else int(weights.sum())))
         return EpochLosses.mean(terms)
 
     def validation_loss(self) -> EpochLosses:
@@ -388,7 +426,8 @@ def _initialised_config(config: TrainConfig, init) -> TrainConfig:
 
 
 def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
-          on_epoch: Callable[[EpochLogRow], None] | None = None, library=None) -> TrainResult:
+          on_epoch: Callable[[EpochLogRow], None] | None = None, library=None,
+          on_step: Callable[[int, int], None] | None = None) -> TrainResult:
     """Train (or resume training) into ``run_dir``.
 
     Args:
@@ -397,6 +436,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         run_dir: The run folder (created).
         resume: Continue the run in ``run_dir`` from its ``last.pt``.
         on_epoch: Called with each epoch's log row (progress bars, job streams).
+        on_step: Called as ``on_step(step, steps)`` after each optimiser step of an epoch.
         library: An open :class:`~studio.episodes.EpisodeLibrary` (opened from
             ``config.data_dir`` when None).
 
@@ -464,15 +504,18 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         trainer.set_anchor(anchor.state_dict)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
-    run_epochs(trainer, run_dir, elapsed, on_epoch)
+    run_epochs(trainer, run_dir, elapsed, on_epoch, on_step)
     return TrainResult(run_dir=run_dir, best_checkpoint=best_path, last_checkpoint=last_path,
                        epochs=trainer.epoch, best_epoch=trainer.best_epoch,
-                       best_validation_loss=trainer.best_validation)
+                       best_validation_loss=trainer.best_validation,
+                       validation_source="validation" if trainer.validation_set is not None else "train")
 
 
 def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
-               on_epoch: Callable[[EpochLogRow], None] | None = None) -> None:
-    """Epochs until ``trainer.config.epochs``: log, keep the best checkpoint, save ``last.pt``."""
+               on_epoch: Callable[[EpochLogRow], None] | None = None,
+               on_step: Callable[[int, int], None] | None = None) -> None:
+    """Epochs until ``trainer.config.epochs``: log, keep the best checkpoint, save ``last.pt``
+    (``on_epoch`` with each row, ``on_step`` as :meth:`Trainer.train_epoch` takes it)."""
     cfg = trainer.config
     session_times: list[float] = []
     threads = ThreadChooser(fixed=cfg.threads)
@@ -480,7 +523,7 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
         while trainer.epoch < cfg.epochs:
             started = time.perf_counter()
             threads.choose()
-            losses = trainer.train_epoch()
+            losses = trainer.train_epoch(on_step)
             threads.record(time.perf_counter() - started)
             validation = None
             if trainer.epoch % cfg.validate_every == 0 or trainer.epoch == cfg.epochs:

@@ -37,7 +37,12 @@ function toast(text, kind = "error") {
   setTimeout(() => el.remove(), kind === "error" ? 5000 : 2000);
 }
 
-async function api(path, body) {
+class ApiError extends Error {
+  constructor(message, status) { super(message); this.status = status; }
+}
+
+// GET without a body, POST with one; a refusal shows its one-line message (unless quiet) and throws
+async function api(path, body, { quiet = false } = {}) {
   const headers = { "X-Studio-Client": clientId };
   if (token) headers.Authorization = `Bearer ${token}`;
   const init = { method: body === undefined ? "GET" : "POST", headers };
@@ -50,8 +55,8 @@ async function api(path, body) {
   try { data = await response.json(); } catch (_) { /* empty body */ }
   if (!response.ok) {
     const message = (data && data.error) || `${response.status} ${response.statusText}`;
-    toast(message);
-    throw new Error(message);
+    if (!quiet) toast(message);
+    throw new ApiError(message, response.status);
   }
   return data;
 }
@@ -76,6 +81,11 @@ const actions = {
     return api("/api/record/start", body).then((r) => toast(`recording ${r.episode_id}`, "info"));
   },
   record_stop: () => api("/api/record/stop", {}).then((r) => toast(`saved ${r.last_episode_id} (${r.steps} steps)`, "info")),
+  takeover: () => {
+    const run = state && state.autonomy;
+    const path = run && run.driver === "operator" ? "/api/autonomy/handback" : "/api/autonomy/takeover";
+    return api(path, {}).then((t) => toast(t.driver === "operator" ? "you drive (O hands back)" : "the policy drives", "info"));
+  },
   help: () => toggleHelp(),
 };
 
@@ -84,20 +94,28 @@ function toggleHelp(show) {
   overlay.hidden = show === undefined ? !overlay.hidden : !show;
 }
 
+// the view shown: "live" (teleoperation) or "episodes" (review); episodes.js switches it
+let currentView = "live";
+
+function runAction(name, event) {
+  const action = actions[name];
+  // not every action is a request (help toggles the overlay): a plain value is a settled promise
+  if (action) Promise.resolve().then(() => action(event)).catch(() => {});
+}
+
 document.addEventListener("keydown", (event) => {
-  if (event.ctrlKey || event.metaKey || event.altKey || event.repeat) return;
+  if (event.ctrlKey || event.metaKey || event.altKey) return;
   const target = event.target;
-  const typing = target && (target.tagName === "TEXTAREA" || target.isContentEditable ||
-    (target.tagName === "INPUT" && ["text", "number", "search", "password", "email"].includes(target.type)));
+  const typing = target && (target.tagName === "TEXTAREA" || target.tagName === "SELECT" || target.isContentEditable ||
+    (target.tagName === "INPUT" && ["text", "number", "search", "password", "email", "range"].includes(target.type)));
   if (typing) return;
   if (event.key === "Escape") { toggleHelp(false); return; }
   const key = event.key.length === 1 ? event.key.toUpperCase() : event.key;
-  const binding = (config ? config.keys : []).find((k) => k.key === key);
+  const binding = (config ? config.keys : []).find((k) => k.key === key && (k.view === "any" || k.view === currentView));
   if (!binding) return;
   event.preventDefault();
-  const action = actions[binding.action];
-  // not every action is a request (help toggles the overlay): a plain value is a settled promise
-  if (action) Promise.resolve().then(action).catch(() => {});
+  if (event.repeat && !binding.action.startsWith("review_step")) return;  // holding an arrow scrubs
+  runAction(binding.action, event);
 });
 
 $("help-button").onclick = () => toggleHelp();
@@ -117,9 +135,12 @@ $("bed-apply").onclick = () => api("/api/bed_height", { bed_height_cm: parseFloa
 $("scene-reset").onclick = () => api("/api/reset", {}).catch(() => {});
 $("pose-calibrate").onclick = () => api("/api/pose/calibrate", {}).then(() => toast("pose stream calibrated", "info")).catch(() => {});
 let pendingSource = null;  // while a source change is on its way, the state stream must not undo the click
+let policyChosen = false;  // "policy" picked, not yet Run
 for (const radio of document.querySelectorAll("input[name=source]")) {
   radio.onchange = () => {
     if (!radio.checked) return;
+    policyChosen = radio.value === "policy";  // the policy starts with Run (autonomy.js), not by selecting it
+    if (policyChosen) { render(state); return; }
     pendingSource = radio.value;
     api("/api/source", { source: radio.value })
       .catch(() => {})
@@ -164,7 +185,7 @@ function render(s) {
   $("rec-detail").dataset.lastEpisode = rec.last_episode_id || "";
 
   $("source-badge").textContent = `source: ${s.source}${s.source_done ? " (done)" : ""}`;
-  const shownSource = pendingSource || s.source;
+  const shownSource = pendingSource || (policyChosen ? "policy" : s.source);
   for (const radio of document.querySelectorAll("input[name=source]")) radio.checked = radio.value === shownSource;
 
   const holder = s.control.holder;
@@ -204,6 +225,16 @@ function render(s) {
     `missed ${l.missed_deadlines} · pose latency p50 ${f(l.pose_latency_ms_p50)} / p99 ${f(l.pose_latency_ms_p99)} ms · ` +
     `3D ${f(l.scene_updates_per_s, 0)} fps · ${s.viewers.pages} page(s), ${s.viewers.views_3d} 3D view(s)`;
   if (s.last_error) $("loop-stats").textContent += ` · ${s.last_error}`;
+
+  const review = s.review || { active: false };
+  $("review-banner").hidden = !review.active;
+  document.body.dataset.review = review.active ? review.episode_id : "";
+  if (review.active) {
+    $("review-banner-text").textContent = `episode ${review.episode_id} · step ${review.step} / ${review.steps - 1}` +
+      (review.client_id === clientId ? "" : " (replayed by another browser)");
+  }
+  if (typeof onStateForEpisodes === "function") onStateForEpisodes(s);
+  if (typeof onStateForAutonomy === "function") onStateForAutonomy(s);
 }
 
 function renderImages(images) {
@@ -214,8 +245,13 @@ function renderImages(images) {
 
 // ---------------------------------------------------------------- streaming
 let backoffMs = 250;
+let stateSocket = null;
+function sendOnState(message) {  // small messages to the server on the state socket (the replay's row)
+  if (stateSocket && stateSocket.readyState === WebSocket.OPEN) stateSocket.send(JSON.stringify(message));
+}
 function connectState() {
   const ws = new WebSocket(wsUrl("/ws/state", { client_id: clientId }));
+  stateSocket = ws;
   ws.onopen = () => {
     backoffMs = 250;
     $("conn-status").textContent = "live";
@@ -227,6 +263,9 @@ function connectState() {
       state = message;
       render(message);
       renderImages(message.images);
+    } else if (message.type === "key") {  // a 3D-view hotkey of the Episodes view, relayed by the server
+      const binding = (config ? config.keys : []).find((k) => k.action === message.code);
+      if (binding && (binding.view === "any" || binding.view === currentView)) runAction(message.code);
     } else if (message.type === "error") {
       toast(message.error);
     }
@@ -255,9 +294,11 @@ function fillHelp(cfg) {
   const body = $("help-keys").tBodies[0];
   for (const k of cfg.keys) {
     const row = body.insertRow();
-    row.insertCell().innerHTML = `<kbd>${k.key}</kbd>`;
+    const names = { " ": "Space", ArrowLeft: "←", ArrowRight: "→" };
+    row.insertCell().innerHTML = `<kbd>${names[k.key] || k.key}</kbd>`;
     row.insertCell().textContent = k.description;
     row.insertCell().textContent = k.also_in_3d_view ? "page + 3D" : "page";
+    row.insertCell().textContent = k.view === "any" ? "" : k.view === "episodes" ? "Episodes view" : "Live view";
   }
 }
 

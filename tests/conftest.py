@@ -29,12 +29,10 @@ def camera_world():
 
 @pytest.fixture(scope="module")
 def studio_server(tmp_path_factory):
-    """A real `studio serve` (HTTP, viser, control thread) on free loopback ports, stopped after the module."""
-    from studio.server.runner import StudioServer
-    from studio.server.service import StudioConfig
+    """A real `studio serve` on an empty library, stopped after the module."""
+    from served import serve_studio
 
-    server = StudioServer(StudioConfig(host="127.0.0.1", port=0, viser_port=0,
-                                       data_dir=tmp_path_factory.mktemp("episodes"))).start()
+    server = serve_studio(tmp_path_factory.mktemp("episodes"))
     yield server
     server.stop()
 

@@ -7,7 +7,8 @@ Processing, the same at training and at run time, one file a step:
 * :mod:`~policy.data.normalisation`: min-max bounds of angles and torques per joint to [0, 1],
   fitted on the training episodes and stored with the model; images ÷ 255.
 * :mod:`~policy.data.dataset`: sequences of 260 steps in memory (longer episodes are cut,
-  shorter ones are an error), the initial right image I_r(0) kept per episode, and batches.
+  shorter ones are an error), the initial right image I_r(0) kept per episode, and batches;
+  who drove each step (a policy or an operator) marks the steps HG-DAgger imitates.
 * :mod:`~policy.data.augmentation`: on the inputs only (targets stay clean): colour jitter and
   pixel noise on the images, Gaussian noise on J.
 * :mod:`~policy.data.relabel`: a rollout tagged ``relabel:<id>`` (``studio dagger``) keeps its own
@@ -25,7 +26,15 @@ from policy.data.compensation import (
     compensate_angles,
     compensation_coefficients_rad_per_nm,
 )
-from policy.data.dataset import MIN_STEP_SCALE, SEQUENCE_STEPS, Batch, EpisodeLike, SequenceDataset
+from policy.data.dataset import (
+    MIN_STEP_SCALE,
+    POLICY_DRIVERS,
+    SEQUENCE_STEPS,
+    Batch,
+    EpisodeLike,
+    Imitate,
+    SequenceDataset,
+)
 from policy.data.loading import load_dataset
 from policy.data.normalisation import MIN_ANGLE_SPAN_RAD, MIN_TORQUE_SPAN_NM, NormalisationBounds, images_to_tensor
 from policy.data.relabel import (
@@ -44,6 +53,7 @@ __all__ = [
     "MIN_ANGLE_SPAN_RAD",
     "MIN_STEP_SCALE",
     "MIN_TORQUE_SPAN_NM",
+    "POLICY_DRIVERS",
     "RELABEL_ONLY_TAG",
     "RELABEL_TAG_PREFIX",
     "RELABEL_WINDOW_STEPS",
@@ -54,6 +64,7 @@ __all__ = [
     "CompensationScheme",
     "EpisodeLike",
     "EpisodeSelection",
+    "Imitate",
     "NormalisationBounds",
     "SequenceDataset",
     "aligned_target_steps",

@@ -11,7 +11,7 @@ import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Literal, Protocol, get_args
 
 import numpy as np
 import torch
@@ -20,12 +20,18 @@ from policy.data.augmentation import Augmenter
 from policy.data.compensation import CompensationScheme, compensate_angles, compensation_coefficients_rad_per_nm
 from policy.data.normalisation import NormalisationBounds, images_to_tensor
 from policy.exceptions import EmptySelection, MismatchedEpisodes
+from policy.model.config import ModelKind
 from studio.sim.types import JOINT_NAMES, N_JOINTS
 
 SEQUENCE_STEPS = 260
 # Smallest step unit of a normalised J channel (0.1 % of its range per step): a joint that
 # hardly moves must not make its tiny errors count a thousandfold.
 MIN_STEP_SCALE = 1e-3
+#: What training imitates (``TrainConfig.imitate``): every step, or only the steps an operator
+#: drove (HG-DAgger): a step whose recorded driver is a policy (:data:`POLICY_DRIVERS`) is not.
+Imitate = Literal["all", "operator"]
+#: The drivers (``EpisodeData.drivers``) that are a policy: a policy's command names its kind.
+POLICY_DRIVERS = frozenset(get_args(ModelKind))
 
 
 class EpisodeLike(Protocol):
@@ -36,6 +42,7 @@ class EpisodeLike(Protocol):
     joint_angles_rad: np.ndarray
     joint_torques_nm: np.ndarray
     metadata: object
+    # optional: ``drivers`` ([T] who drove each step); an episode without it counts as operator-driven
 
 
 @dataclass
@@ -53,6 +60,8 @@ class Batch:
         next_palm_sensitivity: ``[B, T-1, 6, 14]`` the targets' palm sensitivity, once the
             dataset computed it (:meth:`SequenceDataset.compute_palm_sensitivity`), else None.
         placement_cm: ``[B, 3]`` where each sequence's mannequin lay (dx cm, dy cm, dyaw °).
+        next_imitated: ``[B, T-1]`` bool: the target step was not driven by a policy
+            (:attr:`SequenceDataset.imitated` of steps 1..T-1).
     """
 
     images_left: torch.Tensor
@@ -63,6 +72,7 @@ class Batch:
     prior_joints: torch.Tensor | None = None
     next_palm_sensitivity: torch.Tensor | None = None
     placement_cm: torch.Tensor | None = None
+    next_imitated: torch.Tensor | None = None
 
 
 class SequenceDataset:
@@ -83,6 +93,9 @@ class SequenceDataset:
             the rollout's own state t+h−1 (the target sequence read h steps on), not the
             demonstrator's continuation from state t: the corrections the rollout went on
             to need.
+
+    Who drove each step (an episode's ``drivers``) gives :attr:`imitated`, the steps an
+    ``imitate="operator"`` run learns from (HG-DAgger).
 
     Raises:
         EmptySelection: No episodes.
@@ -141,6 +154,12 @@ class SequenceDataset:
         #: ``[N, T, 6, 14]`` per target state, the palms' displacement (cm) per normalised unit
         #: of each angle channel; None until :meth:`compute_palm_sensitivity`.
         self.palm_sensitivity: torch.Tensor | None = None
+        #: ``[N, T]`` bool: the step was not driven by a policy (its recorded driver is not a policy
+        #: kind; an episode without drivers counts as operator-driven). Every step of a relabelled
+        #: rollout is: its targets are the demonstrator's, not the policy's.
+        self.imitated = torch.from_numpy(np.stack([
+            np.ones(t, dtype=bool) if target is not None else _not_policy_driven(e, t, i)
+            for i, e, target in zip(ids, episodes, targets)]))
 
     def compute_palm_sensitivity(self) -> torch.Tensor:
         """Compute (once) and keep :attr:`palm_sensitivity` of the target joints (the palm
@@ -227,7 +246,18 @@ class SequenceDataset:
         return Batch(images_left=inputs.to(input_dtype), image_right0=inputs_right.to(input_dtype),
                      joints=input_joints.contiguous(), next_images=images[:, 1:], next_joints=next_joints.contiguous(),
                      prior_joints=prior_joints.contiguous(), next_palm_sensitivity=palm,
-                     placement_cm=self.placement_cm[idx])
+                     placement_cm=self.placement_cm[idx], next_imitated=self.imitated[idx][:, 1:])
+
+
+def _not_policy_driven(episode: EpisodeLike, steps: int, episode_id: str) -> np.ndarray:
+    """``[steps]`` bool: the step's recorded driver is not a policy (all True without drivers)."""
+    drivers = getattr(episode, "drivers", None)
+    if drivers is None:
+        return np.ones(steps, dtype=bool)
+    drivers = list(drivers)[:steps]
+    if len(drivers) != steps:
+        raise MismatchedEpisodes(f"episode {episode_id}: {len(drivers)} drivers for {steps} steps")
+    return np.array([d not in POLICY_DRIVERS for d in drivers], dtype=bool)
 
 
 def _placement_cm(metadata) -> tuple[float, float, float]:

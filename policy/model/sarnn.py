@@ -460,7 +460,8 @@ class StepOutput:
 def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
                     weights: LossWeights | None = None, palm_sensitivity: torch.Tensor | None = None,
                     placement_predicted: torch.Tensor | None = None,
-                    placement_cm: torch.Tensor | None = None) -> LossTerms:
+                    placement_cm: torch.Tensor | None = None,
+                    step_weights: torch.Tensor | None = None) -> LossTerms:
     """E = w_i·MSE(y_I, I(t+1)) + w_angle·MSE(angles) + w_torque·MSE(torques) + w_a·E_a
     (+ w_palm·palm error).
 
@@ -484,6 +485,16 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
     against the point the encoder finds at step t+1, averaged over steps. MSEs are means
     over steps too (a Σ_t up to a constant factor).
 
+    With ``step_weights`` (HG-DAgger's mask: 1 where an operator drove the step to the target,
+    0 where a policy did) every term is a weighted mean over steps instead: the step's error
+    (its mean over channels, pixels or points) times its weight, over the weights' sum, so a
+    step of weight 0 adds nothing and passes no gradient. The image and attention terms are
+    masked like the joints (the next image and points show the motion the step's driver
+    chose, so learning them at a policy's step would imitate it), the palm and placement
+    terms too; a later horizon's target J(t+h) counts only if every step from t+1 to t+h has
+    weight (the product of theirs). The model still runs over every step, so its recurrent
+    state sees the whole episode.
+
     Args:
         output: The model's pass over inputs at steps 0..T-1.
         next_images: ``[B, T, 3, H, W]`` images at steps 1..T.
@@ -495,7 +506,11 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
         placement_predicted: ``[B, T, 3]`` a :class:`PlacementReadout` of ``output.hidden``;
             needed (with ``placement_cm``) when ``weights.placement`` > 0.
         placement_cm: ``[B, 3]`` each sequence's placement (dx cm, dy cm, dyaw °).
+        step_weights: ``[B, T]`` each target step's weight (None: all alike, the plain means).
     """
+    if step_weights is not None:
+        return _weighted_prediction_loss(output, next_images, next_joints, weights or LossWeights(),
+                                         palm_sensitivity, placement_predicted, placement_cm, step_weights)
     weights = weights or LossWeights()
     if weights.palm > 0.0 and palm_sensitivity is None:
         raise ValueError("the palm term (LossWeights.palm > 0) needs the targets' palm sensitivity")
@@ -544,6 +559,70 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
             ahead_torque = ahead_torque + sq[..., n:].mean() / horizons
             if palm_sensitivity is not None:
                 ahead_palm = ahead_palm + palm_mse(ahead_error[..., :n], palm_sensitivity[:, h:]) / horizons
+        total = total + weights.angle * ahead_angle + weights.torque * ahead_torque + weights.palm * ahead_palm
+    return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention,
+                     palm=palm, placement=placement)
+
+
+def _weighted_prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints: torch.Tensor,
+                              weights: LossWeights, palm_sensitivity: torch.Tensor | None,
+                              placement_predicted: torch.Tensor | None, placement_cm: torch.Tensor | None,
+                              step_weights: torch.Tensor) -> LossTerms:
+    """:func:`prediction_loss` with each step's error weighted by ``step_weights`` ``[B, T]``."""
+    if weights.palm > 0.0 and palm_sensitivity is None:
+        raise ValueError("the palm term (LossWeights.palm > 0) needs the targets' palm sensitivity")
+    if weights.placement > 0.0 and (placement_predicted is None or placement_cm is None):
+        raise ValueError("the placement term (LossWeights.placement > 0) needs the readout and the placements")
+    if tuple(step_weights.shape) != tuple(next_joints.shape[:2]):
+        raise ValueError(f"step_weights {tuple(step_weights.shape)} do not match the steps "
+                         f"{tuple(next_joints.shape[:2])}")
+
+    def mean(per_step: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """Σ w·e / Σ w over ``[B, T']`` step errors (0 where every weight is 0)."""
+        w = w.to(per_step.dtype)
+        return (per_step * w).sum() / w.sum().clamp(min=1e-12)
+
+    w = step_weights
+    raw_error = output.joints - next_joints
+    error = raw_error / output.joint_scale if output.joint_scale is not None else raw_error
+    squared = error ** 2
+    n = squared.shape[-1] // 2
+    channel = weights.angle_channel_weights(n)
+
+    def angle_per_step(sq: torch.Tensor) -> torch.Tensor:
+        sq = sq[..., :n]
+        return (sq * channel.to(sq.dtype)).mean(-1) if channel is not None else sq.mean(-1)
+
+    def palm_per_step(angle_error: torch.Tensor, sensitivity: torch.Tensor) -> torch.Tensor:
+        shift = torch.einsum("btpn,btn->btp", sensitivity.to(angle_error.dtype), angle_error)
+        return shift.pow(2).sum(-1) / (shift.shape[-1] / 3)
+
+    joint = mean(squared.mean(-1), w)
+    angle, torque = mean(angle_per_step(squared), w), mean(squared[..., n:].mean(-1), w)
+    zero = torch.zeros((), dtype=joint.dtype)
+    image = (mean(((output.images - next_images) ** 2).flatten(2).mean(-1), w)
+             if output.images is not None else zero)
+    attention = (mean(((output.points_predicted[:, :-1] - output.points_left[:, 1:]) ** 2).flatten(2).mean(-1),
+                      w[:, :-1])
+                 if output.points_left.shape[1] > 1 else zero)
+    palm = mean(palm_per_step(raw_error[..., :n], palm_sensitivity), w) if palm_sensitivity is not None else zero
+    placement = (mean(((placement_predicted - placement_cm[:, None].to(placement_predicted.dtype)) ** 2).sum(-1), w)
+                 if placement_predicted is not None and placement_cm is not None else zero)
+    total = (weights.image * image + weights.angle * angle + weights.torque * torque + weights.attention * attention
+             + weights.palm * palm + weights.placement * placement)
+    if output.joints_ahead is not None:  # J(t+h), h = 2..H: every step of the window weighs
+        ahead_angle = ahead_torque = ahead_palm = 0.0
+        horizons = output.joints_ahead.shape[2]
+        window = w
+        for h in range(1, min(horizons, next_joints.shape[1] - 1) + 1):
+            window = window[:, :-1] * w[:, h:]  # [B, T-h]: the product of the weights of t .. t+h
+            ahead_error = output.joints_ahead[:, :-h, h - 1] - next_joints[:, h:]
+            sq = ahead_error ** 2
+            ahead_angle = ahead_angle + mean(angle_per_step(sq), window) / horizons
+            ahead_torque = ahead_torque + mean(sq[..., n:].mean(-1), window) / horizons
+            if palm_sensitivity is not None:
+                ahead_palm = ahead_palm + mean(palm_per_step(ahead_error[..., :n], palm_sensitivity[:, h:]),
+                                               window) / horizons
         total = total + weights.angle * ahead_angle + weights.torque * ahead_torque + weights.palm * ahead_palm
     return LossTerms(total=total, image=image, joint=joint, angle=angle, torque=torque, attention=attention,
                      palm=palm, placement=placement)

@@ -5,21 +5,23 @@ a state socket and a 3D-view socket, like a browser tab), streams an IMU-style p
 at 60 Hz for 10 s, and reports the server's own figures (server clock): latency from a pose
 message's arrival to the control loop applying the command made from it, the 20 Hz loop's
 period, and missed deadlines.
+
+``during_training``: the same measurement while a training job runs on the same machine: started
+in the served studio as the page's Train form starts one (its job runner, the child niced, the
+default thread cap; :mod:`studio.bench.training`), measured once it has finished an epoch, each
+viewer also following the Jobs view's event stream. The figures add the epoch time of the epochs
+that overlapped the measurement, of the same epochs of the same job run alone afterwards (the
+studio stopped), and their ratio.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +29,10 @@ import numpy as np
 import viser
 import websockets
 
+from studio.bench import training
+from studio.bench.serving import Api, served
 from studio.core.progress import bar
+from studio.jobs.runner import NICE_INCREMENT
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
 from studio.teleop.retarget import joint_angles_to_segments
 
@@ -37,31 +42,8 @@ STREAM_S = 10.0
 # A slow reach-and-back inside the demonstrator's workspace (rad amplitude per joint).
 _AMPLITUDE_RAD = np.array([0.35, 0.25, 0.2, -0.5, 0.3, 0.2, 0.1, 0.3, 0.3, -0.2, -0.4, -0.2, 0.15, -0.1])
 
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-class _Api:
-    """The few REST calls the benchmark makes (stdlib only: the bench runs without test extras)."""
-
-    def __init__(self, base_url: str) -> None:
-        self.base_url = base_url
-
-    def _call(self, path: str, body: dict | None, method: str) -> dict:
-        data = None if body is None else json.dumps(body).encode()
-        request = urllib.request.Request(self.base_url + path, data=data, method=method,
-                                         headers={"Content-Type": "application/json"})
-        with urllib.request.urlopen(request, timeout=30) as response:
-            return json.loads(response.read() or b"{}")
-
-    def get(self, path: str) -> dict:
-        return self._call(path, None, "GET")
-
-    def post(self, path: str, body: dict | None = None) -> dict:
-        return self._call(path, body if body is not None else {}, "POST")
+# the job's start-up (torch, the episodes' images) and an epoch on one shared core
+_FIRST_EPOCH_TIMEOUT_S = 180.0
 
 
 def _frame(seq: int, t_s: float) -> str:
@@ -70,17 +52,27 @@ def _frame(seq: int, t_s: float) -> str:
     return json.dumps({"t": t_s, "seq": seq, "segments": segments})
 
 
-async def _viewer(base_ws: str, viser_port: int, index: int, stop: asyncio.Event, counts: list[int]) -> None:
-    """One browser tab's worth of traffic: the 20 Hz state stream and the 3D view's stream."""
-    async with websockets.connect(f"{base_ws}/ws/state?client_id=bench-viewer-{index}", max_size=None) as state, \
-            websockets.connect(f"ws://127.0.0.1:{viser_port}/c/bench-viewer-{index}", max_size=None,
-                               subprotocols=[f"viser-v{viser.__version__}"], compression=None) as view:
+async def _viewer(base_ws: str, viser_port: int, index: int, stop: asyncio.Event, counts: list[int],
+                  watch_jobs: bool) -> None:
+    """One browser tab's worth of traffic: the 20 Hz state stream and the 3D view's stream (and,
+    ``watch_jobs``, the Jobs view's event stream: a job's progress and loss curves)."""
+    async with contextlib.AsyncExitStack() as sockets:
+        streams = [
+            await sockets.enter_async_context(websockets.connect(
+                f"{base_ws}/ws/state?client_id=bench-viewer-{index}", max_size=None)),
+            await sockets.enter_async_context(websockets.connect(
+                f"ws://127.0.0.1:{viser_port}/c/bench-viewer-{index}", max_size=None,
+                subprotocols=[f"viser-v{viser.__version__}"], compression=None)),
+        ]
+        if watch_jobs:
+            streams.append(await sockets.enter_async_context(websockets.connect(f"{base_ws}/ws/jobs",
+                                                                                max_size=None)))
 
         async def drain(ws) -> None:
             async for _ in ws:
                 counts[index] += 1
 
-        tasks = [asyncio.create_task(drain(state)), asyncio.create_task(drain(view))]
+        tasks = [asyncio.create_task(drain(ws)) for ws in streams]
         await stop.wait()
         for task in tasks:
             task.cancel()
@@ -116,45 +108,82 @@ async def _discard(ws) -> None:
         pass
 
 
-async def _measure(http: _Api, port: int, viser_port: int, json_output: bool) -> dict[str, Any]:
+async def _measure(http: Api, port: int, viser_port: int, json_output: bool, watch_jobs: bool) -> dict[str, Any]:
     base_ws = f"ws://127.0.0.1:{port}"
     stop = asyncio.Event()
     counts = [0] * N_VIEWERS
-    viewers = [asyncio.create_task(_viewer(base_ws, viser_port, i, stop, counts)) for i in range(N_VIEWERS)]
+    viewers = [asyncio.create_task(_viewer(base_ws, viser_port, i, stop, counts, watch_jobs))
+               for i in range(N_VIEWERS)]
     await asyncio.sleep(1.0)  # let every viewer receive its first scene
     http.post("/api/stats/reset")
+    started_s = time.time()
     sent = await _stream(base_ws, json_output)
     stats = http.get("/api/stats")
+    ended_s = time.time()
     stop.set()
     await asyncio.gather(*viewers, return_exceptions=True)
-    return {"frames_sent": sent, "stats": stats, "viewer_messages": counts}
+    return {"frames_sent": sent, "stats": stats, "viewer_messages": counts, "window_s": (started_s, ended_s)}
 
 
-def run(json_output: bool = False) -> dict[str, Any]:
+def run(json_output: bool = False, during_training: bool = False) -> dict[str, Any]:
     """Run the benchmark; returns the figures (``studio bench`` prints them as one JSON object).
-    ``json_output``: ``--json`` was asked (no progress bar when stdout is a pipe)."""
-    port, viser_port = _free_port(), _free_port()
+
+    Args:
+        json_output: ``--json`` was asked (no progress bar when stdout is a pipe).
+        during_training: Measure while a training job runs (``--during-training``).
+    """
     with tempfile.TemporaryDirectory(prefix="studio-bench-teleop-") as tmp:
-        log_path = Path(tmp) / "serve.log"
-        env = {k: v for k, v in os.environ.items() if k != "STUDIO_TOKEN"}
-        with open(log_path, "wb") as log:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "studio", "serve", "--host", "127.0.0.1", "--port", str(port),
-                 "--viser-port", str(viser_port), "--data", str(Path(tmp) / "episodes")],
-                stdout=log, stderr=subprocess.STDOUT, env=env)
-        try:
-            http = _Api(f"http://127.0.0.1:{port}")
-            _wait_healthy(http, proc, log_path)
+        data_dir = Path(tmp) / "episodes"
+        if during_training:
+            training.record_training_set(data_dir)
+        job = None
+        with served(data_dir, Path(tmp) / "serve.log") as (http, port):
             viser_port = http.get("/api/config")["viser_port"]
             http.post("/api/source", {"source": "pose_stream"})
-            result = asyncio.run(_measure(http, port, viser_port, json_output))
-        finally:
-            proc.send_signal(signal.SIGINT)
+            if during_training:
+                job = training.ServedTrainingJob(http, training.training_form()).start()
             try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5)
+                if job is not None:  # steady training, not its start-up, beside the measurement
+                    job.wait_epochs(1, timeout_s=_FIRST_EPOCH_TIMEOUT_S)
+                result = asyncio.run(_measure(http, port, viser_port, json_output, watch_jobs=job is not None))
+                if job is not None:  # the epoch running as the measurement ended
+                    epochs = job.wait_epochs(len(training.read_epochs(job.run_dir)) + 1,
+                                             timeout_s=_FIRST_EPOCH_TIMEOUT_S)
+            finally:
+                if job is not None and job.record is not None:
+                    job.stop()
+        figures = _figures(result)
+        if job is not None:
+            figures.update(_training_figures(data_dir, job, epochs, result["window_s"]))
+    return figures
+
+
+def _training_figures(data_dir: Path, served_job: training.ServedTrainingJob, epochs: list[training.Epoch],
+                      window_s: tuple[float, float]) -> dict[str, Any]:
+    """The job's epochs during the measurement against the same epochs of the same job run alone
+    (the same parameters, in the same data folder, the studio stopped)."""
+    during = training.overlapping(epochs, *window_s)
+    alone = []
+    if during:
+        numbers = {e.number for e in during}
+        with training.TrainingJob(data_dir, served_job.params()) as job:
+            last = max(numbers)
+            alone = [e for e in job.wait_epochs(last, timeout_s=_FIRST_EPOCH_TIMEOUT_S + 60.0 * last)
+                     if e.number in numbers]
+    during_s, alone_s = training.median_epoch_s(during), training.median_epoch_s(alone)
+    return {
+        "job": "train",
+        "epoch_s_during": _round(during_s),
+        "epoch_s_alone": _round(alone_s),
+        "epoch_slowdown": _round(during_s / alone_s) if during_s and alone_s else None,
+        "epochs_compared": [e.number for e in during],
+        "job_threads": served_job.record["threads"],
+        "job_nice": NICE_INCREMENT,
+        "job_episodes": training.TRAINING_EPISODES,
+    }
+
+
+def _figures(result: dict[str, Any]) -> dict[str, Any]:
     stats = result["stats"]
     return {
         "latency_ms_p50": _round(stats["pose_latency_ms_p50"]),
@@ -173,20 +202,6 @@ def run(json_output: bool = False) -> dict[str, Any]:
         "viewer_messages_received": sum(result["viewer_messages"]),
         "cpu_count": os.cpu_count(),
     }
-
-
-def _wait_healthy(http: _Api, proc: subprocess.Popen, log_path: Path, timeout_s: float = 90.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"studio serve exited with {proc.returncode}: {log_path.read_text()[-2000:]}")
-        try:
-            if http.get("/api/health").get("ok"):
-                return
-        except (urllib.error.URLError, OSError):
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"studio serve did not become healthy in {timeout_s:.0f} s: {log_path.read_text()[-2000:]}")
 
 
 def _round(value: float | None) -> float | None:

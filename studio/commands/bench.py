@@ -1,9 +1,15 @@
-"""`studio bench sim|teleop|policy --json`: each prints one JSON object on stdout."""
+"""`studio bench sim|teleop|policy|library|autonomy --json`: each prints one JSON object on stdout.
+
+``studio bench teleop --during-training`` measures teleoperation while a training job runs beside
+the server (the JSON says ``"job": "train"`` and how much slower its epochs ran).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+
+from studio.commands.exceptions import CommandError
 
 
 def _sim(args: argparse.Namespace) -> dict:
@@ -15,7 +21,7 @@ def _sim(args: argparse.Namespace) -> dict:
 def _teleop(args: argparse.Namespace) -> dict:
     from studio.bench.teleop import run
 
-    return run(json_output=args.json)
+    return run(json_output=args.json, during_training=args.during_training)
 
 
 def _policy(args: argparse.Namespace) -> dict:
@@ -24,18 +30,37 @@ def _policy(args: argparse.Namespace) -> dict:
     return benchmark(seed=args.seed)
 
 
+def _library(args: argparse.Namespace) -> dict:
+    from studio.bench.library import run
+
+    return run(seed=args.seed, json_output=args.json)
+
+
+def _autonomy(args: argparse.Namespace) -> dict:
+    from studio.bench.autonomy import run
+
+    return run(json_output=args.json)
+
+
 # benchmark -> what measures it (each module is imported only when its benchmark runs)
-BENCHES = {"sim": _sim, "teleop": _teleop, "policy": _policy}
+BENCHES = {"sim": _sim, "teleop": _teleop, "policy": _policy, "library": _library, "autonomy": _autonomy}
+#: the benchmarks that can run beside a training job
+DURING_TRAINING = frozenset({"teleop"})
 
 
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("which", choices=sorted(BENCHES), help="what to measure")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--during-training", action="store_true",
+                        help="teleop only: measure while a training job runs on the same machine, and how much "
+                             "slower its epochs get (about a minute more)")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.during_training and args.which not in DURING_TRAINING:
+        raise CommandError(f"--during-training is for `studio bench teleop`, not `studio bench {args.which}`")
     from policy.model.cpu import host_features
 
     result = BENCHES[args.which](args)

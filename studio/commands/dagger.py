@@ -38,6 +38,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                                                 "recorded without it")
     add_drive_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
+    parser.add_argument("--progress-jsonl", action="store_true",
+                        help="print one JSON object a line on stdout as scenes end, for a job runner: "
+                             '{"type": "progress", "step", "steps", "elapsed_s", "eta_s"} and {"type": "result", '
+                             "...} (what --json prints) at the end")
     parser.set_defaults(func=run)
 
 
@@ -56,10 +60,12 @@ def run(args: argparse.Namespace) -> int:
         scene_options,
     )
     from studio.episodes import EpisodeLibraryError
-    from studio.core.progress import bar
+    from studio.core.progress import ProgressLines, bar
     from studio.recording.exceptions import RecordingError
     from studio.workflows.dagger import RolloutSettings, collect_rollouts, summarise
 
+    if args.json and args.progress_jsonl:
+        raise CommandError("give one of --json (one summary document) and --progress-jsonl (a line as it goes)")
     heights = parse_bed_heights(args.bed_heights)
     if not args.checkpoint.is_file():
         raise CommandError(f"no checkpoint at {args.checkpoint}")
@@ -82,14 +88,27 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(one_line(exc)) from exc
     torch.set_num_threads(1)
     library = open_library(args.data, "dagger", create=True)
-    progress = bar(len(heights) * settings.rollouts_per_height, desc="rollouts", json_output=args.json, unit="scene")
+    total = len(heights) * settings.rollouts_per_height
+    progress = bar(total, desc="rollouts", json_output=args.json or args.progress_jsonl, unit="scene")
+    lines = ProgressLines() if args.progress_jsonl else None
+    done = [0]  # scenes recorded (a disabled bar counts nothing)
+
+    def on_rollout(rollout) -> None:
+        progress.update(1)
+        done[0] += 1
+        if lines is not None:
+            lines.progress(done[0], total, force=done[0] == total, step=done[0], steps=total)
+
     try:
-        rollouts = collect_rollouts(args.checkpoint, library, settings, on_rollout=lambda r: progress.update(1))
+        rollouts = collect_rollouts(args.checkpoint, library, settings, on_rollout=on_rollout)
     except (PolicyError, RecordingError, EpisodeLibraryError) as exc:
         raise CommandError(one_line(exc)) from exc
     finally:
         progress.close()
         library.close()
+    if lines is not None:
+        lines.emit("result", **summarise(rollouts), scenes=[r.model_dump(mode="json") for r in rollouts])
+        return 0
     if args.json:
         print(json.dumps({**summarise(rollouts), "scenes": [r.model_dump() for r in rollouts]}))
         return 0

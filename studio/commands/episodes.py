@@ -5,14 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import get_args
 
 from pydantic import ValidationError
 
-from studio.commands.exceptions import CommandError, one_line
+from studio.commands.exceptions import CommandError, one_line, option_error
 from studio.commands.options import open_library
 from studio.episodes.exceptions import EpisodeLibraryError
 from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
 from studio.episodes.models import EpisodeList, EpisodeListItem, EpisodeSummary
+from studio.episodes.query import MAX_PAGE, EpisodeQuery, SortColumn
 from studio.recording.exceptions import RecordingError
 
 
@@ -22,11 +24,24 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"data folder (default: {DEFAULT_DATA_DIR}/)")
     sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
 
-    p = sub.add_parser("list", parents=[common], help="list episodes")
-    p.add_argument("--json", action="store_true", help='print {"episodes": [...]}')
+    p = sub.add_parser("list", parents=[common], help="list episodes (filter, sort, page)")
+    p.add_argument("--json", action="store_true", help='print {"episodes": [...], "total": N}')
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--deleted", action="store_true", help="list the trash instead")
+    which.add_argument("--trashed", "--deleted", dest="trashed", action="store_true", help="list the trash instead")
     which.add_argument("--all", action="store_true", help="list live and deleted episodes")
+    p.add_argument("--source", metavar="SOURCE", help="only episodes from this source (scripted, gizmo, ...)")
+    p.add_argument("--success", choices=["yes", "no", "unlabelled"], help="only episodes with this success label")
+    p.add_argument("--split", choices=["train", "validation", "test", "none"],
+                   help="only episodes in this split ('none': no split assigned)")
+    p.add_argument("--tag", metavar="TAG", help="only episodes with this tag")
+    p.add_argument("--bed-min", type=float, metavar="CM", help="only bed heights of at least CM")
+    p.add_argument("--bed-max", type=float, metavar="CM", help="only bed heights of at most CM")
+    p.add_argument("--text", metavar="TEXT", help="only episodes whose notes contain TEXT (any case)")
+    p.add_argument("--sort", choices=list(get_args(SortColumn)), default="created",
+                   help="sort by this column (default: created; ties by id)")
+    p.add_argument("--desc", action="store_true", help="sort descending")
+    p.add_argument("--limit", type=int, metavar="N", help=f"at most N episodes, 1-{MAX_PAGE} (default: all)")
+    p.add_argument("--offset", type=int, default=0, metavar="N", help="skip the first N matches")
     p.set_defaults(func=_list)
 
     p = sub.add_parser("show", parents=[common], help="show one episode")
@@ -39,7 +54,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--success", choices=["yes", "no", "unset"])
     p.add_argument("--phase-boundary", metavar="STEP", help="first step of the lift phase, or 'unset'")
     p.add_argument("--notes")
-    p.add_argument("--split", choices=["train", "validation", "unset"])
+    p.add_argument("--split", choices=["train", "validation", "test", "unset"])
     p.add_argument("--tag", action="append", default=[], metavar="TAG", help="add a tag (repeatable)")
     p.add_argument("--untag", action="append", default=[], metavar="TAG", help="remove a tag (repeatable)")
     p.add_argument("--json", action="store_true")
@@ -59,7 +74,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=["npz"], default="npz")
     p.add_argument("--out", required=True, metavar="FILE", help="the .npz file to write")
     p.add_argument("--ids", help="comma-separated episode ids (default: all live episodes)")
-    p.add_argument("--split", choices=["train", "validation"])
+    p.add_argument("--split", choices=["train", "validation", "test"])
     p.add_argument("--success-only", action="store_true", help="only episodes labelled successful")
     p.add_argument("--steps", type=int, help="sequence length T (default: the shortest episode)")
     p.add_argument("--json", action="store_true")
@@ -78,17 +93,55 @@ def _run(args: argparse.Namespace, action) -> int:
 
 def _list_item(library: EpisodeLibrary, s: EpisodeSummary) -> EpisodeListItem:
     return EpisodeListItem(id=s.id, file=str((library.data_dir / s.file).resolve()), steps=s.steps,
-                           bed_height_cm=s.bed_height_cm, source=s.source, status=s.status, labels=s.labels)
+                           bed_height_cm=s.bed_height_cm, source=s.source, status=s.status, labels=s.labels,
+                           labels_revision=s.labels_revision)
+
+
+_QUERY_OPTIONS = {"source": "--source", "success": "--success", "split": "--split", "tag": "--tag",
+                  "bed_height_min_cm": "--bed-min", "bed_height_max_cm": "--bed-max", "status": "--trashed/--all",
+                  "text": "--text", "sort": "--sort", "order": "--desc", "offset": "--offset", "limit": "--limit",
+                  "": "--bed-min/--bed-max"}  # "": the model-wide check (the range)
+
+
+def _list_query(args: argparse.Namespace) -> EpisodeQuery:
+    try:
+        return EpisodeQuery(
+            source=args.source, success=args.success, split=args.split, tag=args.tag,
+            bed_height_min_cm=args.bed_min, bed_height_max_cm=args.bed_max,
+            status="all" if args.all else "trashed" if args.trashed else "live", text=args.text,
+            sort=args.sort, order="desc" if args.desc else "asc", offset=args.offset,
+            limit=MAX_PAGE if args.limit is None else args.limit)
+    except ValidationError as exc:
+        raise option_error(exc, _QUERY_OPTIONS, "") from exc
+
+
+def _query_all(library: EpisodeLibrary, query: EpisodeQuery, everything: bool) -> tuple[list[EpisodeSummary], int]:
+    """The query's page, or (``everything``) every match from its offset on, page after page."""
+    page = library.query(query)
+    episodes = list(page.episodes)
+    while everything and page.episodes and query.offset + len(episodes) < page.total:
+        page = library.query(query.model_copy(update={"offset": query.offset + len(episodes)}))
+        episodes += page.episodes
+    return episodes, page.total
 
 
 def _list(args: argparse.Namespace) -> int:
+    query = _list_query(args)
+
     def action(library: EpisodeLibrary) -> int:
-        episodes = library.list(deleted=None if args.all else args.deleted)
+        episodes, total = _query_all(library, query, everything=args.limit is None)
         if args.json:
-            print(EpisodeList(episodes=[_list_item(library, s) for s in episodes]).model_dump_json())
+            print(EpisodeList(episodes=[_list_item(library, s) for s in episodes], total=total).model_dump_json())
             return 0
         if not episodes:
-            print(f"no episodes in {library.data_dir}" + ("" if args.deleted else " (record some: studio demo --episodes 9)"))
+            filters = query.model_dump(exclude_defaults=True, exclude={"status", "sort", "order", "offset", "limit"})
+            if total:
+                print(f"no episodes past offset {query.offset} ({total} match)")
+            elif filters:
+                print(f"no episodes match the filters in {library.data_dir}")
+            else:
+                print(f"no episodes in {library.data_dir}"
+                      + ("" if query.status == "trashed" else " (record some: studio demo --episodes 9)"))
             return 0
         print(f"{'id':<22} {'steps':>5} {'bed cm':>6} {'source':<10} {'status':<9} {'success':<7} {'split':<10} tags")
         for s in episodes:
@@ -98,6 +151,8 @@ def _list(args: argparse.Namespace) -> int:
                   f"{s.labels.split or '-':<10} {','.join(s.labels.tags)}")
         if any(s.deleted for s in episodes):
             print("* in the trash (studio episodes restore ID)")
+        if len(episodes) < total:
+            print(f"showing {query.offset + 1}-{query.offset + len(episodes)} of {total} (--offset N, --limit N)")
         return 0
     return _run(args, action)
 

@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from studio.core.progress import bar
+from studio.core.progress import ProgressLines, bar
 
 
 def _heights(text: str) -> tuple[float, ...]:
@@ -47,8 +47,18 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     parser.add_argument("--steps", type=int, default=260, help="control steps per trial (default 260 = 13 s)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--progress-jsonl", action="store_true",
+                        help="print one JSON object a line on stdout as trials end, for a job runner: "
+                             '{"type": "progress", "step", "steps", "elapsed_s", "eta_s"}, {"type": "trial", '
+                             '"bed_height_cm", "trial", "reaching_success", "lifting_success", "reasons"} and '
+                             '{"type": "result", ...} (what --json prints) at the end')
     parser.add_argument("--trials-out", type=Path, default=None,
-                        help="also write every trial (verdict, reasons, hand height, wrist torque) as JSON lines")
+                        help="also write every trial (verdict, reasons, hand height, wrist torque, SKNet a / b) "
+                             "as JSON lines")
+    parser.add_argument("--plots", type=Path, default=None, metavar="DIR",
+                        help="also write the plots of SPEC §10 into DIR (created): wrist_torque.png, "
+                             "hand_height.png and sknet_ab.png (SKNet a / b; skipped for the scripted "
+                             "demonstrator and a baseline model)")
     parser.set_defaults(func=run)
 
 
@@ -65,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.trials < 1:
         raise CommandError(f"--trials must be at least 1, got {args.trials}")
+    if args.json and args.progress_jsonl:
+        raise CommandError("give one of --json (one summary document) and --progress-jsonl (a line as it goes)")
     try:
         noise = NoiseSettings(noise_rad=args.noise_rad, noise_tau_s=args.noise_tau_s).model_dump()
     except ValidationError as exc:
@@ -75,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         scenes = SceneDraw(seed=args.seed, **scene_options(args))
     except ValidationError as exc:
         raise option_error(exc, SCENE_OPTION_NAMES, model_level="min_along_body_m") from exc
+    if args.plots is not None:
+        _check_plots_dir(args.plots)
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
@@ -101,11 +115,20 @@ def run(args: argparse.Namespace) -> int:
                                "they shape a policy's predictions, the scripted demonstrator has none")
         spec = PolicySpec(kind="scripted", **noise)
     total = args.trials * len(args.bed_heights)
-    progress = bar(total, desc="eval", json_output=args.json, unit="trial")
+    progress = bar(total, desc="eval", json_output=args.json or args.progress_jsonl, unit="trial")
+    lines = ProgressLines() if args.progress_jsonl else None
     failures: list[str] = []
+    done = [0]  # trials ended (a disabled bar counts nothing)
 
     def on_trial(result) -> None:
         progress.update(1)
+        done[0] += 1
+        if lines is not None:
+            verdict = result.verdict
+            lines.emit("trial", bed_height_cm=result.bed_height_cm, trial=result.trial,
+                       reaching_success=verdict.reaching_success, lifting_success=verdict.lifting_success,
+                       reasons=verdict.reasons)
+            lines.progress(done[0], total, force=done[0] == total, step=done[0], steps=total)
         if not (result.verdict.reaching_success and result.verdict.lifting_success):
             failures.append(f"{result.bed_height_cm:g} cm trial {result.trial}: " + "; ".join(result.verdict.reasons))
 
@@ -117,11 +140,29 @@ def run(args: argparse.Namespace) -> int:
         with open(args.trials_out, "w") as fh:
             for t in trials:
                 fh.write(t.model_dump_json() + "\n")
-    if args.json:
+    plots: list[Path] = []
+    skipped: dict[str, str] = {}
+    if args.plots is not None:
+        from studio.evaluation.plots import SKNET_AB_PNG, SKNET_SKIPPED, has_sknet_weights, write_plots
+
+        try:
+            plots = write_plots(trials, args.plots)
+        except OSError as exc:
+            raise CommandError(f"--plots: cannot write into {args.plots}: {one_line(exc)}") from exc
+        if not has_sknet_weights(trials):
+            skipped[SKNET_AB_PNG] = SKNET_SKIPPED
+    if args.json or lines is not None:
         out = report.model_dump(exclude_none=True)
         if report.drive is not None:  # in full, as a dagger scene reports it
             out["drive"] = report.drive.model_dump()
-        print(json.dumps(out))
+        if args.plots is not None:  # only then: the document is unchanged without --plots
+            out["plots"] = [str(p) for p in plots]
+            if skipped:
+                out["plots_skipped"] = skipped
+        if lines is not None:
+            lines.emit("result", **out)
+        else:
+            print(json.dumps(out))
         return 0
     pushed = f" (pushed: {args.noise_rad:g} rad over {args.noise_tau_s:g} s)" if args.noise_rad > 0 else ""
     drive = ""
@@ -148,7 +189,24 @@ def run(args: argparse.Namespace) -> int:
                   f"lifting {sum(r.lifting_success for r in rows)}/{n}")
     for line in failures[:20]:
         print("  failed:", line)
+    for path in plots:
+        print("plot:", path)
+    for note in skipped.values():
+        print("plot:", note)
     return 0
+
+
+def _check_plots_dir(path: Path) -> None:
+    """Refuse, before any trial, a --plots folder that cannot be made or written into."""
+    from studio.commands.exceptions import CommandError
+
+    if path.exists() and not path.is_dir():
+        raise CommandError(f"--plots: {path} exists and is not a folder")
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise CommandError(f"--plots: cannot write into {parent}")
 
 
 def _check_ensemble(paths) -> None:

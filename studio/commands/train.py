@@ -1,5 +1,5 @@
-"""``studio train [--model sknet|baseline] [--epochs N] [--data DIR] [--episodes ID ...] --out RUN_DIR
-[--config FILE] [--set PATH=VALUE ...]``.
+"""``studio train [--model sknet|baseline] [--epochs N] [--data DIR] [--episodes ID ...] [--imitate all|operator]
+--out RUN_DIR [--config FILE] [--set PATH=VALUE ...] [--json | --progress-jsonl]``.
 
 A thin entry point over :func:`policy.train.train`. The user options are a handful; every other
 knob is a field of :class:`policy.config.TrainConfig`, set from a ``--config`` file (YAML or JSON,
@@ -9,7 +9,7 @@ model.temperature=0.05``) and listed, with its type, default and description, by
 drive (each drive setting not given); ``--config``; ``--set``; the user options. The ``--init``
 checkpoint's architecture and compensation replace whatever was given (its weights and bounds
 carry them). Shows a progress bar on a terminal (epochs, losses, ETA) and ends with where the best
-checkpoint is.
+checkpoint is; ``--progress-jsonl`` prints the same as JSON lines for a job runner (:mod:`studio.jobs`).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", metavar="DIR", help=f"episode data folder (default: {defaults.data_dir}/)")
     parser.add_argument("--episodes", nargs="+", metavar="ID",
                         help="episode ids to use (space- or comma-separated; default: every live episode "
-                             "not labelled failed). Those labelled split=validation validate")
+                             "not labelled failed). Those labelled split=validation validate; split=test is held out")
     parser.add_argument("--validation-episodes", nargs="+", metavar="ID", help="more episodes to validate on")
     parser.add_argument("--success-only", action="store_true", help="only episodes labelled successful")
     parser.add_argument("--tag", action="append", metavar="TAG",
@@ -53,6 +53,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="start from this checkpoint's weights and normalisation bounds, e.g. to fine-tune on "
                              "relabelled rollouts (studio dagger); its architecture and compensation replace "
                              "the model settings, and its drive is named for each drive setting not given")
+    parser.add_argument("--imitate", choices=["all", "operator"],
+                        help="which steps to learn from: all, or operator (HG-DAgger: a rollout's steps an "
+                             "operator drove after taking over; the policy's own steps are not imitated), e.g. "
+                             f"--init CKPT --tag takeover --imitate operator (default {defaults.imitate})")
     parser.add_argument("--epochs", type=int, metavar="N",
                         help=f"epochs (default {defaults.epochs}; with --resume: the new total)")
     parser.add_argument("--seed", type=int, metavar="N", help=f"seeds initialisation, shuffling and augmentation "
@@ -74,6 +78,11 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="print every setting (dotted path, type, default, what it does) and exit")
     parser.add_argument("--json", action="store_true",
                         help="print the result (with --list-settings: the settings) as JSON")
+    parser.add_argument("--progress-jsonl", action="store_true",
+                        help="print one JSON object a line on stdout as training goes, for a job runner: "
+                             '{"type": "progress", "epoch", "epochs", "step", "steps", "elapsed_s", "eta_s"} '
+                             'after optimiser steps, {"type": "epoch", ...} with each log.jsonl row, '
+                             '{"type": "result", ...} (what --json prints) at the end')
     parser.epilog = (f"Every other knob (learning rate, loss weights, augmentation, the model's shape, the drive "
                      f"the checkpoints name, ...) is one of the {len(settings(TrainConfig))} settings: "
                      "--list-settings prints them, --config FILE and --set PATH=VALUE set them.")
@@ -97,6 +106,7 @@ USER_SETTINGS: dict[str, tuple[str, Callable[[argparse.Namespace], Any]]] = {
     "model.kind": ("--model", lambda a: a.model),
     "init_checkpoint": ("--init", lambda a: a.init),
     "epochs": ("--epochs", lambda a: a.epochs),
+    "imitate": ("--imitate", lambda a: a.imitate),
     "seed": ("--seed", lambda a: a.seed),
     "threads": ("--threads", lambda a: a.threads),
     "selection.ids": ("--episodes", lambda a: _ids(a.episodes, "--episodes")),
@@ -180,16 +190,18 @@ def _train(args: argparse.Namespace) -> int:
         return _list_settings(args)
     if not args.out:
         raise CommandError("--out RUN_DIR is required (the run folder)")
+    if args.json and args.progress_jsonl:
+        raise CommandError("give one of --json (one summary document) and --progress-jsonl (a line as it goes)")
     from policy.exceptions import PolicyError
     from policy.train import read_log, train
     from studio.episodes import EpisodeLibraryError
-    from studio.core.progress import bar
+    from studio.core.progress import ProgressLines, bar
     from studio.recording import RecordingError
 
     if args.resume:
-        if args.config or args.overrides:
+        if args.config or args.overrides or args.imitate:
             raise CommandError("a resumed run keeps the drive it names and the rest of the settings it was "
-                               "started with (its config.json): give --config and --set to a new run")
+                               "started with (its config.json): give --config, --set and --imitate to a new run")
         # only the epoch total is taken on a resume (policy.train.train); the rest is the run's
         config = TrainConfig(epochs=args.epochs) if args.epochs is not None else TrainConfig()
         kind = _saved_kind(args.out) or config.model.kind
@@ -198,28 +210,44 @@ def _train(args: argparse.Namespace) -> int:
         config = config_from_args(args)
         kind = config.model.kind
         done = 0
-    progress = bar(config.epochs, desc=f"train {kind}", json_output=args.json, unit="epoch")
+    progress = bar(config.epochs, desc=f"train {kind}", json_output=args.json or args.progress_jsonl, unit="epoch")
     progress.update(min(done, config.epochs))
+    lines = ProgressLines() if args.progress_jsonl else None
+    epochs_done = [done]  # the epochs the run has finished, this session's included
+
+    def on_step(step: int, steps: int) -> None:
+        epoch = epochs_done[0] + 1
+        lines.progress((epoch - 1) * steps + step, config.epochs * steps, force=step == steps,
+                       epoch=epoch, epochs=config.epochs, step=step, steps=steps)
 
     def on_epoch(row) -> None:
+        epochs_done[0] = row.epoch
         progress.update(1)
         postfix = {"loss": f"{row.train_loss:.4f}"}
         if row.validation_loss is not None:
             postfix["val"] = f"{row.validation_loss:.4f}"
         progress.set_postfix(postfix, refresh=False)
+        if lines is not None:
+            lines.emit("epoch", **json.loads(row.model_dump_json()))
 
     try:
-        result = train(config, args.out, resume=args.resume, on_epoch=on_epoch)
+        result = train(config, args.out, resume=args.resume, on_epoch=on_epoch,
+                       on_step=on_step if lines is not None else None)
     except (PolicyError, EpisodeLibraryError, RecordingError) as exc:
         raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
     finally:
         progress.close()
     summary = {"run_dir": str(result.run_dir), "best_checkpoint": str(result.best_checkpoint),
                "last_checkpoint": str(result.last_checkpoint), "epochs": result.epochs,
-               "best_epoch": result.best_epoch, "best_validation_loss": result.best_validation_loss}
-    if args.json:
+               "best_epoch": result.best_epoch, "best_validation_loss": result.best_validation_loss,
+               "validation_source": result.validation_source}
+    if lines is not None:
+        lines.emit("result", **summary)
+    elif args.json:
         print(json.dumps(summary))
     else:
-        print(f"trained {kind} for {result.epochs} epochs; best validation loss "
+        which = ("validation loss" if result.validation_source == "validation"
+                 else "training loss (no validation episodes: label some split=validation)")
+        print(f"trained {kind} for {result.epochs} epochs; best {which} "
               f"{result.best_validation_loss:.5f} at epoch {result.best_epoch}: {result.best_checkpoint}")
     return 0

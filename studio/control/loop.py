@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from studio.sim.types import Command, Observation
+from studio.sim.types import Command, MannequinPoses, Observation
 from studio.sim.world import CONTROL_PERIOD_S, SLICE_S, World
 from studio.control.source import CommandSource
 
@@ -30,12 +30,16 @@ class StepRecord:
         events: Discrete happenings: ``{"type": "mode", "mode": "hard"}``,
             ``{"type": "phase", "phase": "lift"}``, ``{"type": "contact", "robot_part": ..,
             "other_part": .., "state": "begin"|"end"}``.
+        mannequin: The mannequin's body poses at the end of the step (what a replay shows), or
+            None where the step was not made by a world.
     """
 
     observation: Observation
     command: Command
     teleop_input: dict[str, Any] | None = None
     events: tuple[dict[str, Any], ...] = field(default_factory=tuple)
+    mannequin: MannequinPoses | None = None
+    annotations: dict[str, Any] | None = None
 
 
 class StepSink(Protocol):
@@ -112,7 +116,8 @@ class ControlLoop:
             events.append({"type": "contact", "robot_part": robot_part, "other_part": other, "state": "end"})
         self._last_contacts = contacts
         self._last_command = command
-        record = StepRecord(obs, command, self._pending_input, tuple(events))
+        record = StepRecord(obs, command, self._pending_input, tuple(events), self.world.mannequin_poses(),
+                            source.step_annotations())
         self._pending_input = None
         if self.sink is not None:
             self.sink.write_step(record)

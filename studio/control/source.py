@@ -81,6 +81,11 @@ class CommandSource(ABC):
         """Input arrival -> the first command that used it, seconds, since the last call (then cleared)."""
         return []
 
+    def step_annotations(self) -> dict[str, Any] | None:
+        """What the source says about the step it just commanded, recorded with it (``/policy/telemetry``:
+        a policy's attention points, SKNet a / b, who drove); None: nothing."""
+        return None
+
     def live_status(self) -> dict[str, Any]:
         """What the page shows about the source (JSON-able; ``calibrated`` when it needs calibration)."""
         return {}

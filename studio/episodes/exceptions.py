@@ -20,3 +20,14 @@ class EpisodeNotFound(EpisodeLibraryError, KeyError):
 
 class EpisodeConflict(EpisodeLibraryError):
     """The operation would overwrite another episode (e.g. restoring over a live one)."""
+
+
+class StaleLabels(EpisodeConflict):
+    """A label change based on labels that someone else has changed since (compare revisions and reload)."""
+
+    def __init__(self, episode_id: str, current: int, expected: int) -> None:
+        super().__init__(f"the labels of episode {episode_id} were changed meanwhile (current revision {current}, "
+                         f"yours {expected}); reload them and try again")
+        self.episode_id = episode_id
+        self.current = current
+        self.expected = expected

@@ -19,9 +19,10 @@ from studio.core.clock import utc_now
 from studio.core.validation import validation_error_line
 
 LABELS_SUFFIX = ".labels.json"
-_TAG = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:-]{0,39}")
+TAG_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:-]{0,39}")
 
-Split = Literal["train", "validation"]
+Split = Literal["train", "validation", "test"]
+"""``test`` episodes are held out: training neither trains nor validates on them."""
 
 
 class EpisodeLabels(BaseModel):
@@ -31,7 +32,7 @@ class EpisodeLabels(BaseModel):
         success: Did the demonstration succeed (None = not judged yet).
         phase_boundary_step: First step of the lift phase (reach -> lift), if marked.
         notes: Free text.
-        split: ``train`` or ``validation`` (None = not assigned).
+        split: ``train``, ``validation`` or ``test`` (held out; None = not assigned).
         tags: Short labels (letters, digits, ``_.:-``), no duplicates.
     """
 
@@ -46,20 +47,30 @@ class EpisodeLabels(BaseModel):
     @field_validator("tags")
     @classmethod
     def _clean_tags(cls, tags: tuple[str, ...]) -> tuple[str, ...]:
-        bad = [t for t in tags if not _TAG.fullmatch(t)]
+        bad = [t for t in tags if not TAG_PATTERN.fullmatch(t)]
         if bad:
             raise ValueError(f"invalid tag(s) {bad}: use 1-40 letters, digits or _.:- (starting with a letter or digit)")
         return tuple(dict.fromkeys(tags))
 
 
 class LabelsFile(BaseModel):
-    """The sidecar's content."""
+    """The sidecar's content.
+
+    Attributes:
+        version: The file format.
+        episode_id: Whose labels.
+        updated: When they were last written.
+        revision: How many times the labels were changed (0 in sidecars written before revisions);
+            a change based on an older revision is refused (:class:`~studio.episodes.exceptions.StaleLabels`).
+        labels: The labels.
+    """
 
     model_config = ConfigDict(extra="ignore")
 
     version: Literal[1] = 1
     episode_id: str
     updated: datetime = Field(default_factory=utc_now)
+    revision: int = Field(default=0, ge=0)
     labels: EpisodeLabels
 
 
@@ -67,8 +78,8 @@ def labels_path(episode_path: Path) -> Path:
     return episode_path.with_name(episode_path.stem + LABELS_SUFFIX)
 
 
-def read_labels(episode_path: Path) -> tuple[EpisodeLabels | None, str | None]:
-    """The sidecar's labels (None if there is none) and a warning if it cannot be read."""
+def read_labels(episode_path: Path) -> tuple[LabelsFile | None, str | None]:
+    """The sidecar (None if there is none) and a warning if it cannot be read."""
     path = labels_path(episode_path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -77,7 +88,7 @@ def read_labels(episode_path: Path) -> tuple[EpisodeLabels | None, str | None]:
     except OSError as exc:
         return None, f"cannot read {path.name}: {exc.strerror or exc}; labels ignored"
     try:
-        return LabelsFile.model_validate_json(text).labels, None
+        return LabelsFile.model_validate_json(text), None
     except ValidationError as exc:
         first = validation_error_line(exc)
         return None, f"cannot read {path.name} ({first}); labels ignored, the file is left as it is"
@@ -86,10 +97,10 @@ def read_labels(episode_path: Path) -> tuple[EpisodeLabels | None, str | None]:
         return None, f"cannot read {path.name} ({first}); labels ignored, the file is left as it is"
 
 
-def write_labels(episode_path: Path, episode_id: str, labels: EpisodeLabels) -> None:
+def write_labels(episode_path: Path, episode_id: str, labels: EpisodeLabels, revision: int) -> None:
     """Write the sidecar atomically (a crash leaves the old or the new labels, never half)."""
     path = labels_path(episode_path)
     temp = path.with_name(f".{path.name}.tmp")
-    temp.write_text(json.dumps(LabelsFile(episode_id=episode_id, labels=labels).model_dump(mode="json"), indent=2)
-                    + "\n", encoding="utf-8")
+    content = LabelsFile(episode_id=episode_id, revision=revision, labels=labels)
+    temp.write_text(json.dumps(content.model_dump(mode="json"), indent=2) + "\n", encoding="utf-8")
     os.replace(temp, path)

@@ -17,12 +17,13 @@ import threading
 from pathlib import Path
 
 from studio import __version__
-from studio.episodes.exceptions import EpisodeConflict, EpisodeNotFound, InvalidEpisodeRef
+from studio.episodes.exceptions import EpisodeConflict, EpisodeNotFound, InvalidEpisodeRef, StaleLabels
 from studio.episodes.export import ExportResult, export_npz
 from studio.episodes.ids import is_episode_id, new_episode_id, validate_episode_id
 from studio.episodes.index import INDEX_FILE, EpisodeIndex
 from studio.episodes.labels import EpisodeLabels, labels_path, read_labels, write_labels
 from studio.episodes.models import EpisodeSummary
+from studio.episodes.query import EpisodePage, EpisodeQuery
 from studio.recording.exceptions import EpisodeFileCorrupt, EpisodeInUse, NotAnEpisodeFile, RecordingError
 from studio.recording.metadata import EpisodeMetadata
 from studio.recording.reader import EpisodeData, check_magic, inspect_episode, is_complete, read_episode
@@ -141,8 +142,8 @@ class EpisodeLibrary:
             old = self._index.get(episode_id)
             if known.get(episode_id) == (rel, stat.st_size, stat.st_mtime_ns) and old is not None:
                 seen.add(episode_id)
-                if sidecar is not None and sidecar != old.labels:
-                    self._index.set_labels(episode_id, sidecar)
+                if sidecar is not None and (sidecar.labels, sidecar.revision) != (old.labels, old.labels_revision):
+                    self._index.set_labels(episode_id, sidecar.labels, sidecar.revision)
                 continue
             try:
                 info = inspect_episode(path)
@@ -156,13 +157,19 @@ class EpisodeLibrary:
                 if not is_locked(path):
                     self.warnings.append(f"skipping {rel}: truncated and not recovered; left untouched")
                 continue  # else: being recorded right now
-            labels = sidecar if sidecar is not None else (old.labels if old is not None else EpisodeLabels())
+            if sidecar is not None:
+                labels, labels_revision = sidecar.labels, sidecar.revision
+            elif old is not None:
+                labels, labels_revision = old.labels, old.labels_revision
+            else:
+                labels, labels_revision = EpisodeLabels(), 0
             meta = info.metadata
             self._index.upsert(EpisodeSummary(
                 id=episode_id, file=rel, created=meta.created, duration_s=info.duration_s, steps=info.steps,
                 bed_height_cm=meta.bed_height_cm, source=meta.source, seed=meta.seed, operator=meta.operator,
                 software_version=meta.software_version, model_hash=meta.model_hash, status=info.status,
-                deleted=deleted, size_bytes=info.size_bytes, labels=labels), stat.st_mtime_ns)
+                deleted=deleted, size_bytes=info.size_bytes, labels=labels, labels_revision=labels_revision),
+                stat.st_mtime_ns)
             seen.add(episode_id)
         self._index.remove([i for i in known if i not in seen])
 
@@ -216,6 +223,11 @@ class EpisodeLibrary:
         """Episodes oldest first: live ones (default), ``deleted=True`` the trash, ``None`` both."""
         return self._index.all(deleted=deleted)
 
+    def query(self, query: EpisodeQuery | None = None) -> EpisodePage:
+        """One page of the episodes matching ``query`` (filters, sort, paging; see :class:`EpisodeQuery`),
+        answered by the index alone: the files are not read."""
+        return self._index.query(query or EpisodeQuery())
+
     def path(self, ref: str) -> Path:
         """The episode's ``.mcap`` file."""
         return self.data_dir / self.get(ref).file
@@ -258,21 +270,34 @@ class EpisodeLibrary:
             self._sync()
 
     # ---------------------------------------------------------- reviewing
-    def label(self, ref: str, **changes) -> EpisodeSummary:
+    def label(self, ref: str, *, expected_revision: int | None = None, **changes) -> EpisodeSummary:
         """Change some labels (``success``, ``phase_boundary_step``, ``notes``, ``split``, ``tags``).
 
+        Each change that succeeds adds 1 to the episode's ``labels_revision`` (kept in the sidecar).
+
+        Args:
+            ref: The episode (id or file path).
+            expected_revision: The ``labels_revision`` the change is based on; if the labels
+                changed since (another browser, another process), nothing is written.
+            **changes: The labels to set; the others stay as they are.
+
         Raises:
-            pydantic.ValidationError: A value of the wrong type or range.
+            StaleLabels: ``expected_revision`` is not the current revision.
+            pydantic.ValidationError: A value of the wrong type or range, or an unknown label.
             ValueError: A phase boundary beyond the episode's steps.
         """
         with self._lock:
-            summary = self.get(ref)
-            labels = EpisodeLabels.model_validate({**summary.labels.model_dump(), **changes})
-            if labels.phase_boundary_step is not None and labels.phase_boundary_step >= max(summary.steps, 1):
-                raise ValueError(f"phase boundary step must be within 0..{summary.steps - 1}, "
-                                 f"got {labels.phase_boundary_step}")
-            write_labels(self.data_dir / summary.file, summary.id, labels)
-            self._index.set_labels(summary.id, labels)
+            with self._index.exclusive():  # other processes' label writes wait, too
+                summary = self.get(ref)
+                if expected_revision is not None and expected_revision != summary.labels_revision:
+                    raise StaleLabels(summary.id, summary.labels_revision, expected_revision)
+                labels = EpisodeLabels.model_validate({**summary.labels.model_dump(), **changes})
+                if labels.phase_boundary_step is not None and labels.phase_boundary_step >= max(summary.steps, 1):
+                    raise ValueError(f"phase boundary step must be within 0..{summary.steps - 1}, "
+                                     f"got {labels.phase_boundary_step}")
+                revision = summary.labels_revision + 1
+                write_labels(self.data_dir / summary.file, summary.id, labels, revision)
+                self._index.set_labels(summary.id, labels, revision)
             return self._index.get(summary.id)
 
     def delete(self, ref: str) -> EpisodeSummary:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from studio.episodes.labels import EpisodeLabels
 
@@ -26,6 +26,8 @@ class EpisodeSummary(BaseModel):
         deleted: In the trash (restorable).
         size_bytes: File size.
         labels: The reviewer's labels.
+        labels_revision: The labels' revision: 0 = never changed, +1 for each change (see
+            :meth:`~studio.episodes.library.EpisodeLibrary.label`'s ``expected_revision``).
     """
 
     model_config = ConfigDict(frozen=True)
@@ -45,6 +47,7 @@ class EpisodeSummary(BaseModel):
     deleted: bool = False
     size_bytes: int = 0
     labels: EpisodeLabels = EpisodeLabels()
+    labels_revision: int = Field(default=0, ge=0)
 
 
 class EpisodeListItem(BaseModel):
@@ -57,9 +60,15 @@ class EpisodeListItem(BaseModel):
     source: str
     status: EpisodeStatus
     labels: EpisodeLabels
+    labels_revision: int
 
 
 class EpisodeList(BaseModel):
-    """``studio episodes list --json``: ``{"episodes": [...]}``."""
+    """``studio episodes list --json``: ``{"episodes": [...], "total": N}``.
+
+    ``total`` counts every episode matching the filters; ``episodes`` is all of them, or the
+    page that ``--offset`` / ``--limit`` asked for.
+    """
 
     episodes: list[EpisodeListItem]
+    total: int

@@ -53,8 +53,13 @@ class TrialResult(BaseModel):
     #: the range the mannequin's placement was drawn in (``--placement-cm``; files without it: 3 cm)
     placement_xy_m: float = PLACEMENT_XY_M
     verdict: TrialVerdict
+    #: per control step (the plots of SPEC §10 and research tools read them)
     left_hand_height_m: list[float]
     wrist_torque_nm: list[float]
+    #: SKNet's branch weights a and b = 1 - a per control step and modality (``{"angle": [..],
+    #: "torque": [..]}``, rounded to 1e-4); None for a source without them (scripted, baseline)
+    sk_a: dict[str, list[float]] | None = None
+    sk_b: dict[str, list[float]] | None = None
 
 
 class HeightResult(BaseModel):
@@ -134,11 +139,40 @@ def run_trial(spec: PolicySpec, bed_height_cm: float, trial: int, seed: int, ste
     s = draw.scene_seed(bed_height_cm, trial)
     obs = world.reset(bed_height_cm=bed_height_cm, placement=MannequinPlacement.sample(s, xy_m=draw.placement_xy_m))
     source = make_source(spec, world, s)
-    traj = drive(world, source, obs, steps)
+    weights = _BranchWeights(source)
+    traj = drive(world, source, obs, steps, on_step=weights.record)
     verdict = judge(traj)
     return TrialResult(policy=source.name, bed_height_cm=bed_height_cm, trial=trial, seed=s,
                        placement_xy_m=draw.placement_xy_m, verdict=verdict,
-                       left_hand_height_m=traj.left_hand_height_m, wrist_torque_nm=traj.wrist_torque_nm)
+                       left_hand_height_m=traj.left_hand_height_m, wrist_torque_nm=traj.wrist_torque_nm,
+                       sk_a=weights.series("a"), sk_b=weights.series("b"))
+
+
+class _BranchWeights:
+    """SKNet's a / b per step, read from a policy source's ``last_step`` after each command."""
+
+    def __init__(self, source: CommandSource) -> None:
+        self.source = source
+        self.steps = 0
+        self.a: dict[str, list[float]] = {}
+        self.b: dict[str, list[float]] = {}
+
+    def record(self, _t: int, _read: Observation) -> None:
+        self.steps += 1
+        step = getattr(self.source, "last_step", None)
+        if step is None or step.sk_a is None or step.sk_b is None:
+            return
+        for name, value in step.sk_a.items():
+            self.a.setdefault(name, []).append(round(value, 4))
+        for name, value in step.sk_b.items():
+            self.b.setdefault(name, []).append(round(value, 4))
+
+    def series(self, which: str) -> dict[str, list[float]] | None:
+        """The recorded series, or None unless every step reported a / b."""
+        found = self.a if which == "a" else self.b
+        if not found or any(len(v) != self.steps for v in found.values()):
+            return None
+        return found
 
 
 def _run_trial_job(args: tuple) -> TrialResult:

@@ -72,7 +72,8 @@ class TrialVerdict(BaseModel):
     reasons: list[str]
 
 
-def _inserted(palm: np.ndarray, neck: np.ndarray) -> bool:
+def palm_inserted(palm: np.ndarray, neck: np.ndarray) -> bool:
+    """The left palm is in the gap under the neck (the insertion criterion)."""
     dx, dy = palm[0] - neck[0], palm[1] - neck[1]
     return abs(dx) < INSERT_X_M and INSERT_Y_M[0] <= dy <= INSERT_Y_M[1] and palm[2] < neck[2]
 
@@ -94,7 +95,7 @@ def judge(trajectory: Trajectory) -> TrialVerdict:
     pitch_deg = np.degrees(np.asarray(trajectory.torso_pitch_rad))
     reasons: list[str] = []
 
-    t_insert = next((t for t in range(n) if _inserted(trajectory.left_palm_m[t], trajectory.neck_m[t])), None)
+    t_insert = next((t for t in range(n) if palm_inserted(trajectory.left_palm_m[t], trajectory.neck_m[t])), None)
     t_lift = None
     if t_insert is not None:
         t_lift = next((t for t in range(t_insert, n) if tau[t] > WRIST_TORQUE_THRESHOLD_NM), None)

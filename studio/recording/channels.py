@@ -1,8 +1,9 @@
 """The channels of an episode file and how one step becomes (and comes back from) messages.
 
-Images and joint states use Foxglove's well-known protobuf schemas, so Foxglove shows them
-as images and joint plots; the discrete channels are JSON with a JSON Schema. Every message
-of step ``n`` carries ``sequence = n``: that is how the reader aligns the channels.
+Images, joint states and the mannequin's body poses use Foxglove's well-known protobuf
+schemas, so Foxglove shows them as images, joint plots and transforms; the discrete channels
+are JSON with a JSON Schema. Every message of step ``n`` carries ``sequence = n``: that is how
+the reader aligns the channels.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import json
 from typing import Any
 
 import numpy as np
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.writer import Writer
@@ -24,7 +26,11 @@ JOINT_STATES = "/joint_states"
 JOINT_COMMANDS = "/joint_commands"
 IMPEDANCE_MODE = "/impedance_mode"
 TELEOP_INPUT = "/teleop/input"
+POLICY_TELEMETRY = "/policy/telemetry"
 EVENTS = "/events"
+#: one transform per mannequin body, parent ``world`` (files recorded before it lack the channel)
+MANNEQUIN_TRANSFORMS = "/mannequin/transforms"
+WORLD_FRAME = "world"
 
 #: channels every complete step has; a step missing one of them is not read back
 STEP_TOPICS = (LEFT_IMAGE, RIGHT_IMAGE, JOINT_STATES, JOINT_COMMANDS, IMPEDANCE_MODE)
@@ -45,6 +51,19 @@ _JSON_SCHEMAS: dict[str, dict[str, Any]] = {
             "joint_targets_rad": {"type": "array", "items": {"type": "number"}},
             "impedance_mode": {"type": "string"},
             "input": {"type": ["object", "null"]},
+        },
+    },
+    POLICY_TELEMETRY: {
+        "title": "studio.PolicyTelemetry",
+        "description": "What a policy saw and thought at the step: attention points (pixels), SKNet a / b per "
+                       "modality, who drove (policy or operator). Only steps a policy run recorded.",
+        "type": "object",
+        "properties": {
+            "step": {"type": "integer"},
+            "driver": {"type": "string"},
+            "points_current_px": {"type": "array"}, "points_predicted_px": {"type": "array"},
+            "points_right_px": {"type": "array"},
+            "sk_a": {"type": ["object", "null"]}, "sk_b": {"type": ["object", "null"]},
         },
     },
     EVENTS: {
@@ -76,6 +95,10 @@ def register_channels(writer: Writer) -> dict[str, int]:
                                                 {"units": "position rad, velocity rad/s, effort N*m"})
     ids[JOINT_COMMANDS] = writer.register_channel(JOINT_COMMANDS, "protobuf", joints_schema,
                                                   {"units": "position = commanded angle, rad"})
+    transforms_schema = writer.register_schema("foxglove.FrameTransforms", "protobuf",
+                                               build_file_descriptor_set(FrameTransforms).SerializeToString())
+    ids[MANNEQUIN_TRANSFORMS] = writer.register_channel(MANNEQUIN_TRANSFORMS, "protobuf", transforms_schema,
+                                                        {"units": "translation m, rotation unit quaternion"})
     for topic, schema in _JSON_SCHEMAS.items():
         schema_id = writer.register_schema(schema["title"], "jsonschema", json.dumps(schema).encode())
         ids[topic] = writer.register_channel(topic, "json", schema_id)
@@ -99,11 +122,33 @@ class StepEncoder:
         for name in joint_names:
             self._states.joints.add(name=name, position=0.0, velocity=0.0, effort=0.0)
             self._commands.joints.add(name=name, position=0.0)
+        self._transforms = FrameTransforms()
+        self._transform_bodies: tuple[str, ...] = ()
+        self._transform_parts: list[tuple[Any, Any, Any]] = []  # (timestamp, translation, rotation) per body
+
+    def _transforms_for(self, bodies: tuple[str, ...]) -> FrameTransforms:
+        """The transforms message for these bodies, built on first use (and again only if they change)."""
+        if bodies != self._transform_bodies:
+            self._transforms = FrameTransforms()
+            for body in bodies:
+                self._transforms.transforms.add(parent_frame_id=WORLD_FRAME, child_frame_id=body)
+            self._transform_parts = [(t.timestamp, t.translation, t.rotation) for t in self._transforms.transforms]
+            self._transform_bodies = bodies
+        return self._transforms
 
     def encode(self, record: StepRecord, stamp_ns: int) -> list[tuple[str, bytes]]:
         obs, command = record.observation, record.command
         seconds, nanos = divmod(stamp_ns, 1_000_000_000)
         out: list[tuple[str, bytes]] = []
+        poses = record.mannequin
+        if poses is not None:  # first: a step that has every STEP_TOPIC then has its poses too
+            transforms = self._transforms_for(poses.bodies)
+            for (stamp, translation, rotation), p, q in zip(self._transform_parts, poses.positions_m.tolist(),
+                                                            poses.wxyz.tolist()):
+                stamp.seconds, stamp.nanos = seconds, nanos
+                translation.x, translation.y, translation.z = p
+                rotation.w, rotation.x, rotation.y, rotation.z = q
+            out.append((MANNEQUIN_TRANSFORMS, transforms.SerializeToString()))
         for topic, image in ((LEFT_IMAGE, obs.left_image), (RIGHT_IMAGE, obs.right_image)):
             if image is None:
                 raise ValueError("the world must render eye images to record an episode")
@@ -130,6 +175,8 @@ class StepEncoder:
             "step": step, "source": command.source, "joint_targets_rad": list(command.joint_targets_rad),
             "impedance_mode": command.impedance_mode.value, "input": record.teleop_input,
         }, default=_jsonable).encode()))
+        if record.annotations is not None:
+            out.append((POLICY_TELEMETRY, json.dumps({"step": step, **record.annotations}, default=_jsonable).encode()))
         out.append((EVENTS, json.dumps({
             "step": step, "events": list(record.events),
             "contacts": [{"robot_part": c.robot_part, "other_part": c.other_part, "force_n": float(c.force_n)}
@@ -154,9 +201,24 @@ def decode_image(data: bytes) -> np.ndarray:
 
 
 def decode_joint_states(data: bytes) -> tuple[list[float], list[float], list[float]]:
-    joints = JointStates.FromString(data).joints
-    return ([j.position for j in joints], [j.velocity for j in joints], [j.effort for j in joints])
+    positions, velocities, efforts = [], [], []
+    for j in JointStates.FromString(data).joints:
+        positions.append(j.position)
+        velocities.append(j.velocity)
+        efforts.append(j.effort)
+    return positions, velocities, efforts
 
 
 def decode_joint_positions(data: bytes) -> list[float]:
     return [j.position for j in JointStates.FromString(data).joints]
+
+
+def decode_transforms(data: bytes) -> tuple[tuple[str, ...], list[list[float]], list[list[float]]]:
+    """Child frame names, translations [B][3] (m) and rotations [B][4] (w, x, y, z) of one message."""
+    names, positions, rotations = [], [], []
+    for t in FrameTransforms.FromString(data).transforms:  # each submessage looked up once: ~2x faster
+        p, q = t.translation, t.rotation
+        names.append(t.child_frame_id)
+        positions.append((p.x, p.y, p.z))
+        rotations.append((q.w, q.x, q.y, q.z))
+    return tuple(names), positions, rotations

@@ -31,3 +31,7 @@ class EpisodeFileCorrupt(RecordingError):
 
 class EpisodeInUse(RecordingError):
     """The file is locked by a process that is still writing it."""
+
+
+class StepOutOfRange(RecordingError, IndexError):
+    """A step row that the episode does not have."""

@@ -21,6 +21,8 @@ from studio.server.auth import GuardMiddleware
 from studio.server.exceptions import BodyTooLarge, StudioServerError
 from studio.server.messages import http as m
 from studio.server.routes.control import control_router
+from studio.server.routes.episodes import episodes_router
+from studio.server.routes.jobs import jobs_router
 from studio.server.routes.page import mount_page
 from studio.server.routes.pose_ws import pose_router
 from studio.server.routes.record import record_router
@@ -33,10 +35,12 @@ from studio.sim.exceptions import WorldError
 def create_app(service: StudioService) -> FastAPI:
     """The studio's ASGI app around a started :class:`StudioService`."""
     view = StateView(service)
+    service.relay_key = lambda client, action: view.hub.relay(client, m.ServerNotice(type="key", code=action))
     hub_task: list[asyncio.Task] = []
 
     async def lifespan(app: FastAPI):
         hub_task.append(asyncio.create_task(view.hub.run()))
+        service.jobs.hub.loop = asyncio.get_running_loop()
         yield
         for task in hub_task:
             task.cancel()
@@ -51,6 +55,8 @@ def create_app(service: StudioService) -> FastAPI:
     app.include_router(state_router(service, view))
     app.include_router(control_router(service, view))
     app.include_router(record_router(service))
+    app.include_router(episodes_router(service, view))
+    app.include_router(jobs_router(service.jobs))
     app.include_router(pose_router(service))
     if service.viser_via_proxy:
         app.include_router(viser_proxy_router(service))

@@ -31,6 +31,7 @@ import numpy as np
 
 from studio.control.loop import ControlLoop, StepRecord
 from studio.control.source import CommandSource, LiveSourceInfo
+from studio.evaluation.autonomy import AutonomousRun
 from studio.server.exceptions import Conflict, ControlThreadStopped
 from studio.server.recorder import RecorderFactory, RecordingHandle
 from studio.sim.types import Command, ImpedanceMode, Observation
@@ -43,8 +44,10 @@ T = TypeVar("T")
 
 # Sources that drive themselves, built afresh for each episode from the world and a seed.
 SELF_DRIVING: dict[str, type[ScriptedDemonstrator]] = {"scripted": ScriptedDemonstrator}
-# Every source the page may select: the operator-driven ones (built once), then the self-driving ones.
-SOURCES = ("gizmo", "pose_stream", *SELF_DRIVING)
+# Every source the page may select: the operator-driven ones (built once), then the self-driving ones,
+# then the learned policy (started with a checkpoint by run_policy, not by selecting it).
+POLICY = "policy"
+SOURCES = ("gizmo", "pose_stream", *SELF_DRIVING, POLICY)
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,8 @@ class Snapshot:
     recording: RecordingStatus
     pose_status: dict[str, Any] = field(default_factory=dict)
     last_error: str | None = None
+    held_for: str | None = None
+    autonomy: dict[str, Any] | None = None
     serial: int = 0
 
 
@@ -129,6 +134,14 @@ class ControlThread:
         self._serial = 0
         self.last_error: str | None = None
         self.fatal_error: str | None = None
+        # why the simulation is frozen (an episode under review), or None while it runs
+        self.held_for: str | None = None
+        # the policy's run while "policy" is the source (its telemetry is published every step)
+        self.autonomy: AutonomousRun | None = None
+        #: called (on the recorder's closing thread) with a finished run and its episode id
+        self.on_rollout: Callable[[AutonomousRun, str], None] | None = None
+        #: called on the control thread when a run has judged its last step
+        self.on_run_end: Callable[[AutonomousRun], None] | None = None
         # timing (written by the control thread, read by stats())
         self._periods_s: collections.deque[float] = collections.deque(maxlen=20 * 600)
         self._work_s: collections.deque[float] = collections.deque(maxlen=100 * 60)
@@ -181,9 +194,91 @@ class ControlThread:
         """Like :meth:`submit`, blocking for the result (for viser's callback threads)."""
         return self.submit(fn).result(timeout_s)
 
+    def hold_still(self, reason: str | None) -> None:
+        """Operation: freeze the simulation for ``reason`` (an episode under review), or run it again (None).
+
+        While frozen no slice is simulated, so leaving the hold finds robot and mannequin exactly
+        as they were; operations that would change the scene are refused.
+
+        Raises:
+            Conflict: An episode is being recorded (stop it first).
+        """
+        if reason is not None and self._recording is not None:
+            raise Conflict(f"recording episode {self._recording.episode_id}: stop it before reviewing")
+        self.held_for = reason
+        self._publish()
+
+    @property
+    def driving_source_name(self) -> str:
+        """The operator's source under a takeover of the policy, else the selected source."""
+        run = self.autonomy
+        if self.source_name == POLICY and run is not None and run.driver == "operator":
+            return run.operator_name
+        return self.source_name
+
+    def run_policy(self, run: AutonomousRun, bed_height_cm: float | None, record: bool) -> str | None:
+        """Operation: reset the scene (optionally at a new bed height) and let ``run`` drive; record it
+        as an episode of source ``policy`` when ``record``. Returns the episode id (or None).
+
+        Raises:
+            Conflict: Recording something else, or the robot holds still for a review.
+        """
+        self._check_live()
+        if self._recording is not None:
+            raise Conflict(f"recording episode {self._recording.episode_id}: stop it before running the policy")
+        self._stop_recording("source changed")
+        if self.autonomy is not None:
+            self.autonomy.close()
+        self.source_name = POLICY
+        self.autonomy = run
+        obs = self.world.reset(bed_height_cm=bed_height_cm)
+        self._after_reset(obs)
+        run.reset(obs)
+        self.operator_mode = ImpedanceMode.HARD
+        if not record:
+            self._publish()
+            return None
+        status = self.record_start(None, notes=f"policy {run.checkpoint}", reset_scene=False, model_hash=run.model_hash)
+        return status.episode_id
+
+    def stop_policy(self) -> None:
+        """Operation: the policy stops driving; the robot holds where it is (a recording ends)."""
+        if self.source_name != POLICY:
+            raise Conflict("the policy is not running")
+        self._stop_recording("stopped")
+        self._source_done = True
+        self._publish()
+
+    def take_over(self, via: str) -> AutonomousRun:
+        """Operation: the operator's source ``via`` drives from the targets in force; the policy keeps stepping."""
+        run = self.autonomy
+        if self.source_name != POLICY or run is None or self._source_done:
+            raise Conflict("the policy is not running: nothing to take over")
+        if via not in self._operated:
+            raise Conflict(f"no {via} source to take over with")
+        run.take_over(self.loop.observation, self.world.joint_targets_rad, self.operator_mode,
+                      self._operated[via], via)
+        self.loop.note_input(None)
+        self._publish()
+        return run
+
+    def hand_back(self) -> AutonomousRun:
+        """Operation: the policy drives again, from the current state."""
+        run = self.autonomy
+        if self.source_name != POLICY or run is None or run.driver != "operator":
+            raise Conflict("the operator is not driving the policy's run: nothing to hand back")
+        run.hand_back()
+        self._publish()
+        return run
+
+    def _check_live(self) -> None:
+        if self.held_for is not None:
+            raise Conflict(f"the live robot holds still while {self.held_for}: leave review to drive")
+
     def set_mode(self, mode: str) -> ImpedanceMode:
         """Operation: set or toggle (``"toggle"``) the operator's impedance mode."""
-        selected = self._info(self.source_name)
+        self._check_live()
+        selected = self._info(self.driving_source_name)
         if not selected.operator_driven:
             operated = " or ".join(self._operated)
             raise Conflict(f"{selected.description} switches soft/hard itself; select {operated} to drive")
@@ -194,10 +289,12 @@ class ControlThread:
         self.operator_mode = new
         for source in self._operated.values():
             source.set_operator_mode(new)
+        self._publish()
         return new
 
     def reset(self, bed_height_cm: float | None = None) -> Observation:
         """Operation: stop any recording, reset robot and mannequin (optionally a new bed height)."""
+        self._check_live()
         self._stop_recording("reset")
         obs = self.world.reset(bed_height_cm=bed_height_cm)
         self._after_reset(obs)
@@ -206,8 +303,11 @@ class ControlThread:
     def select_source(self, name: str, seed: int | None = None) -> str:
         """Operation: make ``name`` drive. Operator-driven sources take over the current targets;
         a self-driving one (``scripted``) resets the scene and starts a new demonstration."""
+        self._check_live()
         if name not in SOURCES:
             raise Conflict(f"unknown source {name!r}; expected one of {SOURCES}")
+        if name == POLICY:
+            raise Conflict("the policy starts with a checkpoint: POST /api/autonomy/run (the page's Run button)")
         if name not in self._operated and name not in SELF_DRIVING:
             raise Conflict(f"the {name.replace('_', ' ')} is not available in this build")
         if not self._info(name).operator_driven:
@@ -230,8 +330,9 @@ class ControlThread:
         return name
 
     def record_start(self, max_steps: int | None, operator: str = "", notes: str = "",
-                     reset_scene: bool | None = None) -> RecordingStatus:
+                     reset_scene: bool | None = None, model_hash: str | None = None) -> RecordingStatus:
         """Operation: start recording through the recorder (a demonstration restarts first)."""
+        self._check_live()
         if self._recorder_factory is None:
             raise Conflict("recording is unavailable: the server has no episode library")
         if self._recording is not None:
@@ -243,11 +344,11 @@ class ControlThread:
             obs = self.world.reset()
             self._after_reset(obs)
         seed = None
-        if self_driving:
+        if self.source_name in SELF_DRIVING:
             seed = self._episode_seed
             self._next_seed = seed + 1
         handle = self._recorder_factory(bed_height_cm=self.world.bed_height_cm, source=self.source_name,
-                                        seed=seed, operator=operator, notes=notes)
+                                        seed=seed, operator=operator, notes=notes, model_hash=model_hash)
         self._recording = handle
         self._rec_max_steps = max_steps
         self.loop.note_input(None)  # input noted before the recording began (the last step's) is not part of it
@@ -326,7 +427,10 @@ class ControlThread:
         while not self._stop.is_set():
             self._drain_ops()
             started = time.perf_counter()
-            record = self._tick()
+            if self.held_for is not None:  # frozen for review: no physics, no step, no timing sample
+                record, last_sample = None, None
+            else:
+                record = self._tick()
             ended = time.perf_counter()
             k += 1
             if record is not None:
@@ -358,9 +462,13 @@ class ControlThread:
 
     def _info(self, name: str) -> LiveSourceInfo:
         operated = self._operated.get(name)
+        if name == POLICY:
+            return AutonomousRun.live
         return operated.live if operated is not None else SELF_DRIVING[name].live
 
     def _active_source(self) -> CommandSource:
+        if self.source_name == POLICY:
+            return self.autonomy if self.autonomy is not None and not self._source_done else self._hold
         operated = self._operated.get(self.source_name)
         if operated is not None:
             return operated  # an operator's source keeps driving after a failed slice; the operator decides
@@ -382,9 +490,16 @@ class ControlThread:
 
     def _after_step(self, record: StepRecord) -> None:
         # the operator's input for the next recorded step (each input once, with its step)
-        operated = self._operated.get(self.source_name)
+        operated = self._operated.get(self.driving_source_name)
         if operated is not None:
             self.loop.note_input(operated.take_input())
+        run = self.autonomy if self.source_name == POLICY and not self._source_done else None
+        if run is not None:
+            run.after_step(record.observation, self.world.truth())
+            if run.done(record.observation):
+                self._source_done = True
+                if self.on_run_end is not None:
+                    self.on_run_end(run)  # must return at once (the demo loop starts its next run elsewhere)
         for source in self._operated.values():  # timed even while another source drives
             if source.live.reports_latency:
                 latencies = source.pop_latencies_s()
@@ -404,7 +519,17 @@ class ControlThread:
                 done = self._rec_max_steps is not None and handle.steps >= self._rec_max_steps
                 if done or (self._demonstrator is not None and self._source_done):
                     self._stop_recording("finished")
+                elif run is not None and self._source_done:
+                    closing = self._stop_recording("finished")
+                    closing.add_done_callback(lambda f, run=run, eid=handle.episode_id: self._rollout_saved(run, eid, f))
         self._publish()
+
+    def _rollout_saved(self, run: AutonomousRun, episode_id: str, closing: concurrent.futures.Future) -> None:
+        if closing.exception() is None and self.on_rollout is not None:
+            try:
+                self.on_rollout(run, episode_id)
+            except Exception:  # noqa: BLE001 - a label that cannot be written must not stop the loop
+                log.exception("labelling rollout %s failed", episode_id)
 
     def _after_reset(self, obs: Observation) -> None:
         self.loop.reset(obs)
@@ -479,6 +604,8 @@ class ControlThread:
             recording=self._rec_status,
             pose_status=pose_status,
             last_error=self.last_error,
+            held_for=self.held_for,
+            autonomy=self.autonomy.telemetry() if self.source_name == POLICY and self.autonomy is not None else None,
             serial=self._serial,
         )
 

@@ -28,7 +28,7 @@ class RecordingHandle(Protocol):
 
 class RecorderFactory(Protocol):
     def __call__(self, *, bed_height_cm: float, source: str, seed: int | None, operator: str,
-                 notes: str) -> RecordingHandle: ...
+                 notes: str, model_hash: str | None = None) -> RecordingHandle: ...
 
 
 class LibraryRecording:
@@ -72,8 +72,8 @@ def library_recorder_factory(library: EpisodeLibrary) -> RecorderFactory:
     """A factory that records into ``library`` (the server's data folder)."""
 
     def open_recording(*, bed_height_cm: float, source: str, seed: int | None, operator: str,
-                       notes: str) -> RecordingHandle:
+                       notes: str, model_hash: str | None = None) -> RecordingHandle:
         return LibraryRecording(library, notes, bed_height_cm=bed_height_cm, source=source, seed=seed,
-                                operator=operator)
+                                operator=operator, model_hash=model_hash)
 
     return open_recording

@@ -141,6 +141,8 @@ class LiveScene:
         self._rate_window = (time.perf_counter(), 0)
         self.updates_per_s = 0.0
         self._status_md: viser.GuiMarkdownHandle | None = None
+        self._replay: Callable[[], tuple[np.ndarray, np.ndarray] | None] | None = None
+        self._replaying = False
 
     # ----------------------------------------------------------------- build
     def build(self) -> None:
@@ -208,7 +210,14 @@ class LiveScene:
                 self._snap_back(side)
                 self._notify(event.client, "Watching", "another browser holds control; take over on the page")
                 return
-            if self.control.source_name != "gizmo":
+            run = self.control.autonomy
+            if self.control.source_name == "policy" and run is not None and run.driver == "policy" \
+                    and not self.control.snapshot.source_done:
+                try:  # grabbing a gizmo while the policy drives takes over, at once
+                    self._actions["takeover"](studio_client)
+                except Exception as exc:  # noqa: BLE001 - shown in the 3D view
+                    self._notify(event.client, "Takeover", str(exc))
+            if self.control.driving_source_name != "gizmo":
                 self._snap_back(side)
                 self._notify(event.client, "Gizmos inactive",
                              f"the {self.control.source_name} source drives; select 'gizmo' to drag the hands")
@@ -233,7 +242,7 @@ class LiveScene:
         for k, side in enumerate(ARM_SIDES):
             if self._dragging[side]:
                 continue
-            if self.control.source_name == "gizmo":
+            if self.control.driving_source_name == "gizmo":
                 pos, wxyz = self.control.gizmo.palm_pose(side)
             else:
                 pos, wxyz = site_pos[k], matrix_to_wxyz(site_mat[k].reshape(3, 3))
@@ -275,6 +284,18 @@ class LiveScene:
             wxyzs[name] = _mats_to_wxyz(mats).astype(np.float32)
         return positions, wxyzs
 
+    def show_replay_from(self, poses: Callable[[], tuple[np.ndarray, np.ndarray] | None]) -> None:
+        """Draw the geom poses ``poses()`` returns (an episode under review) instead of the live
+        world's whenever it returns some; the hand gizmos hide meanwhile."""
+        self._replay = poses
+
+    def _set_replaying(self, replaying: bool) -> None:
+        if replaying == self._replaying:
+            return
+        self._replaying = replaying
+        for handle in self._gizmos.values():
+            handle.visible = not replaying
+
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="studio-scene", daemon=True)
         self._thread.start()
@@ -288,21 +309,30 @@ class LiveScene:
         period_s = 1.0 / self.fps
         next_t = time.perf_counter()
         last_follow = last_status = 0.0
+        last_pos = last_mat = None
         d = self._world.data
         while not self._stop.is_set():
             try:
+                replayed = self._replay() if self._replay is not None else None
                 with self._world.lock:
-                    geom_pos = d.geom_xpos.copy()
-                    geom_mat = d.geom_xmat.copy()
+                    if replayed is None:
+                        geom_pos = d.geom_xpos.copy()
+                        geom_mat = d.geom_xmat.copy()
                     site_pos = d.site_xpos[self._palm_sites].copy()
                     site_mat = d.site_xmat[self._palm_sites].copy()
-                positions, wxyzs = self._place(geom_pos, geom_mat)
+                if replayed is not None:
+                    geom_pos, geom_mat = replayed
                 now = time.perf_counter()
+                moved = last_pos is None or not (np.array_equal(geom_pos, last_pos) and np.array_equal(geom_mat, last_mat))
+                if moved:  # a robot holding still (or a paused replay) costs no messages
+                    positions, wxyzs = self._place(geom_pos, geom_mat)
+                    last_pos, last_mat = geom_pos.copy(), geom_mat.copy()
                 with self.server.atomic():
-                    for name, handle in self._handles.items():
+                    self._set_replaying(replayed is not None)
+                    for name, handle in self._handles.items() if moved else ():
                         handle.batched_positions = positions[name]
                         handle.batched_wxyzs = wxyzs[name]
-                    if now - last_follow >= GIZMO_FOLLOW_PERIOD_S:
+                    if replayed is None and now - last_follow >= GIZMO_FOLLOW_PERIOD_S:
                         self._follow_hands(site_pos, site_mat)
                         last_follow = now
                 if now - last_status >= 0.25 and self._status_md is not None:
@@ -338,6 +368,12 @@ class LiveScene:
         rec_text = f"● REC {rec.steps}" + (f"/{rec.max_steps}" if rec.max_steps else "") if rec.recording else "not recording"
         holder = self.lock.holder
         who = f"driven by {holder.label or holder.client_id}" if holder else "control free"
+        if snap.autonomy is not None:
+            a = snap.autonomy
+            who = "the policy drives (O: take over)" if a["driver"] == "policy" else "you drive (O: hand back)"
+            return f"**Impedance: {mode}** · policy step {a['step']}/{a['steps']} · {a['phase']}  \n{who}"
+        if snap.held_for is not None:
+            return f"**REVIEW** · {snap.held_for}; the live robot holds still  \nleave review on the page to drive"
         return f"**Impedance: {mode}** · {rec_text}  \nsource: {snap.source} · {who}  \nkeys: H soft/hard · R record · S stop"
 
 

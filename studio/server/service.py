@@ -7,6 +7,7 @@ pressed in the viser view and a button on the page do exactly the same thing.
 from __future__ import annotations
 
 import contextlib
+import gc
 import io
 import ipaddress
 import itertools
@@ -16,6 +17,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import viser
@@ -24,7 +26,11 @@ from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
 from studio.server.control_lock import ControlLock
 from studio.server.control_thread import ControlThread, RecordingStatus
 from studio.server.exceptions import Conflict, WeakToken
+from studio.server.autonomy import AutonomyDesk
+from studio.server.jobs_desk import DEFAULT_START, JobsDesk
+from studio.server.keys import REVIEW_ACTIONS
 from studio.server.recorder import library_recorder_factory
+from studio.server.review import ReviewDesk
 from studio.server.scene import DEFAULT_FPS, LiveScene
 from studio.sim.types import ImpedanceMode
 from studio.sim.world import DEFAULT_BED_HEIGHT_CM, INITIAL_JOINT_ANGLES_RAD
@@ -62,6 +68,7 @@ class StudioConfig:
             host is not loopback. On loopback without either, no token is required.
         bed_height_cm: Bed height at start.
         scene_fps: 3D scene updates per second.
+        job_command: What runs a job (``[python, -m, studio]`` when None; tests put a stand-in here).
     """
 
     host: str = "127.0.0.1"
@@ -71,6 +78,7 @@ class StudioConfig:
     token: str | None = None
     bed_height_cm: float = DEFAULT_BED_HEIGHT_CM
     scene_fps: float = DEFAULT_FPS
+    job_command: list[str] | None = None
 
     def resolved_token(self) -> str | None:
         """The token the server will require: the given one, else ``$STUDIO_TOKEN``, else a fresh
@@ -100,6 +108,11 @@ class StudioService:
         self.control: ControlThread | None = None
         self.viser: viser.ViserServer | None = None
         self.scene: LiveScene | None = None
+        self.review: ReviewDesk | None = None
+        self.jobs: JobsDesk | None = None
+        self.autonomy: AutonomyDesk | None = None
+        #: sends a key to the page of a studio client id (set by the app's state hub); False if it has none
+        self.relay_key: Callable[[str, str], bool] | None = None
         self.started_at = time.monotonic()
         self._pose_owner: object | None = None
         self._pose_serials: dict[int, int] = {}  # id(connection) -> order of connection, while connected
@@ -115,15 +128,27 @@ class StudioService:
             make_pose_source=lambda model: PoseStreamSource(model, INITIAL_JOINT_ANGLES_RAD, watchdog_s=0.25),
         )
         self.control.start()
+        self.review = ReviewDesk(self.library, self.control, self.lock)
+        self.jobs = JobsDesk(self.library, command_prefix=self.config.job_command)
+        self.jobs.start()  # a job left running by a previous studio is marked interrupted (resumable)
+        self.autonomy = AutonomyDesk(self.library, self.control, self.lock)
         viser_host = self.config.host if is_loopback(self.config.host) else "127.0.0.1"
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner; ours goes to stderr
             self.viser = viser.ViserServer(host=viser_host, port=self.config.viser_port, verbose=False)
         self.scene = LiveScene(self.viser, self.control, self.lock, self.key_actions(), fps=self.config.scene_fps)
+        self.scene.show_replay_from(self.review.geom_poses)
         self.scene.build()
         self.scene.start()
+        # what is loaded now (models, the scene, the app) lives as long as the server: leave it out of
+        # the collector's full passes, which otherwise stall a request that allocates (opening an
+        # episode makes thousands of small objects) by tens of ms
+        gc.collect()
+        gc.freeze()
         self.started_at = time.monotonic()
 
     def stop(self) -> None:
+        if self.jobs is not None:
+            self.jobs.stop()  # running jobs end and become interrupted, resumable on the next start
         if self.scene is not None:
             self.scene.stop()
         if self.control is not None:
@@ -141,11 +166,34 @@ class StudioService:
     # -------------------------------------------------------------- actions
     def key_actions(self) -> dict[str, Any]:
         """Actions the 3D view's hotkeys trigger, by name; each returns a short confirmation."""
-        return {
+        actions: dict[str, Any] = {
             "toggle_mode": lambda client: f"impedance: {self.set_mode('toggle', client).value}",
             "record_start": lambda client: f"recording {self.record_start(client).episode_id}",
             "record_stop": lambda client: f"stopped: {self.record_stop(client).last_episode_id}",
+            "takeover": lambda client: self.toggle_takeover(client),
         }
+        for action in REVIEW_ACTIONS:  # the Episodes view's keys act on the page's timeline and labels
+            actions[action] = lambda client, action=action: self._relay_review_key(client, action)
+        return actions
+
+    def run_policy(self, policy: str | None, bed_height_cm: float | None, record: bool, client_id: str | None,
+                   loop: bool = False, steps: int = 260) -> dict:
+        path = self.jobs.resolve_policy(policy) if policy else DEFAULT_START
+        return self.autonomy.run(path, bed_height_cm, record, client_id, loop=loop, steps=steps)
+
+    def toggle_takeover(self, client_id: str | None, via: str = "gizmo") -> str:
+        """The takeover key: the operator takes over from the policy, or hands back to it."""
+        run = self.control.autonomy
+        if self.control.source_name == "policy" and run is not None and run.driver == "operator":
+            self.autonomy.hand_back(client_id)
+            return "handed back to the policy"
+        self.autonomy.take_over(client_id, via)
+        return f"you drive ({via}); O hands back"
+
+    def _relay_review_key(self, client_id: str | None, action: str) -> str:
+        if client_id is None or self.relay_key is None or not self.relay_key(client_id, action):
+            raise Conflict("open the Episodes view on the studio page: this 3D view is not paired with a page")
+        return ""
 
     def set_mode(self, mode: str, client_id: str | None) -> ImpedanceMode:
         self.lock.check(client_id)
@@ -218,6 +266,9 @@ class StudioService:
                                    "(close the other sender, or reconnect this one)")
                 self._pose_owner = connection
                 pose.start_stream()
+                run = self.control.autonomy
+                if self.control.source_name == "policy" and run is not None and run.driver == "policy":
+                    self.control.submit(lambda: self.control.take_over("pose_stream"))  # a stream starting takes over
         return pose
 
     def calibrate_pose(self, client_id: str | None) -> dict:

@@ -110,3 +110,18 @@ class WorldTruth:
     mannequin_shift_m: float  # planar distance the pelvis has moved since reset
     left_palm_pos_m: np.ndarray
     right_palm_pos_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class MannequinPoses:
+    """World-frame poses of the mannequin's bodies at one instant (copies, safe to keep).
+
+    Attributes:
+        bodies: Body names, in model order (``mannequin_pelvis``, ``mannequin_torso``...).
+        positions_m: [B, 3] body origins, metres.
+        wxyz: [B, 4] body orientations, unit quaternions (w, x, y, z).
+    """
+
+    bodies: tuple[str, ...]
+    positions_m: np.ndarray
+    wxyz: np.ndarray

@@ -18,8 +18,9 @@ import mujoco
 
 from studio.sim.exceptions import InvalidCommand, InvalidSetting
 from studio.sim.impedance import MAX_COMMAND_RATE_RAD_S, ImpedanceController
+from studio.sim.mannequin import neck_centre_m, torso_pitch_rad
 from studio.sim.sensing import ContactSensor, EyeCameras
-from studio.sim.types import JOINT_NAMES, N_JOINTS, Command, ImpedanceMode, Observation, WorldTruth
+from studio.sim.types import JOINT_NAMES, N_JOINTS, Command, ImpedanceMode, MannequinPoses, Observation, WorldTruth
 
 CONTROL_PERIOD_S = 0.05
 SLICE_S = 0.01
@@ -46,6 +47,25 @@ def arm_joint_addresses(model: mujoco.MjModel, joint_names: tuple[str, ...] = JO
 
 def model_path() -> str:
     return str(resources.files("studio.sim").joinpath("assets/repositioning.xml"))
+
+
+def build_model(bed_height_cm: float = DEFAULT_BED_HEIGHT_CM) -> mujoco.MjModel:
+    """The world's model with the mattress top at ``bed_height_cm``: what :class:`World` simulates
+    and what a replay of a recorded episode poses (same geoms, same indices)."""
+    model = mujoco.MjModel.from_xml_path(model_path())
+    place_bed(model, bed_height_cm)
+    return model
+
+
+def place_bed(model: mujoco.MjModel, bed_height_cm: float) -> None:
+    """Move the bed so the mattress top is ``bed_height_cm`` above the floor (the only run-time
+    change to the model's geometry)."""
+    model.body_pos[model.body("bed").id, 2] = check_bed_height(bed_height_cm) / 100.0
+
+
+def mannequin_body_ids(model: mujoco.MjModel) -> np.ndarray:
+    """Ids of the mannequin's bodies (``mannequin_*``), in model order."""
+    return np.array([i for i in range(model.nbody) if model.body(i).name.startswith("mannequin_")], dtype=int)
 
 
 #: "lay the mannequin down again": its displacement along and across the bed is drawn in ±this
@@ -103,18 +123,23 @@ class World:
 
     def __init__(self, config: WorldConfig | None = None) -> None:
         self.config = config or WorldConfig()
-        self.model = mujoco.MjModel.from_xml_path(model_path())
+        self.model = build_model(self.config.bed_height_cm)
         self.data = mujoco.MjData(self.model)
         self.lock = threading.RLock()
         self.controller = ImpedanceController(self.model)
         m = self.model
         self._arm_qpos, self._arm_dof = arm_joint_addresses(m)
         self.joint_limits_rad = np.array([m.jnt_range[m.joint(n).id] for n in JOINT_NAMES])
-        self._bed_body = m.body("bed").id
         self._pelvis_qpos = m.jnt_qposadr[m.joint("mannequin_root").id]
         self._ids = {n: m.body(n).id for n in ("mannequin_pelvis", "mannequin_torso", "mannequin_neck",
                                               "mannequin_head", "mannequin_shin_l", "mannequin_shin_r")}
         self._hip_joint = m.joint("mannequin_hip").id
+        ids = mannequin_body_ids(m)
+        self.mannequin_bodies: tuple[str, ...] = tuple(m.body(i).name for i in ids)
+        # a slice where the bodies are contiguous (they are): half the cost of an index array
+        self._mannequin = slice(ids[0], ids[-1] + 1) if np.array_equal(ids, np.arange(ids[0], ids[-1] + 1)) else ids
+        # forward kinematics of the state now, apart from ``data`` (whose poses lag by one physics step)
+        self._kinematics = mujoco.MjData(m)
         self._palm_sites = (m.site("left_palm_site").id, m.site("right_palm_site").id)
         self.contacts = ContactSensor(m)
         self.cameras = EyeCameras(m, self.config.image_size) if self.config.render else None
@@ -135,7 +160,7 @@ class World:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         bed_z = self.bed_height_cm / 100.0
-        m.body_pos[self._bed_body, 2] = bed_z
+        place_bed(m, self.bed_height_cm)
         a = self._pelvis_qpos
         d.qpos[a:a + 3] = (_PELVIS_XY_M[0] + placement.dx_m, _PELVIS_XY_M[1] + placement.dy_m,
                            bed_z + _PELVIS_ABOVE_MATTRESS_M)
@@ -251,21 +276,33 @@ class World:
     def truth(self) -> WorldTruth:
         """Ground truth for the demonstrator, the success checker and plots."""
         d, ids = self.data, self._ids
-        torso_x_axis = d.xmat[ids["mannequin_torso"]].reshape(3, 3)[:, 0]
-        neck_frame = d.xmat[ids["mannequin_neck"]].reshape(3, 3)
-        neck_centre = d.xpos[ids["mannequin_neck"]] + neck_frame @ np.array([-0.075, 0.0, 0.0])
+        neck = ids["mannequin_neck"]
         a = self._pelvis_qpos
         return WorldTruth(
             bed_height_m=self.bed_height_cm / 100.0,
-            neck_pos_m=neck_centre,
+            neck_pos_m=neck_centre_m(d.xpos[neck], d.xmat[neck]),
             head_pos_m=d.xpos[ids["mannequin_head"]].copy(),
             knee_near_pos_m=d.xpos[ids["mannequin_shin_r"]].copy(),
             hip_pos_m=d.xanchor[self._hip_joint].copy(),
-            torso_pitch_rad=float(np.arcsin(np.clip(-torso_x_axis[2], -1.0, 1.0))),
+            torso_pitch_rad=float(torso_pitch_rad(d.xmat[ids["mannequin_torso"]])),
             mannequin_shift_m=float(np.linalg.norm(d.qpos[a:a + 2] - self._pelvis_start_xy)),
             left_palm_pos_m=d.site_xpos[self._palm_sites[0]].copy(),
             right_palm_pos_m=d.site_xpos[self._palm_sites[1]].copy(),
         )
+
+    def mannequin_poses(self) -> MannequinPoses:
+        """The mannequin's body poses now (copies; call it holding :attr:`lock` when threaded).
+
+        Forward kinematics of the current ``qpos`` on a scratch ``MjData`` (a few µs): after
+        ``mj_step``, ``data.xpos`` still holds the poses from before the last integration, while
+        the observation's joint angles are the state after it. These poses belong to that state,
+        so a replay from recorded joint angles and body poses is exact.
+        """
+        k = self._kinematics
+        k.qpos[:] = self.data.qpos
+        mujoco.mj_kinematics(self.model, k)
+        ids = self._mannequin
+        return MannequinPoses(self.mannequin_bodies, k.xpos[ids].copy(), k.xquat[ids].copy())
 
     def close(self) -> None:
         if self.cameras is not None:

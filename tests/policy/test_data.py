@@ -213,6 +213,21 @@ def test_selection_by_split_success_and_tags(library):
         library.label(third.id, tags=(), success=True)
 
 
+def test_test_split_episodes_are_held_out_from_training_and_validation(library):
+    first, second, third = library.list()
+    library.label(first.id, split="test")
+    library.label(second.id, split="validation")
+    try:
+        train, validation = select_episodes(library, EpisodeSelection())
+        assert [s.id for s in train] == [third.id] and [s.id for s in validation] == [second.id]
+        for selection in (EpisodeSelection(ids=(first.id, third.id)), EpisodeSelection(validation_ids=(first.id,))):
+            with pytest.raises(EmptySelection, match=f"{first.id} are held out for testing"):
+                select_episodes(library, selection)
+    finally:
+        library.label(first.id, split=None)
+        library.label(second.id, split=None)
+
+
 def test_empty_selection_is_a_clear_error(tmp_path):
     with EpisodeLibrary(tmp_path) as empty:
         with pytest.raises(EmptySelection, match="studio demo"):

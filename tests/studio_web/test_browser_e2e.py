@@ -8,7 +8,6 @@ console error fails the test that caused it, unless that test declares the messa
 
 from __future__ import annotations
 
-import os
 import re
 
 import numpy as np
@@ -16,113 +15,13 @@ import pytest
 from PIL import Image
 
 from studio.episodes.library import EpisodeLibrary
+from browser_support import (BROWSER_MARKS, CANVAS_READY_MS, REFUSED_REQUEST, STATE_MS, browser, click, errors,
+                             focus_3d_view, focus_page, open_page, wait_js, wait_mode)
 from waiting import poll, wait_until
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                 "--no-first-run"]
-# readiness bounds, not speed checks: a loaded 2-core CI machine compiles the 3D view's
-# software-WebGL shaders for tens of seconds (a cold clean-clone run once took over 60 s)
-PAGE_READY_MS = 90_000
-CANVAS_READY_MS = 150_000
-STATE_MS = 30_000
-# a refused request (409) is logged by Chromium as a failed resource load
-REFUSED_REQUEST = re.compile(r"Failed to load resource: the server responded with a status of 409")
+__all__ = ["browser", "errors", "open_page"]  # fixtures used by the tests below
 
-pytestmark = [pytest.mark.browser,
-              pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian chromium at /usr/bin/chromium")]
-
-
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield chromium
-        chromium.close()
-
-
-class PageErrors:
-    """Uncaught exceptions and console errors of the pages a test opened."""
-
-    def __init__(self) -> None:
-        self.seen: list[str] = []
-        self.expected: list[re.Pattern] = []
-
-    def watch(self, page) -> None:
-        page.on("pageerror", lambda exc: self.seen.append(f"page error: {exc}"))
-        page.on("console", lambda msg: self.seen.append(f"console error: {msg.text}") if msg.type == "error" else None)
-
-    def expect(self, pattern: re.Pattern) -> None:
-        self.expected.append(pattern)
-
-    def unexpected(self) -> list[str]:
-        return [e for e in self.seen if not any(p.search(e) for p in self.expected)]
-
-
-@pytest.fixture()
-def errors():
-    errors = PageErrors()
-    yield errors
-    assert not errors.unexpected(), f"the page reported errors: {errors.unexpected()}"
-
-
-@pytest.fixture()
-def open_page(browser, studio_server, errors):
-    """Open the studio page (its own browser context) and wait until it is connected and shows the
-    3D view; every page is closed after the test."""
-    contexts = []
-
-    def open_(width=1000, height=640, canvas_state="visible"):
-        # small viewports: swiftshader renders on the CPU, and the cost grows with the pixels
-        context = browser.new_context(viewport={"width": width, "height": height})
-        contexts.append(context)
-        page = context.new_page()
-        errors.watch(page)
-        page.goto(studio_server.page_url())
-        _wait(page, "document.getElementById('conn-status').className === 'conn-up' && "
-                    "document.getElementById('mode-badge').dataset.mode !== undefined",
-              "the page connected to /ws/state and showed the mode", PAGE_READY_MS)
-        page.frame_locator("#viser-frame").locator("canvas").first.wait_for(state=canvas_state,
-                                                                          timeout=CANVAS_READY_MS)
-        return page
-
-    yield open_
-    for context in contexts:
-        context.close()
-
-
-def _wait(page, expression: str, what: str, timeout_ms: int = STATE_MS) -> None:
-    from playwright.sync_api import TimeoutError as PlaywrightTimeout
-
-    try:
-        page.wait_for_function(expression, polling=100, timeout=timeout_ms)
-    except PlaywrightTimeout:
-        focused = page.evaluate("document.activeElement && document.activeElement.tagName")
-        raise AssertionError(f"waited {timeout_ms / 1000:.0f} s for: {what} (the page's focus: {focused})") from None
-
-
-def _wait_mode(page, mode: str) -> None:
-    _wait(page, f"document.getElementById('mode-badge').dataset.mode === '{mode}'", f"the mode badge to say {mode}")
-
-
-# Focus and clicks by script, not by mouse: Playwright's mouse actions wait for the element to be
-# "stable" over animation frames, and a tab compiling its 3D view's shaders may draw none for long.
-# The keys are real key events either way.
-def _focus_page(page) -> None:
-    page.evaluate("document.activeElement && document.activeElement.blur(); window.focus()")
-    assert page.evaluate("document.activeElement.tagName") == "BODY"
-
-
-def _focus_3d_view(page) -> None:
-    page.evaluate("document.getElementById('viser-frame').focus()")
-    assert page.evaluate("document.activeElement.tagName") == "IFRAME"
-
-
-def _click(page, selector: str) -> None:
-    page.locator(selector).dispatch_event("click")
+pytestmark = BROWSER_MARKS
 
 
 def _state(api) -> dict:
@@ -149,7 +48,7 @@ def test_the_page_connects_and_draws_the_scene_and_the_eyes(open_page, studio_ap
     # the 3D view shows a scene, not a blank
     pixels = poll(view_pixels, lambda p: distinct_colours(p) > 40, timeout_s=CANVAS_READY_MS / 1000, period_s=0)
     assert pixels.std() > 10 and distinct_colours(pixels) > 40
-    _wait(page, "document.getElementById('eye-left').src.startsWith('data:image/png') && "
+    wait_js(page, "document.getElementById('eye-left').src.startsWith('data:image/png') && "
                 "document.getElementById('eye-right').src.startsWith('data:image/png')", "both eye images")
     wait_until(lambda: _state(studio_api)["viewers"]["pages"] >= 1, timeout_s=30, what="the server counts the page")
 
@@ -157,52 +56,52 @@ def test_the_page_connects_and_draws_the_scene_and_the_eyes(open_page, studio_ap
 def test_the_impedance_key_toggles_on_the_page_and_in_the_3d_view(open_page, studio_api):
     page = open_page()
     assert page.eval_on_selector("#mode-badge", "el => el.dataset.mode") == "soft"
-    _focus_page(page)
+    focus_page(page)
     page.keyboard.press("H")
-    _wait_mode(page, "hard")
+    wait_mode(page, "hard")
     assert _state(studio_api)["impedance_mode"] == "hard"
     # the same key inside the 3D view (a viser hotkey command)
-    _focus_3d_view(page)
+    focus_3d_view(page)
     page.keyboard.press("H")
-    _wait_mode(page, "soft")
+    wait_mode(page, "soft")
     assert _state(studio_api)["operator_mode"] == "soft"
 
 
 def test_the_help_key_opens_and_closes_the_overlay_without_a_page_error(open_page, errors):
     page = open_page()
-    _focus_page(page)
+    focus_page(page)
     for _ in range(2):
         page.keyboard.press("?")
-        _wait(page, "!document.getElementById('help-overlay').hidden", "the help overlay to open")
+        wait_js(page, "!document.getElementById('help-overlay').hidden", "the help overlay to open")
         assert "toggle soft / hard impedance" in page.locator("#help-keys").inner_text()
         page.keyboard.press("Escape")
-        _wait(page, "document.getElementById('help-overlay').hidden", "the help overlay to close")
+        wait_js(page, "document.getElementById('help-overlay').hidden", "the help overlay to close")
     page.keyboard.press("?")
     page.keyboard.press("?")  # the key toggles it closed again
-    _wait(page, "document.getElementById('help-overlay').hidden", "the second ? to close the overlay")
+    wait_js(page, "document.getElementById('help-overlay').hidden", "the second ? to close the overlay")
     assert not errors.seen  # the defect this guards: every press of ? threw
 
 
 def test_recording_with_the_keys_lands_in_the_library(open_page, studio_api, studio_server):
     page = open_page()
-    _click(page, "#take-control")
-    _wait(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
-    _click(page, "#record-until-stop")
+    click(page, "#take-control")
+    wait_js(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
+    click(page, "#record-until-stop")
     assert page.locator("#record-until-stop").is_checked()
-    _focus_page(page)
+    focus_page(page)
     page.keyboard.press("R")
-    _wait(page, "document.getElementById('rec-badge').dataset.recording === 'true'", "the REC badge")
+    wait_js(page, "document.getElementById('rec-badge').dataset.recording === 'true'", "the REC badge")
     wait_until(lambda: _state(studio_api)["recording_state"]["steps"] >= 12, timeout_s=30,
                what="12 recorded steps")
     page.keyboard.press("S")
-    _wait(page, "document.getElementById('rec-badge').dataset.recording === 'false'", "recording to stop")
-    _wait(page, "document.getElementById('rec-detail').dataset.lastEpisode !== ''", "the saved episode's id")
+    wait_js(page, "document.getElementById('rec-badge').dataset.recording === 'false'", "recording to stop")
+    wait_js(page, "document.getElementById('rec-detail').dataset.lastEpisode !== ''", "the saved episode's id")
     episode_id = page.eval_on_selector("#rec-detail", "el => el.dataset.lastEpisode")
     with EpisodeLibrary(studio_server.config.data_dir) as library:
         episode = library.get(episode_id)
     assert episode.steps >= 12 and episode.source == "gizmo"
-    _click(page, "#release-control")
-    _wait(page, "document.getElementById('control-status').dataset.state === 'free'", "control to be free")
+    click(page, "#release-control")
+    wait_js(page, "document.getElementById('control-status').dataset.state === 'free'", "control to be free")
 
 
 HOLDER = "cpytestholder01"
@@ -212,37 +111,37 @@ def test_a_watcher_is_refused_in_the_page_and_in_the_3d_view(open_page, studio_a
     errors.expect(REFUSED_REQUEST)
     studio_api.post("/api/control/take", json={"client_id": HOLDER, "label": "another operator"}).raise_for_status()
     page = open_page(width=640, height=400, canvas_state="attached")
-    _wait(page, "document.getElementById('control-status').dataset.state === 'other'", "this page to watch")
+    wait_js(page, "document.getElementById('control-status').dataset.state === 'other'", "this page to watch")
     before = _state(studio_api)["control"]["refused_actions"]
     # the key on the page: the server refuses it, and the page keeps the message after its toast
-    _focus_page(page)
+    focus_page(page)
     page.keyboard.press("H")
-    _wait(page, "document.getElementById('last-message').textContent.includes('you are watching')",
+    wait_js(page, "document.getElementById('last-message').textContent.includes('you are watching')",
           "the page to keep the refusal's message")
     # the key in the 3D view reaches the server as a viser hotkey and is refused there too
-    _focus_3d_view(page)
+    focus_3d_view(page)
     page.keyboard.press("H")
     state = wait_until(lambda: (s := _state(studio_api))["control"]["refused_actions"] >= before + 2 and s,
                        timeout_s=STATE_MS / 1000, what="the server to refuse both key presses")
     assert "you are watching" in state["control"]["last_refusal"]
     assert state["operator_mode"] == "soft" and state["control"]["holder"] == HOLDER
-    _wait(page, f"Number(document.getElementById('control-status').dataset.refused) >= {before + 2}",
+    wait_js(page, f"Number(document.getElementById('control-status').dataset.refused) >= {before + 2}",
           "the page to show the refusals count")
 
 
 def test_taking_over_from_another_holder_hands_this_page_control(open_page, studio_api):
     studio_api.post("/api/control/take", json={"client_id": HOLDER, "label": "another operator"}).raise_for_status()
     page = open_page(width=640, height=400, canvas_state="attached")
-    _wait(page, "document.getElementById('control-status').dataset.state === 'other'", "this page to watch")
+    wait_js(page, "document.getElementById('control-status').dataset.state === 'other'", "this page to watch")
     assert page.locator("#take-control").inner_text() == "Take over"
     page.once("dialog", lambda dialog: dialog.accept())  # "Take over control from ...?"
-    _click(page, "#take-control")
-    _wait(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
+    click(page, "#take-control")
+    wait_js(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
     refused = studio_api.post("/api/mode", json={"mode": "hard"}, headers={"X-Studio-Client": HOLDER})
     assert refused.status_code == 409 and "you are watching" in refused.json()["error"]
-    _focus_page(page)
+    focus_page(page)
     page.keyboard.press("H")
-    _wait_mode(page, "hard")
+    wait_mode(page, "hard")
 
 
 def test_the_api_docs_render_without_the_internet(browser, studio_server, errors):

@@ -11,10 +11,10 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from studio.server.keys import KEYS
+from studio.server.keys import KEYS, Action, View
 from studio.sim.world import BED_HEIGHT_RANGE_CM
 
-SourceName = Literal["gizmo", "pose_stream", "scripted"]
+SourceName = Literal["gizmo", "pose_stream", "scripted", "policy"]
 ModeName = Literal["soft", "hard"]
 ClientId = Field(pattern=r"^[A-Za-z0-9_-]{4,64}$", description="Random id a browser tab picks for itself")
 
@@ -68,6 +68,30 @@ class RecordStartRequest(_Request):
     reset_scene: bool | None = Field(default=None, description="Reset first; default: yes for scripted, no for live")
 
 
+class AutonomyRunRequest(_Request):
+    """Let a policy drive the live robot from a reset scene (hard mode, 260 steps, 20 Hz)."""
+
+    policy: str | None = Field(default=None, max_length=4096,
+                               description="a policies-list path; default: the shipped sknet_dagger.pt")
+    bed_height_cm: float | None = Field(default=None, ge=BED_HEIGHT_RANGE_CM[0], le=BED_HEIGHT_RANGE_CM[1])
+    record: bool = Field(default=True, description="record the run as an episode of source `policy`")
+    steps: int = Field(default=260, ge=1, le=12_000, description="control steps of the run (260 = the paper's 13 s)")
+    loop: bool = Field(default=False, description="run again and again at random bed heights (54-73 cm) until "
+                                                  "stopped, with a tally of reaching and lifting (a kiosk)")
+
+
+class PredictedImageRequest(_Request):
+    """Decode the policy's predicted next left image each step (costs the decoder: only while shown)."""
+
+    show: bool
+
+
+class TakeoverRequest(_Request):
+    """The operator drives from the targets in force; the policy keeps stepping to hand back to."""
+
+    via: Literal["gizmo", "pose_stream"] = "gizmo"
+
+
 class ControlRequest(_Request):
     """Take (or, with ``force``, take over) or release the control lock."""
 
@@ -77,9 +101,11 @@ class ControlRequest(_Request):
 
 
 class StateClientMessage(_Request):
-    """What a page may send on ``/ws/state`` (a keep-alive)."""
+    """What a page may send on ``/ws/state``: a keep-alive, or the 3D replay's row (the timeline's
+    slider while it plays: latest wins, no reply)."""
 
-    type: Literal["ping"]
+    type: Literal["ping", "review_seek"]
+    step: int | None = Field(default=None, ge=0)
 
 
 # ----------------------------------------------------------------- responses
@@ -99,10 +125,11 @@ class HealthResponse(_Response):
 
 
 class KeyBinding(_Response):
-    key: str
-    action: Literal["toggle_mode", "record_start", "record_stop", "help"]
+    key: str = Field(description="KeyboardEvent.key on the page (' ' is the space bar)")
+    action: Action
     description: str
     also_in_3d_view: bool
+    view: View = Field(description="where the key acts: the live studio, the Episodes view, or both")
 
 
 class ServerConfigResponse(_Response):
@@ -160,6 +187,16 @@ class ViewerCounts(_Response):
     views_3d: int = Field(description="connected viser clients (embedded 3D views)")
 
 
+class ReplayStatus(_Response):
+    """The 3D replay now: which episode and row, and which browser moves it."""
+
+    active: bool
+    episode_id: str | None = None
+    step: int = 0
+    steps: int = 0
+    client_id: str | None = None
+
+
 class StateResponse(_Response):
     """The robot and studio now. Joint arrays are left j1..j7 then right j1..j7."""
 
@@ -179,6 +216,10 @@ class StateResponse(_Response):
     pose_stream: PoseStreamState
     viewers: ViewerCounts
     loop: LoopStats
+    review: ReplayStatus = ReplayStatus(active=False)
+    autonomy: dict | None = Field(None, description="the policy's run while it drives: step, who drives, attention "
+                                                    "points (px), SKNet a / b, the checker's live reading, the verdict")
+    held_for: str | None = Field(None, description="why the live robot holds still (an episode replayed), or null")
     last_error: str | None = None
 
 
@@ -204,7 +245,7 @@ class StateMessage(StateResponse):
 class ServerNotice(_Response):
     """A message from the server to one WebSocket client (an error, a status, a pong)."""
 
-    type: Literal["error", "status", "pong"]
+    type: Literal["error", "status", "pong", "key"]
     code: str = ""
     error: str = ""
     detail: dict | None = None
@@ -212,4 +253,5 @@ class ServerNotice(_Response):
 
 def server_config_keys() -> list[KeyBinding]:
     """The keyboard map, shown in the page's help overlay."""
-    return [KeyBinding(key=k.key, action=k.action, description=k.description, also_in_3d_view=k.viser_hotkey is not None) for k in KEYS]
+    return [KeyBinding(key=k.key, action=k.action, description=k.description, also_in_3d_view=k.viser_hotkey is not None,
+                       view=k.view) for k in KEYS]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import collections
 import io
 import logging
 import time
@@ -25,6 +26,7 @@ from studio.server.auth import TokenBucket
 from studio.server.control_thread import SOURCES, Snapshot
 from studio.server.exceptions import StudioServerError
 from studio.server.messages import http as m
+from studio.server.routes.client_id import client_id
 from studio.server.service import StudioService
 from studio.sim.world import BED_HEIGHT_RANGE_CM
 
@@ -71,6 +73,13 @@ class StateView:
                                   refused_actions=self.service.lock.refused_actions,
                                   last_refusal=self.service.lock.last_refusal)
 
+    def replay_status(self) -> m.ReplayStatus:
+        current = self.service.review.replay
+        if current is None:
+            return m.ReplayStatus(active=False)
+        return m.ReplayStatus(active=True, episode_id=current.episode_id, step=current.step, steps=current.steps,
+                              client_id=current.client_id)
+
     def state_response(self, snap: Snapshot | None = None) -> m.StateResponse:
         service = self.service
         snap = snap or service.control.snapshot
@@ -90,44 +99,91 @@ class StateView:
             source=snap.source, source_done=snap.source_done, bed_height_cm=snap.bed_height_cm,
             control=self.control_lock(),
             pose_stream=m.PoseStreamState(connections=service.pose_connections, status=snap.pose_status),
-            viewers=m.ViewerCounts(pages=len(self.hub.queues),
+            viewers=m.ViewerCounts(pages=len(self.hub.channels),
                                    views_3d=len(service.viser.get_clients()) if service.viser else 0),
             loop=self.loop_stats(),
+            review=self.replay_status(),
+            held_for=snap.held_for,
+            autonomy=snap.autonomy,
             last_error=service.control.fatal_error or snap.last_error,
         )
 
 
+class _Channel:
+    """What one ``/ws/state`` client is sent: the latest state frame (older ones are dropped) and
+    notices (relayed keys, errors), which are never dropped for a frame."""
+
+    def __init__(self, client_id: str | None) -> None:
+        self.client_id = client_id
+        self.frame: str | None = None
+        self.notices: collections.deque[str] = collections.deque(maxlen=64)
+        self.ready = asyncio.Event()
+
+    def put_frame(self, text: str) -> None:
+        self.frame = text
+        self.ready.set()
+
+    def put_notice(self, text: str) -> None:
+        self.notices.append(text)
+        self.ready.set()
+
+    async def next_messages(self) -> list[str]:
+        await self.ready.wait()
+        self.ready.clear()
+        out = list(self.notices)
+        self.notices.clear()
+        if self.frame is not None:
+            out.append(self.frame)
+            self.frame = None
+        return out
+
+
 class StateHub:
-    """Fans the 20 Hz state out to every ``/ws/state`` client; a slow client only drops frames."""
+    """Fans the 20 Hz state out to every ``/ws/state`` client; a slow client only drops frames.
+
+    A frame goes out when the control thread published a new step or the 3D replay moved (the
+    robot holds still during a replay, so the step alone would not tell)."""
 
     def __init__(self, view: StateView) -> None:
         self._view = view
-        self.queues: set[asyncio.Queue[str]] = set()
+        self.channels: set[_Channel] = set()
         self._images_step: int | None = None
         self._images: dict[str, str] | None = None
-        self._serial = -1
+        self._seen: tuple[int, int] = (-1, -1)
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     async def run(self) -> None:
+        self._loop = asyncio.get_running_loop()
         while True:
             await asyncio.sleep(STATE_PERIOD_S)
-            if not self.queues:
+            if not self.channels:
                 continue
             try:
                 snap = self._view.service.control.snapshot
             except StudioServerError:
                 continue
-            if snap.serial == self._serial:
+            seen = (snap.serial, self._view.service.review.revision)
+            if seen == self._seen:
                 continue
-            self._serial = snap.serial
+            self._seen = seen
             try:
                 text = self.frame(snap)
             except Exception:  # noqa: BLE001 - keep broadcasting
                 log.exception("building the state frame failed")
                 continue
-            for queue in list(self.queues):
-                if queue.full():
-                    queue.get_nowait()
-                queue.put_nowait(text)
+            for channel in list(self.channels):
+                channel.put_frame(text)
+
+    def relay(self, client_id: str, notice: m.ServerNotice) -> bool:
+        """Send ``notice`` to the pages of ``client_id`` (from any thread); False if none is connected."""
+        loop = self._loop
+        targets = [c for c in list(self.channels) if c.client_id == client_id]
+        if loop is None or not targets:
+            return False
+        text = notice.model_dump_json()
+        for channel in targets:
+            loop.call_soon_threadsafe(channel.put_notice, text)
+        return True
 
     def frame(self, snap: Snapshot) -> str:
         state = self._view.state_response(snap)
@@ -138,7 +194,14 @@ class StateHub:
         return m.StateMessage(**state.model_dump(), images=self._images).model_dump_json()
 
 
-def _one_line(exc: ValueError) -> str:
+def _quietly(fn, *args) -> None:
+    try:
+        fn(*args)
+    except Exception:  # noqa: BLE001 - a page going away must not raise
+        log.exception("ending the replay of a page that left failed")
+
+
+def _one_line(exc: Exception) -> str:
     if isinstance(exc, ValidationError):
         return validation_error_line(exc)
     text = str(exc).strip().splitlines()
@@ -180,16 +243,21 @@ def state_router(service: StudioService, view: StateView) -> APIRouter:
     @router.websocket("/ws/state")
     async def ws_state(ws: WebSocket) -> None:
         await ws.accept()
-        queue: asyncio.Queue[str] = asyncio.Queue(maxsize=1)
         try:
-            queue.put_nowait(view.hub.frame(service.control.snapshot))
+            page = client_id(ws.query_params.get("client_id"))
+        except StudioServerError:
+            page = None
+        channel = _Channel(page)
+        try:
+            channel.put_frame(view.hub.frame(service.control.snapshot))
         except Exception:  # noqa: BLE001 - the hub's next frame will do
             pass
-        view.hub.queues.add(queue)
+        view.hub.channels.add(channel)
 
         async def pump() -> None:
             while True:
-                await ws.send_text(await queue.get())
+                for text in await channel.next_messages():
+                    await ws.send_text(text)
 
         sender = asyncio.create_task(pump())
         limiter = TokenBucket(STATE_CLIENT_RATE_PER_S, STATE_CLIENT_BURST)
@@ -205,8 +273,13 @@ def state_router(service: StudioService, view: StateView) -> APIRouter:
                     if len(raw) > STATE_CLIENT_MAX_BYTES:
                         raise ValueError(f"message of {len(raw)} bytes; this socket takes only small "
                                          '{"type": "ping"} messages')
-                    m.StateClientMessage.model_validate_json(raw)
-                except ValueError as exc:
+                    incoming = m.StateClientMessage.model_validate_json(raw)
+                    if incoming.type == "review_seek":
+                        if incoming.step is None:
+                            raise ValueError("a review_seek message needs a step")
+                        service.review.seek(incoming.step, page)
+                        continue
+                except (ValueError, StudioServerError) as exc:
                     await ws.send_text(m.ServerNotice(type="error", code="invalid_message",
                                                       error=_one_line(exc)).model_dump_json())
                     continue
@@ -214,7 +287,9 @@ def state_router(service: StudioService, view: StateView) -> APIRouter:
         except (WebSocketDisconnect, RuntimeError, OSError):
             pass  # the client went away
         finally:
-            view.hub.queues.discard(queue)
+            view.hub.channels.discard(channel)
             sender.cancel()
+            if page is not None and not any(c.client_id == page for c in view.hub.channels):
+                await asyncio.to_thread(_quietly, service.review.client_left, page)
 
     return router

@@ -108,3 +108,97 @@ def test_bench_sim_json_shape():
     assert set(out["compliance"]) == {"soft_cm_at_3n", "hard_cm_at_8n"}
     assert out["overhead_ratio"] == pytest.approx(out["wall_s"] / out["floor_s"], rel=0.01)
     assert out["episode_bytes"] > 0
+
+
+def test_eval_progress_jsonl_prints_a_line_per_trial_and_the_json_result_last():
+    """`--progress-jsonl` (for the job runner): a trial line and a progress line as each trial ends,
+    then the same document `--json` prints, as a result line; with --json too it is refused."""
+    common = ["eval", "--policy", "scripted", "--trials", "1", "--bed-heights", "56,59", "--steps", "5",
+              "--workers", "1"]
+    proc = _studio(*common, "--progress-jsonl")
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert [line["type"] for line in lines] == ["trial", "progress", "trial", "progress", "result"]
+    assert [line["bed_height_cm"] for line in lines if line["type"] == "trial"] == [56, 59]
+    assert {"reaching_success", "lifting_success", "reasons", "trial"} <= set(lines[0])
+    assert [(line["step"], line["steps"]) for line in lines if line["type"] == "progress"] == [(1, 2), (2, 2)]
+    assert lines[3]["eta_s"] == 0 and lines[3]["elapsed_s"] > 0
+    summary = json.loads(_studio(*common, "--json").stdout)
+    assert {k: v for k, v in lines[-1].items() if k != "type"} == summary
+    refused = _studio(*common, "--json", "--progress-jsonl")
+    assert refused.returncode == 2 and "give one of --json" in refused.stderr and refused.stdout == ""
+
+
+PNG_SIZE_PX = (800, 400)
+
+
+def _check_pngs(folder, names):
+    from PIL import Image
+
+    assert sorted(p.name for p in folder.iterdir()) == sorted(names)
+    for name in names:
+        path = folder / name
+        assert path.stat().st_size <= 200_000, name
+        with Image.open(path) as image:
+            assert image.format == "PNG" and image.size == PNG_SIZE_PX, name
+
+
+def test_eval_plots_writes_the_torque_and_height_pngs_and_skips_a_b_for_the_scripted_policy(tmp_path):
+    """--plots DIR on a real scripted eval (1 trial at each of two heights, in two worker processes):
+    DIR is made, the JSON lists the two PNGs and says why sknet_ab.png is not there."""
+    folder = tmp_path / "new" / "plots"
+    proc = _studio("eval", "--policy", "scripted", "--trials", "1", "--bed-heights", "56,59", "--workers", "2",
+                   "--json", "--plots", str(folder))
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["plots"] == [str(folder / "wrist_torque.png"), str(folder / "hand_height.png")]
+    assert "no trial recorded SKNet a / b" in out["plots_skipped"]["sknet_ab.png"]
+    assert [r["reaching_success"] for r in out["results"]] == [1, 1]
+    _check_pngs(folder, ["wrist_torque.png", "hand_height.png"])
+
+
+def test_eval_plots_are_listed_in_the_text_output_and_the_progress_result_line(tmp_path):
+    common = ["eval", "--policy", "scripted", "--trials", "1", "--bed-heights", "59", "--steps", "5",
+              "--workers", "1"]
+    text = _studio(*common, "--plots", str(tmp_path / "text"))
+    assert text.returncode == 0, text.stderr
+    assert f"plot: {tmp_path / 'text' / 'wrist_torque.png'}" in text.stdout
+    assert "plot: sknet_ab.png skipped: no trial recorded SKNet a / b" in text.stdout
+    jsonl = _studio(*common, "--progress-jsonl", "--plots", str(tmp_path / "jsonl"))
+    assert jsonl.returncode == 0, jsonl.stderr
+    result = json.loads(jsonl.stdout.splitlines()[-1])
+    assert result["type"] == "result"
+    assert result["plots"] == [str(tmp_path / "jsonl" / n) for n in ("wrist_torque.png", "hand_height.png")]
+    assert "sknet_ab.png" in result["plots_skipped"]
+
+
+def test_eval_plots_into_a_file_is_refused_before_any_trial(tmp_path):
+    taken = tmp_path / "taken"
+    taken.write_text("mine")
+    proc = _studio("eval", "--policy", "scripted", "--trials", "1", "--bed-heights", "59", "--json",
+                   "--plots", str(taken), "--trials-out", str(tmp_path / "trials.jsonl"))
+    assert proc.returncode == 2
+    assert "--plots" in proc.stderr and "not a folder" in proc.stderr and proc.stdout == ""
+    assert taken.read_text() == "mine" and not (tmp_path / "trials.jsonl").exists()
+
+
+def test_eval_of_the_shipped_policy_plots_its_a_b_per_modality_too(tmp_path):
+    """The shipped SKNet policy, one trial at 65 cm: all three PNGs, and the trial's record holds a
+    and b = 1 - a per step for the angle and torque modalities."""
+    from policy.pretrained import PRETRAINED_SKNET
+
+    folder, trials = tmp_path / "plots", tmp_path / "trials.jsonl"
+    proc = _studio("eval", "--checkpoint", str(PRETRAINED_SKNET), "--trials", "1", "--bed-heights", "65",
+                   "--workers", "1", "--json", "--plots", str(folder), "--trials-out", str(trials))
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert [p.rsplit("/", 1)[-1] for p in out["plots"]] == ["wrist_torque.png", "hand_height.png", "sknet_ab.png"]
+    assert "plots_skipped" not in out
+    _check_pngs(folder, ["wrist_torque.png", "hand_height.png", "sknet_ab.png"])
+    record = json.loads(trials.read_text())
+    steps = len(record["wrist_torque_nm"])
+    assert steps == 260
+    for modality in ("angle", "torque"):
+        a, b = record["sk_a"][modality], record["sk_b"][modality]
+        assert len(a) == len(b) == steps
+        assert all(0.0 <= v <= 1.0 and abs(v + w - 1.0) <= 2e-4 for v, w in zip(a, b))

@@ -22,8 +22,8 @@ from studio.commands.settings import nested_model, settings
 from studio.commands.train import config_from_args
 
 USER_OPTIONS = {"--help", "--data", "--episodes", "--validation-episodes", "--success-only", "--tag", "--source",
-                "--model", "--init", "--epochs", "--seed", "--out", "--resume", "--threads", "--json", "--config",
-                "--set", "--list-settings"}
+                "--model", "--init", "--imitate", "--epochs", "--seed", "--out", "--resume", "--threads", "--json",
+                "--progress-jsonl", "--config", "--set", "--list-settings"}
 
 
 def _args(*argv: str):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,24 +14,7 @@ from studio.commands.main import main
 from studio.episodes import EpisodeLibrary, EpisodeNotFound, InvalidEpisodeRef
 from studio.recording import read_episode
 
-STEPS = 12
-
-
-@pytest.fixture(scope="module")
-def demo_folder(tmp_path_factory) -> Path:
-    """Four short scripted episodes recorded by the real `studio demo` command."""
-    folder = tmp_path_factory.mktemp("demo")
-    assert main(["demo", "--episodes", "4", "--steps", str(STEPS), "--bed-heights", "59,65,71",
-                 "--seed", "10", "--data", str(folder)]) == 0
-    return folder
-
-
-@pytest.fixture
-def data(tmp_path, demo_folder) -> Path:
-    """A private copy of the demo folder, for tests that change it."""
-    folder = tmp_path / "recordings"
-    shutil.copytree(demo_folder, folder)
-    return folder
+STEPS = 12  # conftest.py DEMO_STEPS: the demo episodes' length
 
 
 def _run(capsys, *argv: str) -> tuple[int, str, str]:
@@ -64,9 +46,9 @@ def test_demo_cycles_bed_heights_and_seeds_through_the_scripted_source(demo_fold
 def test_list_json_has_exactly_the_documented_shape(demo_folder, capsys):
     code, out, _ = _run(capsys, "episodes", "list", "--json", "--data", str(demo_folder))
     document = json.loads(out)
-    assert code == 0 and list(document) == ["episodes"]
+    assert code == 0 and list(document) == ["episodes", "total"] and document["total"] == 4
     for entry in document["episodes"]:
-        assert set(entry) == {"id", "file", "steps", "bed_height_cm", "source", "status", "labels"}
+        assert set(entry) == {"id", "file", "steps", "bed_height_cm", "source", "status", "labels", "labels_revision"}
         assert set(entry["labels"]) == {"success", "phase_boundary_step", "notes", "split", "tags"}
         assert Path(entry["file"]).is_file() and Path(entry["file"]).stem == entry["id"]
 

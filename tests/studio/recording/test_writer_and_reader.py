@@ -15,7 +15,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from studio import __version__
 from studio.control.loop import ControlLoop, StepRecord
 from studio.episodes import EpisodeLibrary
-from studio.recording import CHUNK_PERIOD_S, is_complete, read_episode
+from studio.recording import CHUNK_PERIOD_S, StepOutOfRange, is_complete, read_episode, read_step_images
+from studio.recording import reader as reader_module
 from studio.sim.world import World, WorldConfig
 from studio.teleop.scripted import ScriptedDemonstrator
 
@@ -77,6 +78,65 @@ def test_round_trip_arrays_equal_what_the_world_produced(recorded):
     assert data.contacts == [[{"robot_part": c.robot_part, "other_part": c.other_part, "force_n": c.force_n}
                               for c in o.contacts] for o in obs]
     assert data.teleop_input == [r.teleop_input for r in records]
+    assert data.mannequin_bodies == records[0].mannequin.bodies
+    assert len(data.mannequin_bodies) == 8 and "mannequin_neck" in data.mannequin_bodies
+    assert np.array_equal(data.mannequin_positions_m, np.stack([r.mannequin.positions_m for r in records]))
+    assert np.array_equal(data.mannequin_wxyz, np.stack([r.mannequin.wxyz for r in records]))
+
+
+def test_reading_without_images_gives_every_other_array_unchanged(recorded):
+    _, path, _ = recorded
+    full, light = read_episode(path), read_episode(path, images=False)
+    assert light.images_left is None and light.images_right is None
+    for name in ("step", "time_s", "joint_angles_rad", "joint_velocities_rad_s", "joint_torques_nm",
+                 "commanded_angles_rad", "impedance_mode", "command_targets_rad", "mannequin_positions_m",
+                 "mannequin_wxyz"):
+        assert np.array_equal(getattr(light, name), getattr(full, name)), name
+    assert (light.teleop_input, light.events, light.contacts, light.mannequin_bodies) == \
+        (full.teleop_input, full.events, full.contacts, full.mannequin_bodies)
+    assert (light.metadata, light.status, light.end) == (full.metadata, full.status, full.end)
+
+
+def test_a_finished_file_read_through_its_chunk_index_gives_the_record_by_record_messages(recorded, monkeypatch):
+    _, path, _ = recorded
+    indexed = reader_module.read_records(path)
+    monkeypatch.setattr(reader_module, "_indexed_records", lambda *args: None)
+    streamed = reader_module.read_records(path)
+    assert indexed.complete and streamed.complete
+    fields = lambda records: [(m.channel_id, m.sequence, m.log_time, m.publish_time, m.data) for m in records.messages]
+    assert fields(indexed) == fields(streamed) and len(indexed.messages) > 8 * ROUND_TRIP_STEPS - 1
+    assert {i: c.topic for i, c in indexed.channels.items()} == {i: c.topic for i, c in streamed.channels.items()}
+    assert [(m.name, m.metadata) for m in indexed.metadata] == [(m.name, m.metadata) for m in streamed.metadata]
+
+
+def test_one_steps_images_come_through_the_index_without_reading_the_file(recorded, monkeypatch):
+    _, path, _ = recorded
+    full = read_episode(path)
+    # the indexed path must not fall back to reading every record
+    monkeypatch.setattr(reader_module, "read_records", _no_full_read)
+    for row in (0, 1, 9, 10, 11, 77, ROUND_TRIP_STEPS - 1):
+        left, right = read_step_images(path, row)
+        assert np.array_equal(left, full.images_left[row]) and np.array_equal(right, full.images_right[row]), row
+    for row in (-1, ROUND_TRIP_STEPS):
+        with pytest.raises(StepOutOfRange, match=f"step row {row} is not in the episode"):
+            read_step_images(path, row)
+
+
+def _no_full_read(path):
+    raise AssertionError("read the whole file")
+
+
+def test_one_steps_images_of_a_truncated_file_come_from_a_full_read(recorded, tmp_path):
+    _, path, _ = recorded
+    cut = tmp_path / path.name
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    partial = read_episode(cut)
+    assert partial.status == "truncated" and 0 < partial.steps < ROUND_TRIP_STEPS
+    for row in (0, partial.steps - 1):
+        left, right = read_step_images(cut, row)
+        assert np.array_equal(left, partial.images_left[row]) and np.array_equal(right, partial.images_right[row])
+    with pytest.raises(StepOutOfRange):
+        read_step_images(cut, partial.steps)
 
 
 def test_metadata_record_holds_bed_height_source_seed_operator_version(recorded):
@@ -109,12 +169,16 @@ def test_independent_reader_decodes_foxglove_schemas_from_the_file(recorded):
             "/impedance_mode": ("studio.ImpedanceMode", "jsonschema", "json"),
             "/teleop/input": ("studio.TeleopInput", "jsonschema", "json"),
             "/events": ("studio.StepEvents", "jsonschema", "json"),
+            "/mannequin/transforms": ("foxglove.FrameTransforms", "protobuf", "protobuf"),
+            "/policy/telemetry": ("studio.PolicyTelemetry", "jsonschema", "json"),
         }
         counts = summary.statistics.channel_message_counts
-        assert all(counts[c.id] == ROUND_TRIP_STEPS for c in summary.channels.values())
+        # every channel has one message a step, but a policy's telemetry: no policy drove this episode
+        assert all(counts.get(c.id, 0) == (0 if c.topic == "/policy/telemetry" else ROUND_TRIP_STEPS)
+                   for c in summary.channels.values())
         first = {}
         for _, channel, message, decoded in reader.iter_decoded_messages(
-                topics=["/camera/left/image", "/joint_states"]):
+                topics=["/camera/left/image", "/joint_states", "/mannequin/transforms"]):
             first.setdefault(channel.topic, (message, decoded))
     _, image = first["/camera/left/image"]
     assert (image.width, image.height, image.encoding, image.step) == (64, 64, "rgb8", 192)
@@ -124,6 +188,16 @@ def test_independent_reader_decodes_foxglove_schemas_from_the_file(recorded):
     assert [j.effort for j in joints.joints] == records[0].observation.joint_torques_nm.tolist()
     assert message.sequence == records[0].observation.step
     assert message.log_time == joints.timestamp.seconds * 10**9 + joints.timestamp.nanos
+    message, transforms = first["/mannequin/transforms"]
+    poses = records[0].mannequin
+    assert message.sequence == records[0].observation.step
+    frames = [(t.parent_frame_id, t.child_frame_id) for t in transforms.transforms]
+    assert frames == [("world", body) for body in poses.bodies]
+    assert [[t.translation.x, t.translation.y, t.translation.z] for t in transforms.transforms] == \
+        poses.positions_m.tolist()
+    assert [[t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z] for t in transforms.transforms] == \
+        poses.wxyz.tolist()
+    assert all(t.timestamp.seconds * 10**9 + t.timestamp.nanos == message.log_time for t in transforms.transforms)
 
 
 def test_every_chunk_passes_its_crc_check(recorded):

@@ -142,3 +142,33 @@ def test_commanded_angle_changes_are_rate_limited(headless_world):
     obs = w.step(Command.from_array(target, ImpedanceMode.SOFT, "test"))
     moved = obs.commanded_angles_rad[0] - INITIAL_JOINT_ANGLES_RAD[0]
     assert moved == pytest.approx(MAX_COMMAND_RATE_RAD_S * CONTROL_PERIOD_S, rel=1e-6)
+
+
+def test_mannequin_poses_are_copies_of_the_state_after_the_step_and_leave_the_world_alone(headless_world):
+    import copy
+
+    from studio.sim.mannequin import neck_centre_m, quat_to_mat, torso_pitch_rad
+
+    w = headless_world
+    w.reset(bed_height_cm=60.0)
+    for _ in range(5):
+        w.step(w.hold())
+    truth_before = w.truth()
+    poses = w.mannequin_poses()
+    assert poses.bodies[:4] == ("mannequin_pelvis", "mannequin_torso", "mannequin_neck", "mannequin_head")
+    assert poses.positions_m.shape == (8, 3) and poses.wxyz.shape == (8, 4)
+    live = copy.copy(w.data)
+    mujoco.mj_forward(w.model, live)  # the poses of the state the observation reports
+    ids = [w.model.body(b).id for b in poses.bodies]
+    np.testing.assert_allclose(poses.positions_m, live.xpos[ids], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(poses.wxyz, live.xquat[ids], rtol=0, atol=1e-12)
+    # the shared formulas give truth()'s neck centre and pitch from the same state
+    neck, torso = poses.bodies.index("mannequin_neck"), poses.bodies.index("mannequin_torso")
+    np.testing.assert_allclose(neck_centre_m(poses.positions_m[neck], quat_to_mat(poses.wxyz[neck])),
+                               neck_centre_m(live.xpos[ids[neck]], live.xmat[ids[neck]]), rtol=0, atol=1e-12)
+    pitch_rad = float(torso_pitch_rad(quat_to_mat(poses.wxyz[torso])))
+    assert abs(pitch_rad - float(torso_pitch_rad(live.xmat[ids[torso]]))) < 1e-12
+    # reading them changes nothing the world reports, and what was handed out is a copy
+    assert np.array_equal(w.truth().neck_pos_m, truth_before.neck_pos_m)
+    poses.positions_m[:] = 0.0
+    assert np.all(w.mannequin_poses().positions_m[:, 2] > 0.5)
