@@ -108,14 +108,18 @@ def test_a_bad_client_header_is_refused(api):
 
 
 def test_a_flood_of_api_calls_is_rate_limited_and_the_server_carries_on(server, api):
-    with httpx.Client(base_url=server.url, headers=api.headers, timeout=15.0) as flood:
+    # the flood comes from a loopback address of its own (the limit is per client address), so the
+    # bucket it drains is not the one the module's later tests use
+    flood_transport = httpx.HTTPTransport(local_address="127.0.0.2")
+    with httpx.Client(base_url=server.url, headers=api.headers, timeout=15.0, transport=flood_transport) as flood:
         codes = [flood.post("/api/mode", json={"mode": "soft"}).status_code for _ in range(300)]
+        poll(lambda: flood.post("/api/mode", json={"mode": "soft"}).status_code, lambda c: c == 200, timeout_s=10)
     # a loaded machine may serve fewer than the limit's 50 calls a second, so whether this flood
     # reaches 429 depends on the host; the limit itself is checked at a rate no host misses below
     assert 200 in codes and set(codes) <= {200, 429}
-    poll(lambda: api.post("/api/mode", json={"mode": "soft"}).status_code, lambda c: c == 200, timeout_s=10)
     assert api.get("/api/health").json()["ok"] is True
-    assert api.post("/api/mode", json={"mode": "soft"}).status_code == 200
+    # the other clients' budget is untouched: a burst from the module's own client passes whole
+    assert [api.post("/api/mode", json={"mode": "soft"}).status_code for _ in range(10)] == [200] * 10
 
 
 def test_the_guard_refuses_api_calls_past_the_rate_with_429_and_lets_reads_through():
