@@ -139,3 +139,18 @@ def check_drivable(settings: DriveSettings, checkpoints: Iterable[str | os.PathL
         if horizon < 2:
             raise ValueError(f"--temporal-ensemble: {path} predicts one step (joint_horizon 1); it needs a "
                              "multi-step joint head (studio train --joint-horizon H, H > 1)")
+
+
+def checkpoint_summary(path: str | os.PathLike) -> dict[str, Any]:
+    """What a checkpoint was trained on, JSON-able (the studio's policies list shows it): model kind,
+    episode count, data hash, epochs, best validation loss and what it was measured on, drive.
+
+    Raises:
+        CheckpointError: The file is not a readable checkpoint.
+    """
+    meta = load_checkpoint(path).metadata
+    return {"model": meta.model.kind,
+            "episodes": len(meta.train_episode_ids) + len(meta.validation_episode_ids),
+            "data_hash": meta.data_hash[:12], "epochs": meta.epoch,
+            "best_validation_loss": meta.validation_loss, "validation_source": meta.validation_source,
+            "drive": meta.drive.model_dump(mode="json") if meta.drive else None}

@@ -256,6 +256,15 @@ class PolicySource(CommandSource):
         return cls(PolicyRunner.load(path, threads=threads, decode_images=decode_images), velocity_feedforward,
                    temporal_ensemble, torque_feedforward)
 
+    @property
+    def decode_images(self) -> bool:
+        """Predict the next left image at each step (the runner's setting)."""
+        return self.runner.decode_images
+
+    @decode_images.setter
+    def decode_images(self, value: bool) -> None:
+        self.runner.decode_images = bool(value)
+
     def reset(self, observation: Observation) -> None:
         self.runner.reset(observation)
         self.last_step = None

@@ -4,7 +4,8 @@ Starts ``studio serve`` in its own process, connects 5 viewers (a state socket a
 socket each, like browser tabs), and runs the shipped policy ``runs`` times (260 steps each, bed
 heights cycling through the six evaluation heights). In every run the operator takes over at
 step 30 and hands back 0.3 s later, to time a takeover: from the request to the first operator
-command the control loop applied. Reports the policy's inference time per step (server side),
+command the control loop applied. Reports the policy's inference time per step (server side: the
+round trip to the policy's own process, and the process's own compute time),
 the control loop's period and missed deadlines over all runs, the takeover times, and how many
 runs reached and lifted (the success checker's verdict).
 """
@@ -52,7 +53,8 @@ def _one_run(http: Api, bed_height_cm: float) -> dict:
 async def _measure(http: Api, port: int, viser_port: int, runs: int, json_output: bool) -> dict[str, Any]:
     stop = asyncio.Event()
     counts = [0] * N_VIEWERS
-    viewers = [asyncio.create_task(_viewer(f"ws://127.0.0.1:{port}", viser_port, i, stop, counts))
+    viewers = [asyncio.create_task(_viewer(f"ws://127.0.0.1:{port}", viser_port, i, stop, counts,
+                                           watch_jobs=False))
                for i in range(N_VIEWERS)]
     await asyncio.sleep(1.0)
     http.post("/api/stats/reset")
@@ -74,6 +76,7 @@ def run(runs: int = RUNS, json_output: bool = False) -> dict[str, Any]:
     done = result["runs"]
     p50s = [r["infer_ms_p50"] for r in done if r["infer_ms_p50"] is not None]
     p99s = [r["infer_ms_p99"] for r in done if r["infer_ms_p99"] is not None]
+    compute_p99s = [r["compute_ms_p99"] for r in done if r.get("compute_ms_p99") is not None]
     takeovers = [t["applied_ms"] for r in done for t in r["takeovers"] if t["applied_ms"] is not None]
     stats = result["stats"]
     return {
@@ -86,6 +89,8 @@ def run(runs: int = RUNS, json_output: bool = False) -> dict[str, Any]:
         "reaching": sum(bool(r["verdict"]["reaching_success"]) for r in done),
         "lifting": sum(bool(r["verdict"]["lifting_success"]) for r in done),
         "inference_overruns": sum(r["overruns"] for r in done),
+        # the policy's own time per step in its process (infer_ms: the round trip the control loop waits for)
+        "policy_compute_ms_p99": round(float(np.max(compute_p99s)), 3) if compute_p99s else None,
         "control_period_ms_p50": stats["control_period_ms_p50"],
         "control_steps": stats["control_steps"],
         "viewers": N_VIEWERS,

@@ -93,6 +93,7 @@ class AutonomousRun(CommandSource):
     trajectory: Trajectory = field(default_factory=Trajectory)
     verdict: TrialVerdict | None = None
     infer_s: list[float] = field(default_factory=list)
+    compute_s: list[float] = field(default_factory=list)
     overruns: int = 0
     step_count: int = 0
     #: the demo loop's tally so far (runs, reaching, lifting), shown with the run; None outside a loop
@@ -148,6 +149,9 @@ class AutonomousRun(CommandSource):
         started = time.perf_counter()
         command = self.policy.command(observation)
         self.infer_s.append(time.perf_counter() - started)
+        compute_s = getattr(self.policy, "last_compute_s", None)  # a policy in its own process: its own time
+        if compute_s is not None:
+            self.compute_s.append(compute_s)
         return command
 
     def _worker(self) -> concurrent.futures.ThreadPoolExecutor:
@@ -234,6 +238,7 @@ class AutonomousRun(CommandSource):
             "torso_pitch_deg": round(self.reading.torso_pitch_deg, 2), "pitch_threshold_deg": LIFT_PITCH_THRESHOLD_DEG,
             "infer_ms": round(self.infer_s[-1] * 1e3, 3) if self.infer_s else None, "overruns": self.overruns,
             "infer_ms_p50": _pct_ms(self.infer_s, 50), "infer_ms_p99": _pct_ms(self.infer_s, 99),
+            "compute_ms_p50": _pct_ms(self.compute_s, 50), "compute_ms_p99": _pct_ms(self.compute_s, 99),
             "verdict": self.verdict.model_dump() if self.verdict is not None else None,
             "loop": self.loop,
         }

@@ -1,7 +1,9 @@
 """The autonomy desk: run a policy on the live robot from the page, take over, hand back.
 
-The checkpoint is loaded here, on the request's thread (torch, the weights, the drive settings the
-checkpoint names), never on the control thread; the control thread only gets a ready
+The checkpoint is loaded on the request's thread, never on the control thread, into the studio's
+policies process (:class:`policy.worker.PolicyHost`: the policy's Python never contends with the
+control loop's for the GIL, and the server never imports torch); the last one stays loaded for the
+next run of the same file (the demo loop loads nothing per run); the control thread only gets a ready
 :class:`~studio.evaluation.autonomy.AutonomousRun`. Each run is recorded as an episode of source
 ``policy`` (unless asked not to), labelled by the success checker the moment it ends, with its
 takeovers in the labels (tag ``takeover``, the operator's steps in the notes).
@@ -14,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+from policy.worker import PolicyHost, RemotePolicy
 from studio.episodes.library import EpisodeLibrary
 from studio.evaluation.autonomy import AutonomousRun
 from studio.server.control_lock import ControlLock
@@ -38,9 +41,11 @@ class AutonomyDesk:
         library: Where rollouts are labelled.
         control: The control thread.
         lock: Who may drive.
+        policies: The process the policies run in.
     """
 
-    def __init__(self, library: EpisodeLibrary, control: ControlThread, lock: ControlLock) -> None:
+    def __init__(self, library: EpisodeLibrary, control: ControlThread, lock: ControlLock,
+                 policies: PolicyHost) -> None:
         self.library = library
         self.control = control
         self.lock = lock
@@ -49,6 +54,9 @@ class AutonomyDesk:
         self._rng = random.Random()
         self.show_predicted_image = False
         self._steps = RUN_STEPS
+        self.policies = policies
+        self._policy: RemotePolicy | None = None  # the last checkpoint run, loaded for its next run
+        self._policy_key: tuple | None = None
         control.on_rollout = self._label_rollout
         control.on_run_end = self._run_ended
 
@@ -71,7 +79,7 @@ class AutonomyDesk:
             run = self._load(checkpoint)
         finally:
             self._loading.release()
-        run.policy.runner.decode_images = self.show_predicted_image
+        run.policy.decode_images = self.show_predicted_image
         if self._loop is not None:
             run.loop = dict(self._loop["tally"])
         episode_id = self.control.call(lambda: self.control.run_policy(run, bed_height_cm, record))
@@ -102,21 +110,21 @@ class AutonomyDesk:
         """Decode the policy's predicted next left image each step (only while the page shows it)."""
         self.show_predicted_image = show
         run = self.control.autonomy
-        if run is not None and hasattr(run.policy, "runner"):
-            run.policy.runner.decode_images = show
+        if run is not None:
+            run.policy.decode_images = show
 
     def _load(self, checkpoint: Path) -> AutonomousRun:
         try:
-            from policy.checkpoint import checkpoint_drive, checkpoint_hash
-            from policy.infer import PolicySource
-
-            drive = checkpoint_drive([checkpoint])
-            source = PolicySource.from_checkpoint(checkpoint, threads=1, **drive.drive_options())
-            model_hash = checkpoint_hash(checkpoint)
+            stat = checkpoint.stat()
+            key = (str(checkpoint.resolve()), stat.st_size, stat.st_mtime_ns)
+            if self._policy is None or self._policy_key != key:
+                self._policy, self._policy_key = self.policies.load(checkpoint), key
+            policy = self._policy
         except Exception as exc:  # noqa: BLE001 - any unreadable or incompatible file is one line
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise PolicyUnusable(f"{checkpoint.name} cannot drive: {first}") from None
-        return AutonomousRun(policy=source, steps=self._steps, checkpoint=str(checkpoint), model_hash=model_hash)
+        return AutonomousRun(policy=policy, steps=self._steps, checkpoint=str(checkpoint),
+                             model_hash=policy.model_hash)
 
     def take_over(self, client_id: str | None, via: str = "gizmo") -> AutonomousRun:
         self.lock.check(client_id)

@@ -12,7 +12,10 @@ close two consecutive 20 Hz steps: the instant each step's observation is sample
 physics takes ~0.1 ms; rendering and recording follow and do not move the sample). A
 *missed deadline* is a 20 Hz step whose work (physics, cameras, recording) finished more
 than one slice (10 ms) after its deadline, i.e. a whole slice slot was lost; after falling a
-full control period behind, the schedule is re-anchored rather than bursting to catch up.
+full control period behind, the schedule is re-anchored rather than bursting to catch up. A
+reset (a new episode: a bed height, a run, a recording that starts from a fresh scene) also
+re-anchors it: the new episode's clock starts when its first observation exists, so the reset's
+own work (settling the scene, ~5–10 ms) is neither a missed deadline nor a control period.
 """
 
 from __future__ import annotations
@@ -147,6 +150,7 @@ class ControlThread:
         self._work_s: collections.deque[float] = collections.deque(maxlen=100 * 60)
         self._latencies_s: collections.deque[float] = collections.deque(maxlen=60 * 600)
         self.missed_deadlines = 0
+        self._reanchor = False  # set by a reset: the slice schedule restarts with the new episode
         self.control_steps = 0
         self._stats_mutex = threading.Lock()
 
@@ -426,6 +430,9 @@ class ControlThread:
         last_sample: float | None = None  # start of the slice that closed the last step
         while not self._stop.is_set():
             self._drain_ops()
+            if self._reanchor:  # a reset: the new episode's schedule starts now
+                self._reanchor = False
+                t0, k, last_sample = time.perf_counter(), 0, None
             started = time.perf_counter()
             if self.held_for is not None:  # frozen for review: no physics, no step, no timing sample
                 record, last_sample = None, None
@@ -459,6 +466,8 @@ class ControlThread:
                 if self._ops_wakeup.wait(wait):
                     self._ops_wakeup.clear()
                     self._drain_ops()
+                    if self._reanchor:
+                        break  # the new episode starts at once, on a schedule of its own
 
     def _info(self, name: str) -> LiveSourceInfo:
         operated = self._operated.get(name)
@@ -532,6 +541,7 @@ class ControlThread:
                 log.exception("labelling rollout %s failed", episode_id)
 
     def _after_reset(self, obs: Observation) -> None:
+        self._reanchor = True  # a new episode: its clock starts now (see the module's docstring)
         self.loop.reset(obs)
         self._source_done = False
         for source in self._operated.values():

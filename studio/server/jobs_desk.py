@@ -17,6 +17,7 @@ import shutil
 import statistics
 import threading
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -83,8 +84,11 @@ class JobsDesk:
         command_prefix: What runs a job (tests put a stand-in here); default ``python -m studio``.
     """
 
-    def __init__(self, library: EpisodeLibrary, command_prefix: list[str] | None = None) -> None:
+    def __init__(self, library: EpisodeLibrary, command_prefix: list[str] | None = None,
+                 describe_checkpoint: Callable[[Path], dict[str, Any]] | None = None) -> None:
         self.library = library
+        #: reads a checkpoint's summary (the studio's policies process); None: read here (imports torch)
+        self.describe_checkpoint = describe_checkpoint
         self.data_dir = library.data_dir.resolve()
         self.hub = JobsHub()
         self.store = JobStore(self.data_dir)
@@ -329,14 +333,12 @@ class JobsDesk:
         if cached is not None:
             return cached
         try:
-            from policy.checkpoint import load_checkpoint  # torch: only when the list is asked for
+            if self.describe_checkpoint is not None:  # read in the policies' process: no torch here
+                info = self.describe_checkpoint(path)
+            else:
+                from policy.checkpoint import checkpoint_summary
 
-            meta = load_checkpoint(path).metadata
-            info = {"model": meta.model.kind,
-                    "episodes": len(meta.train_episode_ids) + len(meta.validation_episode_ids),
-                    "data_hash": meta.data_hash[:12], "epochs": meta.epoch,
-                    "best_validation_loss": meta.validation_loss, "validation_source": meta.validation_source,
-                    "drive": meta.drive.model_dump(mode="json") if meta.drive else None}
+                info = checkpoint_summary(path)
         except Exception as exc:  # noqa: BLE001 - an unreadable file is listed with its reason
             info = {"error": f"cannot read it: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"}
         self._policy_cache[key] = info

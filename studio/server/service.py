@@ -22,6 +22,8 @@ from typing import Any
 
 import viser
 
+from policy.worker import PolicyHost
+
 from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
 from studio.server.control_lock import ControlLock
 from studio.server.control_thread import ControlThread, RecordingStatus
@@ -111,6 +113,7 @@ class StudioService:
         self.review: ReviewDesk | None = None
         self.jobs: JobsDesk | None = None
         self.autonomy: AutonomyDesk | None = None
+        self.policies: PolicyHost | None = None  # the process that runs policies (started with the service)
         #: sends a key to the page of a studio client id (set by the app's state hub); False if it has none
         self.relay_key: Callable[[str, str], bool] | None = None
         self.started_at = time.monotonic()
@@ -121,6 +124,7 @@ class StudioService:
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
+        self.policies = PolicyHost(threads=1)  # no torch here: the child imports it while we start
         self.library = EpisodeLibrary(self.config.data_dir)
         self.control = ControlThread(
             recorder_factory=library_recorder_factory(self.library),
@@ -129,9 +133,10 @@ class StudioService:
         )
         self.control.start()
         self.review = ReviewDesk(self.library, self.control, self.lock)
-        self.jobs = JobsDesk(self.library, command_prefix=self.config.job_command)
+        self.jobs = JobsDesk(self.library, command_prefix=self.config.job_command,
+                             describe_checkpoint=self.policies.describe)
         self.jobs.start()  # a job left running by a previous studio is marked interrupted (resumable)
-        self.autonomy = AutonomyDesk(self.library, self.control, self.lock)
+        self.autonomy = AutonomyDesk(self.library, self.control, self.lock, self.policies)
         viser_host = self.config.host if is_loopback(self.config.host) else "127.0.0.1"
         with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner; ours goes to stderr
             self.viser = viser.ViserServer(host=viser_host, port=self.config.viser_port, verbose=False)
@@ -153,6 +158,8 @@ class StudioService:
             self.scene.stop()
         if self.control is not None:
             self.control.stop()
+        if self.policies is not None:
+            self.policies.close()  # after the control thread: no step is asked of a policy any more
         if self.viser is not None:
             with contextlib.redirect_stdout(io.StringIO()):
                 self.viser.stop()

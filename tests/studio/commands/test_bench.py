@@ -85,3 +85,14 @@ def test_the_bench_starts_its_job_in_the_served_studio_and_the_same_job_alone_bo
 
 def _without_out(args: list[str]) -> list[str]:
     return [a for a in args if not a.startswith("--out=")]
+
+
+def test_the_autonomy_bench_drives_a_run_with_a_takeover_and_reports_every_figure():
+    from studio.bench import autonomy
+
+    out = autonomy.run(runs=1)
+    assert out["runs"] == 1 and out["takeover"]["samples"] == 1 and out["bed_heights_cm"] == [56.0]
+    assert 0 < out["infer_ms_p50"] <= out["infer_ms_p99"]
+    assert 0 < out["policy_compute_ms_p99"]  # the policy stepped in a process of its own
+    assert out["takeover_ms_p99"] > 0 and out["control_steps"] >= 260
+    assert {"control_period_ms_p99", "missed_deadlines", "reaching", "lifting", "targets"} <= set(out)
