@@ -40,6 +40,7 @@ from policy.config import (
     snapshot_name,
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
+from policy.distributed import SINGLE, Ranks
 from policy.drive import DriveSettings
 from policy.exceptions import CheckpointError, EmptySelection, MismatchedEpisodes, RunDirError
 from policy.model import cpu
@@ -67,11 +68,12 @@ class EpochLosses:
     placement: float
 
     @classmethod
-    def mean(cls, terms: list[tuple[LossTerms, int]]) -> "EpochLosses":
+    def mean(cls, terms: list[tuple[LossTerms, float]]) -> "EpochLosses":
         n = sum(count for _, count in terms)
-        return cls(*(sum(float(getattr(t, name)) * count for t, count in terms) / n
-                     for name in ("total", "image", "joint", "angle", "torque", "attention", "palm",
-                                  "placement")))
+        return cls(*(sum(float(getattr(t, name)) * count for t, count in terms) / n for name in _TERMS))
+
+
+_TERMS = ("total", "image", "joint", "angle", "torque", "attention", "palm", "placement")
 
 
 @dataclass
@@ -164,7 +166,7 @@ class Trainer:
     """
 
     def __init__(self, config: TrainConfig, train_set: SequenceDataset,
-                 validation_set: SequenceDataset | None = None) -> None:
+                 validation_set: SequenceDataset | None = None, ranks: Ranks = SINGLE) -> None:
         if config.model.image_size_px != train_set.image_size_px:
             config = config.model_copy(update={"model": config.model.model_copy(
                 update={"image_size_px": train_set.image_size_px})})
@@ -174,9 +176,17 @@ class Trainer:
                     raise EmptySelection(
                         f"imitate=operator: no step of the {len(dataset)} {name} episode(s) was driven by an operator "
                         "(every one by a policy); select rollouts with takeovers (--tag takeover) or demonstrations")
+        if ranks.distributed and config.imitate == "operator":
+            raise ValueError("imitate=operator trains in one process: its loss is a mean over the operator's "
+                             "steps, which the processes' shares of a batch do not split evenly")
+        if ranks.world_size > config.batch_size:
+            raise ValueError(f"batch_size {config.batch_size} with {ranks.world_size} processes: each process "
+                             f"needs a sequence of every batch (--set batch_size={ranks.world_size} or more)")
         self.config = config
         self.train_set = train_set
         self.validation_set = validation_set
+        #: which of the data-parallel processes this is (:mod:`policy.distributed`)
+        self.ranks = ranks
         #: the drive its checkpoints name (:attr:`CheckpointMetadata.drive`): the config's, else a fine-tune's start's
         self.drive: DriveSettings | None = None
         torch.manual_seed(config.seed)
@@ -197,6 +207,11 @@ class Trainer:
             groups.append({"params": list(self.placement_readout.parameters()),
                            "lr_factor": PLACEMENT_READOUT_LR_FACTOR})
         self.optimizer = torch.optim.Adam(groups, lr=config.learning_rate)
+        # the forward pass: the model itself, or (several processes) DistributedDataParallel around it,
+        # which averages the gradients over the processes in backward (a readout beside it: by hand)
+        self.network: torch.nn.Module = self.model
+        if ranks.distributed:
+            self.network = torch.nn.parallel.DistributedDataParallel(self.model)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
         #: ``[2K]`` how I_r(0)'s points move per cm of the mannequin along the body (for
@@ -274,6 +289,9 @@ class Trainer:
         steps = math.ceil(len(order) / cfg.batch_size)
         for step, start in enumerate(range(0, len(order), cfg.batch_size), start=1):
             chunk = order[start:start + cfg.batch_size]
+            # every process draws and augments the whole batch alike (one generator, one seed), then
+            # trains on its share of the rows, its loss scaled by that share: the processes' gradients,
+            # averaged, are the whole batch's (one process: its share is the batch, the scale 1)
             batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
             weights = self.step_weights(batch)
             if weights is not None and not bool(weights.any()):  # only a policy's steps: nothing to imitate
@@ -281,24 +299,49 @@ class Trainer:
                     on_step(step, steps)
                 continue
             points_right = self._shifted_right_points(batch.image_right0)
-            output = self.model(batch.images_left, batch.image_right0 if points_right is None else None, batch.joints,
-                                prior_joints=batch.prior_joints, joint_input_mix=cfg.joint_input_mix,
-                                points_right=points_right)
+            rows, share = self.ranks.share(len(chunk)), 1.0
+            if self.ranks.distributed:
+                share = len(rows) * self.ranks.world_size / len(chunk)
+                rows = rows or [0]  # a short last batch: a row at weight 0, so this process joins the average
+                batch = batch.rows(rows)
+                points_right = points_right[rows] if points_right is not None else None
+            output = self.network(batch.images_left, batch.image_right0 if points_right is None else None,
+                                  batch.joints, prior_joints=batch.prior_joints, joint_input_mix=cfg.joint_input_mix,
+                                  points_right=points_right)
             loss = self._loss(output, batch, weights)
-            total = loss.total
+            total = loss.total * share
             if cfg.anchor_weight > 0.0:
                 total = total + cfg.anchor_weight * self._anchor_drift()
             self.optimizer.zero_grad(set_to_none=True)
             total.backward()
+            if self.ranks.distributed and self.placement_readout is not None:
+                self._average_gradients(self.placement_readout.parameters())
             if cfg.grad_clip_norm is not None:
                 torch.nn.utils.clip_grad_norm_(self._parameters(), cfg.grad_clip_norm)
             self.optimizer.step()
-            terms.append((_detached(loss), len(chunk) if weights is None else int(weights.sum())))
+            count = len(chunk) if weights is None else int(weights.sum())
+            terms.append((_detached(loss), count * share / self.ranks.world_size))
             if on_step is not None:
                 on_step(step, steps)
         self._refit_right_view()
         self.epoch += 1
-        return EpochLosses.mean(terms)
+        return self._epoch_losses(terms)
+
+    def _epoch_losses(self, terms: list[tuple[LossTerms, float]]) -> EpochLosses:
+        """The epoch's mean losses over every process's rows (each process: its rows' share)."""
+        if not self.ranks.distributed:
+            return EpochLosses.mean(terms)
+        sums = torch.zeros(len(_TERMS) + 1, dtype=torch.float64)
+        for loss, count in terms:
+            sums[:-1] += torch.tensor([float(getattr(loss, name)) for name in _TERMS], dtype=torch.float64) * count
+            sums[-1] += count
+        self.ranks.all_reduce_sum(sums)
+        return EpochLosses(*(float(v) / float(sums[-1]) for v in sums[:-1]))
+
+    def _average_gradients(self, parameters) -> None:
+        for p in parameters:
+            if p.grad is not None:
+                self.ranks.all_reduce_sum(p.grad).div_(self.ranks.world_size)
 
     def _refit_right_view(self) -> None:
         """Refit the right-point standardisation (if the model has it) to the clean I_r(0), and
@@ -427,7 +470,7 @@ def _initialised_config(config: TrainConfig, init) -> TrainConfig:
 
 def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
           on_epoch: Callable[[EpochLogRow], None] | None = None, library=None,
-          on_step: Callable[[int, int], None] | None = None) -> TrainResult:
+          on_step: Callable[[int, int], None] | None = None, ranks: Ranks = SINGLE) -> TrainResult:
     """Train (or resume training) into ``run_dir``.
 
     Args:
@@ -439,6 +482,8 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         on_step: Called as ``on_step(step, steps)`` after each optimiser step of an epoch.
         library: An open :class:`~studio.episodes.EpisodeLibrary` (opened from
             ``config.data_dir`` when None).
+        ranks: Which of several data-parallel processes this is (:mod:`policy.distributed`):
+            only rank 0 writes the run folder and calls ``on_epoch``.
 
     Raises:
         RunDirError: ``run_dir`` holds a run and ``resume`` is False, or it cannot be resumed.
@@ -455,6 +500,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     elif last_path.exists() or best_path.exists():
         raise RunDirError(f"{run_dir} holds a training run already; pass --resume to continue it "
                           "or choose another --out")
+    ranks.barrier()  # every process has looked at the run folder before rank 0 writes in it
     init = None
     if previous is None and config.init_checkpoint is not None:
         init = load_checkpoint(config.init_checkpoint)
@@ -492,7 +538,10 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if previous is not None and previous.metadata.data_hash != train_set.data_hash:
         raise RunDirError(f"cannot resume {run_dir}: its training episodes changed since (data hash "
                           f"{previous.metadata.data_hash[:12]} then, {train_set.data_hash[:12]} now)")
-    trainer = Trainer(config, train_set, validation_set)
+    try:
+        trainer = Trainer(config, train_set, validation_set, ranks=ranks)
+    except ValueError as exc:
+        raise RunDirError(str(exc)) from None
     # the drive asked for, else the start's: a fine-tune is driven as its start
     trainer.drive = config.drive if config.drive is not None else start.metadata.drive if start is not None else None
     elapsed = trainer.restore(previous.state_dict, previous.resume) if previous is not None else 0.0
@@ -502,9 +551,10 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         trainer._refit_right_view()  # to the weights loaded, on this data, as every epoch will
     if anchor is not None:
         trainer.set_anchor(anchor.state_dict)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
-    run_epochs(trainer, run_dir, elapsed, on_epoch, on_step)
+    if ranks.main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
+    run_epochs(trainer, run_dir, elapsed, on_epoch if ranks.main else None, on_step if ranks.main else None)
     return TrainResult(run_dir=run_dir, best_checkpoint=best_path, last_checkpoint=last_path,
                        epochs=trainer.epoch, best_epoch=trainer.best_epoch,
                        best_validation_loss=trainer.best_validation,
@@ -519,6 +569,13 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
     cfg = trainer.config
     session_times: list[float] = []
     threads = ThreadChooser(fixed=cfg.threads)
+    if not trainer.ranks.main:  # the other processes train, and leave the run folder to rank 0
+        while trainer.epoch < cfg.epochs:
+            threads.choose()
+            started = time.perf_counter()
+            trainer.train_epoch(on_step)
+            threads.record(time.perf_counter() - started)
+        return
     with open(run_dir / LOG_FILE, "a", encoding="utf-8") as log:
         while trainer.epoch < cfg.epochs:
             started = time.perf_counter()

@@ -74,6 +74,10 @@ class Batch:
     placement_cm: torch.Tensor | None = None
     next_imitated: torch.Tensor | None = None
 
+    def rows(self, indices: list[int]) -> "Batch":
+        """The same batch with only the sequences at ``indices`` (a data-parallel process's share)."""
+        return Batch(**{name: None if value is None else value[indices] for name, value in vars(self).items()})
+
 
 class SequenceDataset:
     """Episodes as equal-length, normalised sequences held in memory (images as uint8).

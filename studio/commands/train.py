@@ -192,6 +192,7 @@ def _train(args: argparse.Namespace) -> int:
         raise CommandError("--out RUN_DIR is required (the run folder)")
     if args.json and args.progress_jsonl:
         raise CommandError("give one of --json (one summary document) and --progress-jsonl (a line as it goes)")
+    from policy import distributed
     from policy.exceptions import PolicyError
     from policy.train import read_log, train
     from studio.episodes import EpisodeLibraryError
@@ -210,6 +211,12 @@ def _train(args: argparse.Namespace) -> int:
         config = config_from_args(args)
         kind = config.model.kind
         done = 0
+    try:  # under torchrun: one of several data-parallel processes (policy.distributed)
+        ranks = distributed.from_env()
+    except (RuntimeError, ValueError) as exc:
+        raise CommandError(f"cannot join the other training processes: {str(exc).splitlines()[0]}") from exc
+    if not ranks.main:
+        return _train_quietly(config, args, ranks, train, (PolicyError, EpisodeLibraryError, RecordingError))
     progress = bar(config.epochs, desc=f"train {kind}", json_output=args.json or args.progress_jsonl, unit="epoch")
     progress.update(min(done, config.epochs))
     lines = ProgressLines() if args.progress_jsonl else None
@@ -232,11 +239,12 @@ def _train(args: argparse.Namespace) -> int:
 
     try:
         result = train(config, args.out, resume=args.resume, on_epoch=on_epoch,
-                       on_step=on_step if lines is not None else None)
+                       on_step=on_step if lines is not None else None, ranks=ranks)
     except (PolicyError, EpisodeLibraryError, RecordingError) as exc:
         raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
     finally:
         progress.close()
+        distributed.finish(ranks)
     summary = {"run_dir": str(result.run_dir), "best_checkpoint": str(result.best_checkpoint),
                "last_checkpoint": str(result.last_checkpoint), "epochs": result.epochs,
                "best_epoch": result.best_epoch, "best_validation_loss": result.best_validation_loss,
@@ -250,4 +258,17 @@ def _train(args: argparse.Namespace) -> int:
                  else "training loss (no validation episodes: label some split=validation)")
         print(f"trained {kind} for {result.epochs} epochs; best {which} "
               f"{result.best_validation_loss:.5f} at epoch {result.best_epoch}: {result.best_checkpoint}")
+    return 0
+
+
+def _train_quietly(config: TrainConfig, args: argparse.Namespace, ranks, train, errors: tuple) -> int:
+    """A data-parallel process other than rank 0: it trains its share and prints nothing (rank 0 reports)."""
+    from policy import distributed
+
+    try:
+        train(config, args.out, resume=args.resume, ranks=ranks)
+    except errors as exc:
+        raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
+    finally:
+        distributed.finish(ranks)
     return 0

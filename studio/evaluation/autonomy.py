@@ -9,7 +9,8 @@ the pose stream) commands, reset to the current targets at the moment of takeove
 jumps. Each step's command names who drove it (``Command.source``: the policy's kind, or the
 operator's source), which the recorder writes into ``/teleop/input``.
 
-The policy steps on a worker thread of its own: a slice waits for it at most
+The policy is asked on a worker thread of its own (in the studio the step itself runs in the
+policies process, :class:`policy.worker.PolicyHost`): a slice waits for it at most
 :data:`STEP_BUDGET_S`, so a slow step (a loaded machine) holds the last command instead of making the
 control loop miss its deadline; such steps are counted (``overruns``).
 
@@ -41,8 +42,9 @@ from studio.evaluation.success import (
 )
 from studio.sim.types import Command, ImpedanceMode, Observation, WorldTruth
 
-#: how long a slice waits for the policy's step (it runs on its own thread, torch releasing the GIL):
-#: a step not ready by then holds the last command for the slice, is counted, and applies when ready
+#: how long a slice waits for the policy's step (asked on a worker thread; in the studio the step
+#: itself runs in the policies process, :mod:`policy.worker`): a step not ready by then holds the
+#: last command for the slice, is counted, and applies when ready
 STEP_BUDGET_S = 0.008
 
 
@@ -103,6 +105,8 @@ class AutonomousRun(CommandSource):
     _pending: concurrent.futures.Future | None = None
     _executor: concurrent.futures.ThreadPoolExecutor | None = None
     _waited: bool = False
+    _timing_cache: dict[str, float | None] | None = None
+    _timing_at: int = 0
 
     live = LiveSourceInfo(operator_driven=False, description="the policy")
 
@@ -224,6 +228,19 @@ class AutonomousRun(CommandSource):
                        points_right_px=np.round(step.points_right_px, 2).tolist(), sk_a=step.sk_a, sk_b=step.sk_b)
         return out
 
+    def _timing(self) -> dict[str, float | None]:
+        """The run's inference percentiles so far (published every step; recomputed every
+        :data:`_TIMING_EVERY` steps and once the run is judged, not at every step on the control thread)."""
+        n = len(self.infer_s)
+        stale = self._timing_cache is None or (self.verdict is not None and self._timing_at != n) \
+            or n - self._timing_at >= _TIMING_EVERY
+        if stale:
+            self._timing_at = n
+            self._timing_cache = {"infer_ms_p50": _pct_ms(self.infer_s, 50), "infer_ms_p99": _pct_ms(self.infer_s, 99),
+                                  "compute_ms_p50": _pct_ms(self.compute_s, 50),
+                                  "compute_ms_p99": _pct_ms(self.compute_s, 99)}
+        return self._timing_cache
+
     def telemetry(self) -> dict[str, Any]:
         """What the page shows about the run now (JSON-able)."""
         step = getattr(self.policy, "last_step", None)
@@ -237,14 +254,16 @@ class AutonomousRun(CommandSource):
             "wrist_torque_threshold_nm": WRIST_TORQUE_THRESHOLD_NM,
             "torso_pitch_deg": round(self.reading.torso_pitch_deg, 2), "pitch_threshold_deg": LIFT_PITCH_THRESHOLD_DEG,
             "infer_ms": round(self.infer_s[-1] * 1e3, 3) if self.infer_s else None, "overruns": self.overruns,
-            "infer_ms_p50": _pct_ms(self.infer_s, 50), "infer_ms_p99": _pct_ms(self.infer_s, 99),
-            "compute_ms_p50": _pct_ms(self.compute_s, 50), "compute_ms_p99": _pct_ms(self.compute_s, 99),
+            **self._timing(),
             "verdict": self.verdict.model_dump() if self.verdict is not None else None,
             "loop": self.loop,
         }
         if step is not None and step.predicted_image is not None:
             out["predicted_image"] = png_data_url(step.predicted_image)
         return out
+
+
+_TIMING_EVERY = 20  # the run's inference percentiles are recomputed every this many steps (and at its end)
 
 
 def _pct_ms(values: list[float], q: float) -> float | None:

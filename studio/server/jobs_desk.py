@@ -95,6 +95,7 @@ class JobsDesk:
         self.runner = JobRunner(self.store, self.data_dir, command_prefix=command_prefix, on_event=self.hub.publish)
         self._cameras: dict[tuple[str, int], int] = {}
         self._policy_cache: dict[tuple[str, int, int], dict[str, Any]] = {}
+        self._rate_cache: dict[tuple, float | None] = {}  # a finished train job's seconds per episode-epoch
         self._mutex = threading.Lock()
 
     def start(self) -> None:
@@ -210,10 +211,14 @@ class JobsDesk:
         for record in self.store.list(states=["done", "cancelled", "interrupted"], limit=50):
             if record.kind != "train":
                 continue
-            rows = self.curves(record)
-            n = len(record.params.get("episodes") or []) + len(record.params.get("validation_episodes") or [])
-            if rows and n:
-                rates.append(statistics.median(r.get("epoch_s", 0.0) for r in rows) / n)
+            key = (record.id, record.state, record.ended)  # a finished job's log no longer changes
+            if key not in self._rate_cache:  # read each finished job's log once, not at every keystroke
+                rows = self.curves(record)
+                n = len(record.params.get("episodes") or []) + len(record.params.get("validation_episodes") or [])
+                self._rate_cache[key] = (statistics.median(r.get("epoch_s", 0.0) for r in rows) / n
+                                         if rows and n else None)
+            if self._rate_cache[key] is not None:
+                rates.append(self._rate_cache[key])
         if recipe == "improve":
             basis = "the fine-tunes only: each round also records and relabels 120 rollouts (tens of minutes)"
         elif rates:

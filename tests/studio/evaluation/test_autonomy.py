@@ -11,6 +11,7 @@ import numpy as np
 
 from studio.control.source import CommandSource
 from studio.evaluation.autonomy import STEP_BUDGET_S, AutonomousRun
+from studio.evaluation.success import TrialVerdict
 from studio.sim.types import Command, ImpedanceMode, Observation
 from studio.teleop.gizmo import GizmoSource
 
@@ -85,4 +86,21 @@ def test_a_takeover_starts_from_the_targets_in_force_and_the_policy_keeps_steppi
     assert run.takeovers[0].applied_after_s is not None
     run.hand_back()
     assert run.driver == "policy" and run.command(later).source == "stand_in"
+    run.close()
+
+
+def test_the_published_inference_percentiles_follow_the_run_and_cover_every_step_once_it_is_judged():
+    run = AutonomousRun(policy=CountingPolicy(), steps=45)
+    run.reset(_observation(0))
+    run.infer_s.extend([0.001] * 30)
+    early = run.telemetry()
+    assert early["infer_ms_p99"] == 1.0 and early["compute_ms_p99"] is None  # an in-process policy: no compute
+    run.infer_s.extend([0.005] * 10)
+    assert run.telemetry()["infer_ms_p99"] == 1.0  # recomputed every 20 steps, not at each one
+    run.infer_s.extend([0.005] * 10)
+    assert run.telemetry()["infer_ms_p99"] == 5.0
+    run.infer_s.append(0.009)
+    run.verdict = TrialVerdict(reaching_success=False, lifting_success=False, insertion_step=None,
+                               lift_onset_step=None, max_reach_wrist_torque_nm=0.0, max_torso_pitch_deg=0.0, reasons=[])
+    assert run.telemetry()["infer_ms_p99"] > 5.0  # judged: every step counts
     run.close()
