@@ -119,6 +119,35 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
     }
 
 
+def benchmark_distributed(ranks, sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS,
+                          epochs: int = BENCH_EPOCHS, seed: int = 0) -> dict | None:
+    """The epoch time of data-parallel training (``torchrun --nproc_per_node N -m studio bench policy``):
+    every process one thread, a global batch of one sequence per process (each process's work per
+    step as in a one-process run of batch 1), one warm-up epoch then ``epochs`` timed. Returns the
+    figures on rank 0, None on the others (rank 0 prints)."""
+    from policy import distributed
+
+    configure_threads(1)
+    config = TrainConfig(seed=seed, sequence_steps=steps, batch_size=ranks.world_size, threads=1)
+    dataset = SequenceDataset(synthetic_episodes(sequences, steps, seed), sequence_steps=steps)
+    trainer = Trainer(config, dataset, ranks=ranks)
+    trainer.train_epoch()
+    times = []
+    for _ in range(epochs):
+        ranks.barrier()
+        start = time.perf_counter()
+        trainer.train_epoch()
+        ranks.barrier()  # an epoch ends when the slowest process has finished it
+        times.append(time.perf_counter() - start)
+    distributed.finish(ranks)
+    if not ranks.main:
+        return None
+    epoch_s = statistics.median(times)
+    return {"processes": ranks.world_size, "epoch_s": _significant(epoch_s),
+            "train_seq_per_s": _significant(sequences / epoch_s), "batch_size": config.batch_size,
+            "threads_per_process": 1, "epochs_timed": [round(t, 3) for t in times]}
+
+
 def _significant(value: float, digits: int = 4) -> float:
     """``value`` to ``digits`` significant figures (a fixed number of decimals would make a tiny
     test-sized epoch time disagree with the sequences per second derived from it)."""

@@ -24,9 +24,13 @@ def _teleop(args: argparse.Namespace) -> dict:
     return run(json_output=args.json, during_training=args.during_training)
 
 
-def _policy(args: argparse.Namespace) -> dict:
-    from studio.bench.policy import benchmark
+def _policy(args: argparse.Namespace) -> dict | None:
+    from policy import distributed
+    from studio.bench.policy import benchmark, benchmark_distributed
 
+    ranks = distributed.from_env()  # under torchrun: the epoch time over its processes
+    if ranks.distributed:
+        return benchmark_distributed(ranks, seed=args.seed)
     return benchmark(seed=args.seed)
 
 
@@ -64,6 +68,8 @@ def _run(args: argparse.Namespace) -> int:
     from policy.model.cpu import host_features
 
     result = BENCHES[args.which](args)
+    if result is None:
+        return 0  # a data-parallel process other than rank 0: rank 0 prints
     result["host"] = host_features()  # an AVX2-only host and an AMX one give different figures
     print(json.dumps(result, indent=None if args.json else 2))
     return 0

@@ -117,3 +117,21 @@ def test_each_process_gets_every_world_size_th_row_and_the_shares_cover_the_batc
     assert sorted(sum(shares, [])) == list(range(7))
     assert Ranks(rank=2, world_size=3).share(2) == []  # a short last batch: this one joins at weight 0
     assert torch.equal(Ranks().all_reduce_sum(torch.ones(2)), torch.ones(2))  # one process: itself
+
+
+def test_the_policy_bench_times_an_epoch_over_two_processes_and_rank_zero_reports(tmp_path):
+    script = tmp_path / "bench_two.py"
+    script.write_text("import json\n"
+                      "from policy import distributed\n"
+                      "from studio.bench.policy import benchmark_distributed\n"
+                      "out = benchmark_distributed(distributed.from_env(), sequences=4, steps=20, epochs=2)\n"
+                      "print('RESULT ' + json.dumps(out))\n")
+    done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+                           str(script)], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    results = [json.loads(line[len("RESULT "):]) for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    assert len(results) == 2 and results.count(None) == 1  # rank 1 returns nothing
+    figures = next(r for r in results if r is not None)
+    assert figures["processes"] == 2 and figures["batch_size"] == 2 and len(figures["epochs_timed"]) == 2
+    assert figures["epoch_s"] > 0 and figures["train_seq_per_s"] == pytest.approx(4 / figures["epoch_s"], rel=1e-3)
