@@ -1,6 +1,7 @@
 """``studio bench policy --json``: training and inference speed of the default model.
 
-Prints ``{"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params"}`` for the
+Prints ``{"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params", "cpu", "threads",
+"flops_per_epoch", "peak_gflops", "compute_efficiency"}`` for the
 default :class:`~policy.config.TrainConfig` on 9 sequences × 260 steps × 64×64 images with
 28 joint channels (the paper's training set), and the conditions it ran under on stderr.
 The data are seeded random arrays: speed does not depend on what the images show.
@@ -8,6 +9,7 @@ The data are seeded random arrays: speed does not depend on what the images show
 
 from __future__ import annotations
 
+import math
 import os
 import statistics
 import sys
@@ -109,6 +111,8 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
         print(f"policy bench: {config.model.kind}, {sequences} seq x {steps} steps, batch {config.batch_size}, "
               f"bf16 convs {trainer.model.bf16_convolutions}; epochs with {timings}; inference 1 thread; "
               f"load average {load[0]:.2f} {load[1]:.2f} on {os.cpu_count()} cores", file=report)
+    flops = epoch_flops(config, dataset)
+    peak = peak_gflops(best_threads, "bfloat16" if trainer.model.bf16_convolutions else "float32")
     configure_threads(config.threads)
     return {
         "train_seq_per_s": _significant(sequences / epoch_s),
@@ -116,7 +120,65 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
         "infer_ms_p50": round(float(np.percentile(infer_ms, 50)), 3),
         "infer_ms_p99": round(float(np.percentile(infer_ms, 99)), 3),
         "params": int(sum(p.numel() for p in trainer.model.parameters())),
+        "cpu": cpu_summary(),
+        "threads": best_threads,
+        "flops_per_epoch": flops,
+        "peak_gflops": _significant(peak),
+        "compute_efficiency": _significant(flops / epoch_s / (peak * 1e9)),
     }
+
+
+def epoch_flops(config: TrainConfig, dataset: SequenceDataset) -> int:
+    """Floating-point operations of one training epoch (forward and backward), counted by
+    ``torch.utils.flop_counter`` on the plain-module model (the fused oneDNN calls would escape
+    the counter): one batch counted, times the epoch's batches (the sequences are all alike)."""
+    import math
+
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    trainer = Trainer(config, dataset)
+    for module in trainer.model.modules():
+        if hasattr(module, "fused"):
+            module.fused = False
+    batch = dataset.batch(list(range(min(config.batch_size, len(dataset)))), trainer.augmenter, trainer.input_dtype)
+    with FlopCounterMode(display=False) as counter:
+        output = trainer.model(batch.images_left, batch.image_right0, batch.joints, prior_joints=batch.prior_joints)
+        trainer._loss(output, batch).total.backward()
+    batches = math.ceil(len(dataset) / config.batch_size)
+    return int(counter.get_total_flops()) * batches
+
+
+def peak_gflops(threads: int, dtype_name: str = "float32", size: int = 1536, repeats: int = 8) -> float:
+    """This machine's matmul rate in ``dtype_name`` with ``threads`` threads (GFLOP/s, the best of
+    ``repeats``): the ceiling an epoch's arithmetic is measured against."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        dtype = getattr(torch, dtype_name)
+        a = torch.randn(size, size).to(dtype)
+        b = torch.randn(size, size).to(dtype)
+        a @ b  # warm-up
+        best = math.inf
+        for _ in range(repeats):
+            start = time.perf_counter()
+            a @ b
+            best = min(best, time.perf_counter() - start)
+        return 2.0 * size ** 3 / best / 1e9
+    finally:
+        torch.set_num_threads(before)
+
+
+def cpu_summary() -> dict:
+    """The CPU model and the features the code uses on it (bf16 / amx / avx512 / avx2)."""
+    from policy.model.cpu import host_features
+
+    host = host_features()
+    features = [name for name, key in (("bf16", "bf16_convolutions"), ("amx", "amx"), ("avx512", "avx512"),
+                                       ("avx2", "avx2")) if host[key]]
+    return {"model": host["cpu_model"], "features": features}
 
 
 def benchmark_distributed(ranks, sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS,

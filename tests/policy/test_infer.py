@@ -437,7 +437,25 @@ def test_bench_reports_the_documented_figures():
     from studio.bench.policy import benchmark
 
     out = benchmark(sequences=2, steps=12, epochs=1, infer_steps=5, report=None)
-    assert set(out) == {"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params"}
+    assert set(out) == {"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params", "cpu", "threads",
+                        "flops_per_epoch", "peak_gflops", "compute_efficiency"}
     assert out["epoch_s"] > 0 and out["train_seq_per_s"] == pytest.approx(2 / out["epoch_s"], rel=0.01)
     assert 0 < out["infer_ms_p50"] <= out["infer_ms_p99"]
     assert out["params"] == sum(p.numel() for p in SARNN(ModelConfig()).parameters())
+    assert out["cpu"]["model"] and set(out["cpu"]["features"]) <= {"bf16", "amx", "avx512", "avx2"}
+    assert out["compute_efficiency"] == pytest.approx(
+        out["flops_per_epoch"] / out["epoch_s"] / (out["peak_gflops"] * 1e9), rel=1e-3)
+
+
+def test_an_epochs_flops_grow_with_its_sequences_and_their_length():
+    from policy.config import TrainConfig
+    from studio.bench.policy import epoch_flops
+
+    def flops(sequences: int, steps: int) -> int:
+        dataset = SequenceDataset(synthetic_episodes(sequences, steps, seed=1), sequence_steps=steps)
+        return epoch_flops(TrainConfig(sequence_steps=steps), dataset)
+
+    base = flops(2, 12)
+    assert base > 1e6
+    assert flops(4, 12) == 2 * base  # batch 1: twice the batches
+    assert 1.6 * base < flops(2, 24) < 2.4 * base  # about twice the steps (the first right image is once a sequence)
