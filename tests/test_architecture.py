@@ -89,3 +89,18 @@ def test_command_line_parsing_lives_only_in_the_command_modules():
                      if "import argparse" in p.read_text() and "commands" not in p.parts
                      and "assets" not in p.parts)  # the BVH asset's generator script beside its file
     assert parsers == []
+
+
+def test_the_server_never_imports_torch_its_policies_process_does():
+    """Importing torch, or a model's Python, in the server would hold the GIL the control loop needs
+    (docs/architecture.md): the server, its desks and routes import no torch."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys; import studio.server.app, studio.server.service, studio.server.autonomy, "
+            "studio.server.jobs_desk; print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "MUJOCO_GL": "egl"})
+    assert out.returncode == 0, out.stderr[-1000:]
+    assert out.stdout.strip() == "False"
