@@ -78,7 +78,7 @@ async def _viewer(base_ws: str, viser_port: int, index: int, stop: asyncio.Event
             task.cancel()
 
 
-async def _stream(base_ws: str, json_output: bool) -> int:
+async def _stream(base_ws: str, json_output: bool, rate_hz: float = POSE_RATE_HZ) -> int:
     async with websockets.connect(f"{base_ws}/ws/pose?client_id=bench-operator", max_size=None) as ws:
         start = time.monotonic()
         await ws.send(_frame(0, 0.0))
@@ -88,7 +88,8 @@ async def _stream(base_ws: str, json_output: bool) -> int:
             if notice.get("code") == "calibrated":
                 break
         reader = asyncio.create_task(_discard(ws))
-        progress = bar(int(STREAM_S * POSE_RATE_HZ), desc="streaming poses", json_output=json_output, unit="frame")
+        progress = bar(int(STREAM_S * rate_hz), desc=f"streaming poses at {rate_hz:g} Hz", json_output=json_output,
+                       unit="frame")
         seq = 1
         start = time.monotonic()
         next_t = start
@@ -96,7 +97,7 @@ async def _stream(base_ws: str, json_output: bool) -> int:
             await ws.send(_frame(seq, next_t - start))
             seq += 1
             progress.update(1)
-            next_t += 1.0 / POSE_RATE_HZ
+            next_t += 1.0 / rate_hz
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
         progress.close()
         reader.cancel()
@@ -108,7 +109,8 @@ async def _discard(ws) -> None:
         pass
 
 
-async def _measure(http: Api, port: int, viser_port: int, json_output: bool, watch_jobs: bool) -> dict[str, Any]:
+async def _measure(http: Api, port: int, viser_port: int, json_output: bool, watch_jobs: bool,
+                   rate_hz: float = POSE_RATE_HZ) -> dict[str, Any]:
     base_ws = f"ws://127.0.0.1:{port}"
     stop = asyncio.Event()
     counts = [0] * N_VIEWERS
@@ -117,12 +119,26 @@ async def _measure(http: Api, port: int, viser_port: int, json_output: bool, wat
     await asyncio.sleep(1.0)  # let every viewer receive its first scene
     http.post("/api/stats/reset")
     started_s = time.time()
-    sent = await _stream(base_ws, json_output)
+    sent = await _stream(base_ws, json_output, rate_hz)
     stats = http.get("/api/stats")
     ended_s = time.time()
     stop.set()
     await asyncio.gather(*viewers, return_exceptions=True)
-    return {"frames_sent": sent, "stats": stats, "viewer_messages": counts, "window_s": (started_s, ended_s)}
+    return {"frames_sent": sent, "stats": stats, "viewer_messages": counts, "window_s": (started_s, ended_s),
+            "rate_hz": rate_hz}
+
+
+def run_rates(rates_hz: list[float], json_output: bool = False) -> dict[str, Any]:
+    """The measurement once per pose-stream rate, one served studio for all (``--rate-hz 30,60,...``):
+    ``{"rates": [row per rate], ...}``, each row the figures :func:`run` gives, at its rate."""
+    with tempfile.TemporaryDirectory(prefix="studio-bench-teleop-") as tmp:
+        with served(Path(tmp) / "episodes", Path(tmp) / "serve.log") as (http, port):
+            viser_port = http.get("/api/config")["viser_port"]
+            http.post("/api/source", {"source": "pose_stream"})
+            rows = [_figures(asyncio.run(_measure(http, port, viser_port, json_output, watch_jobs=False, rate_hz=r)))
+                    for r in rates_hz]
+    return {"rates": rows, "viewers": N_VIEWERS, "stream_s": STREAM_S, "cpu_count": os.cpu_count(),
+            "targets": {"latency_ms_p99": 20, "missed_deadlines": 0}}
 
 
 def run(json_output: bool = False, during_training: bool = False) -> dict[str, Any]:
@@ -195,7 +211,7 @@ def _figures(result: dict[str, Any]) -> dict[str, Any]:
         "slice_work_ms_p99": _round(stats["slice_work_ms_p99"]),
         "latency_samples": stats["pose_latency_samples"],
         "pose_frames_sent": result["frames_sent"],
-        "pose_rate_hz": POSE_RATE_HZ,
+        "pose_rate_hz": result.get("rate_hz", POSE_RATE_HZ),
         "stream_s": STREAM_S,
         "control_steps": stats["control_steps"],
         "scene_updates_per_s": _round(stats["scene_updates_per_s"]),

@@ -19,9 +19,21 @@ def _sim(args: argparse.Namespace) -> dict:
 
 
 def _teleop(args: argparse.Namespace) -> dict:
-    from studio.bench.teleop import run
+    from studio.bench.teleop import run, run_rates
 
+    if args.rate_hz is not None:
+        return run_rates(args.rate_hz, json_output=args.json)
     return run(json_output=args.json, during_training=args.during_training)
+
+
+def _rates(text: str) -> list[float]:
+    try:
+        rates = [float(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"rates are numbers in Hz separated by commas, got {text!r}") from None
+    if not rates or not all(0.0 < r <= 1000.0 for r in rates):
+        raise argparse.ArgumentTypeError(f"each rate is above 0 and at most 1000 Hz, got {text!r}")
+    return rates
 
 
 def _policy(args: argparse.Namespace) -> dict | None:
@@ -59,12 +71,16 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--during-training", action="store_true",
                         help="teleop only: measure while a training job runs on the same machine, and how much "
                              "slower its epochs get (about a minute more)")
+    parser.add_argument("--rate-hz", type=_rates, default=None, metavar="R[,R...]",
+                        help="teleop only: the pose stream's rates to measure, one row each (e.g. 30,60,120,240)")
     parser.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
     if args.during_training and args.which not in DURING_TRAINING:
         raise CommandError(f"--during-training is for `studio bench teleop`, not `studio bench {args.which}`")
+    if args.rate_hz is not None and (args.which != "teleop" or args.during_training):
+        raise CommandError("--rate-hz is for `studio bench teleop` without --during-training")
     from policy.model.cpu import host_features
 
     result = BENCHES[args.which](args)

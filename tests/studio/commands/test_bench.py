@@ -96,3 +96,17 @@ def test_the_autonomy_bench_drives_a_run_with_a_takeover_and_reports_every_figur
     assert 0 < out["policy_compute_ms_p99"]  # the policy stepped in a process of its own
     assert out["takeover_ms_p99"] > 0 and out["control_steps"] >= 260
     assert {"control_period_ms_p99", "missed_deadlines", "reaching", "lifting", "targets"} <= set(out)
+
+
+@pytest.mark.parametrize("argv", [["bench", "policy", "--rate-hz", "60"],
+                                  ["bench", "teleop", "--rate-hz", "60", "--during-training"]])
+def test_rates_are_refused_in_one_line_outside_the_plain_teleop_bench(argv, capsys):
+    assert main([*argv, "--json"]) == 2
+    assert "--rate-hz is for `studio bench teleop`" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("rates", ["0", "60,fast", "-30", ""])
+def test_bad_rates_are_refused_by_the_parser(rates, capsys):
+    with pytest.raises(SystemExit) as exited:
+        main(["bench", "teleop", "--rate-hz", rates, "--json"])
+    assert exited.value.code == 2 and "rate" in capsys.readouterr().err
