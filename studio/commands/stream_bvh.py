@@ -1,8 +1,13 @@
 """`studio stream-bvh FILE`: replay a BVH motion file as an IMU-style pose stream.
 
-Connects to the studio's ``/ws/pose`` WebSocket, sends frame 0, calibrates on it (the shipped
-file starts in the robot's initial pose; so must yours), then streams the rest at the file's
-frame rate times ``--rate-scale``. Server error replies are printed on stderr.
+Connects to the studio's ``/ws/pose`` WebSocket, sends the calibration frame
+(``--calibrate-frame``, default 0) and calibrates on it, then streams the clip from its start at
+the file's frame rate times ``--rate-scale``. What the calibration frame stands for is
+``--calibrate-pose``: by default ``measured``, the robot pose whose limbs point where the
+file's bones point in that frame (elbow angle from the forearm's direction); ``tpose`` /
+``apose`` for a performer holding one; ``initial`` for a file made in the robot's initial pose.
+Joints are mapped to segments by the built-in skeleton profiles, or by ``--map JOINT=SEGMENT``.
+Server error replies are printed on stderr.
 """
 
 from __future__ import annotations
@@ -20,15 +25,25 @@ from studio.core.progress import bar
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/pose"
 CONNECT_TIMEOUT_S = 5.0
-_CALIBRATE = json.dumps({"type": "calibrate"})
+CALIBRATE_POSES = ("measured", "tpose", "apose", "initial")
 
 
 def register(parser: argparse.ArgumentParser) -> None:
     from studio.teleop.bvh import shipped_bvh_path
 
     parser.add_argument("file", type=Path, nargs="?", default=None, metavar="FILE",
-                        help=f"BVH file with LeftArm/LeftForeArm/LeftHand/RightArm/RightForeArm/RightHand joints, "
-                             f"frame 0 in the robot's initial pose (default: the shipped {shipped_bvh_path().name})")
+                        help="BVH file whose arm joints follow a known convention (Perception Neuron / Axis, "
+                             "Mixamo, CMU / mocap-bank, Unity / Blender) or are mapped with --map "
+                             f"(default: the shipped {shipped_bvh_path().name})")
+    parser.add_argument("--map", action="append", default=[], metavar="JOINT=SEGMENT", dest="segment_map",
+                        help="the file's joint JOINT is segment SEGMENT (LeftArm, LeftForeArm, LeftHand, RightArm, "
+                             "RightForeArm, RightHand, Spine = the torso); repeatable; overrides the detected profile")
+    parser.add_argument("--calibrate-frame", type=int, default=0, metavar="N",
+                        help="calibrate on frame N (sent first; then the clip plays from its start; default 0)")
+    parser.add_argument("--calibrate-pose", choices=CALIBRATE_POSES, default="measured",
+                        help="what the calibration frame stands for: measured (default: the robot pose matching the "
+                             "file's bone directions in that frame), tpose, apose (the performer holds one, palms "
+                             "down), initial (the frame is in the robot's initial pose)")
     parser.add_argument("--url", default=DEFAULT_URL, help=f"pose-stream WebSocket (default {DEFAULT_URL})")
     parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
     parser.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
@@ -41,21 +56,38 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from studio.teleop.bvh import load_bvh, shipped_bvh_path
-    from studio.teleop.exceptions import BvhError
+    from studio.teleop.exceptions import BvhError, SkeletonError
+    from studio.teleop.skeleton import parse_map_option
 
     if not (math.isfinite(args.rate_scale) and args.rate_scale > 0):
         raise CommandError(f"--rate-scale must be a positive number, got {args.rate_scale}")
     path = args.file if args.file is not None else shipped_bvh_path()
     try:
+        explicit = parse_map_option(args.segment_map)
         motion = load_bvh(path)
-        if not motion.segments:
-            raise BvhError(f"{path}: none of the joints is a pose-stream segment (LeftArm ... RightHand)")
-    except BvhError as exc:
+        try:
+            mapping = motion.mapping(explicit)
+            motion.require_arms(mapping)
+        except BvhError as exc:
+            raise BvhError(f"{path}: {exc}") from None
+        if not 0 <= args.calibrate_frame < motion.n_frames:
+            raise BvhError(f"--calibrate-frame must be a frame of {path}: 0..{motion.n_frames - 1}, "
+                           f"got {args.calibrate_frame}")
+    except (BvhError, SkeletonError) as exc:
         raise CommandError(str(exc)) from None
+    calibrate: dict = {"type": "calibrate"}
+    if args.calibrate_pose != "initial":
+        calibrate["pose"] = args.calibrate_pose
+    if args.calibrate_pose == "measured":
+        bones = motion.bone_directions(args.calibrate_frame, mapping)
+        calibrate["bones"] = {s: [round(float(v), 6) for v in d] for s, d in bones.items()}
     url = _with_query(args.url, token=args.token, client_id=args.client_id)
-    sent = asyncio.run(_stream(motion, url, args.url, args.token, args.loop, args.rate_scale))
-    print(f"streamed {sent} frames ({sent * motion.frame_time_s:.1f} s of motion, segments "
-          f"{', '.join(motion.segments)}) to {args.url}")
+    sent = asyncio.run(_stream(motion, mapping, args.calibrate_frame, json.dumps(calibrate), url, args.url,
+                               args.token, args.loop, args.rate_scale))
+    profile = f"profile {mapping.profile}, " if mapping.profile else ""
+    print(f"streamed {sent} frames ({sent * motion.frame_time_s:.1f} s of motion, {profile}segments "
+          f"{', '.join(f'{s}={j}' if s != j else s for s, j in mapping.joints.items())}, "
+          f"calibrated on frame {args.calibrate_frame} as {args.calibrate_pose}) to {args.url}")
     return 0
 
 
@@ -81,7 +113,24 @@ def _describe_reply(raw: str | bytes) -> str | None:
     return None
 
 
-async def _stream(motion, url: str, shown_url: str, token: str | None, loop: bool, rate_scale: float) -> int:
+def _frames(motion, mapping, calibrate_frame: int, loop: bool):
+    """The calibration frame first (seq 0, ``None`` after it: the cue to calibrate), then the clip
+    from its start; with ``calibrate_frame`` 0 the clip's frame 0 is the calibration frame."""
+    frames = motion.pose_frames(loop=loop, start_seq=0 if calibrate_frame == 0 else 1, mapping=mapping)
+    if calibrate_frame == 0:
+        yield next(frames)
+    else:
+        from studio.teleop.pose_stream import PoseFrame
+
+        orientations = motion.segment_orientations_wxyz(mapping)
+        yield PoseFrame(t=0.0, seq=0, segments={s: tuple(float(v) for v in q[calibrate_frame])
+                                                 for s, q in orientations.items()})
+    yield None
+    yield from frames
+
+
+async def _stream(motion, mapping, calibrate_frame: int, calibrate_json: str, url: str, shown_url: str,
+                  token: str | None, loop: bool, rate_scale: float) -> int:
     from websockets.asyncio.client import connect
     from websockets.exceptions import (
         ConnectionClosed,
@@ -90,7 +139,9 @@ async def _stream(motion, url: str, shown_url: str, token: str | None, loop: boo
         InvalidURI,
     )
 
-    from studio.server.messages.pose import PoseMessage
+    from studio.server.messages.pose import CalibrateMessage, PoseMessage
+
+    CalibrateMessage.model_validate_json(calibrate_json)  # what is sent is what the server validates
 
     headers = {"Authorization": f"Bearer {token}"} if token else None
     try:
@@ -116,19 +167,20 @@ async def _stream(motion, url: str, shown_url: str, token: str | None, loop: boo
 
     receiver = asyncio.create_task(print_replies())
     sent = 0
-    progress = bar(total=None if loop else motion.n_frames, desc="stream-bvh", unit="frame")
+    progress = bar(total=None if loop else motion.n_frames + (calibrate_frame != 0), desc="stream-bvh", unit="frame")
     clock = asyncio.get_running_loop().time
     try:
         start = clock()
-        for frame in motion.pose_frames(loop=loop):
+        for frame in _frames(motion, mapping, calibrate_frame, loop):
+            if frame is None:
+                await ws.send(calibrate_json)
+                continue
             delay = start + frame.t / rate_scale - clock()
             if delay > 0:
                 await asyncio.sleep(delay)
             # through the wire model, so what is sent is what the server validates against
             msg = PoseMessage(t=frame.t, seq=frame.seq, segments=dict(frame.segments))
             await ws.send(msg.model_dump_json(exclude={"type"}))
-            if sent == 0:
-                await ws.send(_CALIBRATE)
             sent += 1
             progress.update(1)
         await asyncio.sleep(0.2)  # let the last replies arrive

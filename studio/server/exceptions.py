@@ -27,6 +27,14 @@ class Conflict(StudioServerError):
     status_code = 409
 
 
+class PoseStreamUnavailable(Conflict):
+    """The world has no pose-stream source (pose error code ``not_active``)."""
+
+
+class NotPoseOwner(Conflict):
+    """A newer pose connection owns the stream (pose error code ``not_owner``)."""
+
+
 class Unauthorized(StudioServerError):
     """A request without the access token on a server that requires one."""
 

@@ -27,7 +27,7 @@ from policy.worker import PolicyHost
 from studio.episodes.library import DEFAULT_DATA_DIR, EpisodeLibrary
 from studio.server.control_lock import ControlLock
 from studio.server.control_thread import ControlThread, RecordingStatus
-from studio.server.exceptions import Conflict, WeakToken
+from studio.server.exceptions import Conflict, NotPoseOwner, PoseStreamUnavailable, WeakToken
 from studio.server.autonomy import AutonomyDesk
 from studio.server.jobs_desk import DEFAULT_START, JobsDesk
 from studio.server.keys import REVIEW_ACTIONS
@@ -263,13 +263,13 @@ class StudioService:
         self.lock.check(client_id)
         pose = self.control.pose
         if pose is None:
-            raise Conflict("the pose stream is not available")
+            raise PoseStreamUnavailable("the pose stream is not available")
         with self._pose_mutex:
             if self._pose_owner is not connection:
                 owner = self._pose_owner  # always a connected one: cleared when it disconnects
                 order = self._pose_serials.get
                 if owner is not None and order(id(connection), 0) < order(id(owner), 0):
-                    raise Conflict("a newer pose connection owns the stream; this one's frames are ignored "
+                    raise NotPoseOwner("a newer pose connection owns the stream; this one's frames are ignored "
                                    "(close the other sender, or reconnect this one)")
                 self._pose_owner = connection
                 pose.start_stream()
@@ -283,7 +283,7 @@ class StudioService:
         self.lock.check(client_id)
         pose = self.control.pose
         if pose is None:
-            raise Conflict("the pose stream is not available")
+            raise PoseStreamUnavailable("the pose stream is not available")
         try:
             pose.calibrate()
         except PoseMessageError as exc:

@@ -4,10 +4,12 @@ A BVH file is read in its own frame, which the pose stream takes as the mocap wo
 the character facing +z, its left +x (the convention of Perception Neuron, Mixamo and most
 BVH exporters). Any rotation channel order is honoured (``Zrotation Xrotation Yrotation``
 means ``R = Rz · Rx · Ry``, angles in degrees); position channels are read and ignored.
-Joints named ``LeftArm``, ``LeftForeArm``, ``LeftHand``, ``RightArm``, ``RightForeArm``,
-``RightHand`` (optionally with a ``prefix:``, as Mixamo writes them) are the segments; a
-segment's orientation is its joint's world rotation, the product of the rotations from the
-root down. Offsets (the rest pose) do not matter: the stream is calibrated on a frame.
+Which joint is which segment is decided by :mod:`studio.teleop.skeleton` (built-in profiles
+for Perception Neuron / Axis, Mixamo, CMU / mocap-bank, Unity / Blender naming, detected from
+the hierarchy, or an explicit ``JOINT=SEGMENT`` map); the joint both upper arms hang from
+becomes the torso segment ``Spine``. A segment's orientation is its joint's world rotation,
+the product of the rotations from the root down. Offsets (the rest pose) matter only to a
+``measured`` calibration, which takes the bone directions from them.
 """
 
 from __future__ import annotations
@@ -20,9 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.teleop.exceptions import BvhError
+from studio.teleop.exceptions import BvhError, SkeletonError
 from studio.teleop.pose_stream import PoseFrame
-from studio.teleop.retarget import SEGMENTS, axis_rotation, matrix_to_quat
+from studio.teleop.retarget import SEGMENTS, TORSO_SEGMENT, axis_rotation, matrix_to_quat
+from studio.teleop.skeleton import STREAM_SEGMENTS, SkeletonMapping, map_hierarchy
 
 _ROTATION_AXES = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
 _POSITION_CHANNELS = {"xposition", "yposition", "zposition"}
@@ -47,12 +50,6 @@ class BvhJoint:
     offset: tuple[float, float, float]
     channels: tuple[str, ...]
     end_site: tuple[float, float, float] | None = None
-
-    @property
-    def segment(self) -> str | None:
-        """The pose-stream segment this joint is (``mixamorig:LeftArm`` -> ``LeftArm``), or None."""
-        bare = self.name.rsplit(":", 1)[-1]
-        return bare if bare in SEGMENTS else None
 
 
 @dataclass(frozen=True)
@@ -81,11 +78,32 @@ class BvhMotion:
     def duration_s(self) -> float:
         return self.n_frames * self.frame_time_s
 
+    def mapping(self, explicit: dict[str, str] | None = None) -> SkeletonMapping:
+        """Which joint is which segment (:func:`studio.teleop.skeleton.map_hierarchy`).
+
+        Raises:
+            BvhError: ``explicit`` names a joint the file lacks or an unknown segment.
+        """
+        try:
+            return map_hierarchy([j.name for j in self.joints], [j.parent for j in self.joints], explicit)
+        except SkeletonError as exc:
+            raise BvhError(str(exc)) from None
+
+    def require_arms(self, mapping: SkeletonMapping) -> None:
+        """Refuse a mapping that drives no arm segment, listing the file's joints.
+
+        Raises:
+            BvhError: None of the joints maps to an arm segment.
+        """
+        if not any(s in SEGMENTS for s in mapping.segments):
+            raise BvhError(f"none of the joints maps to a pose-stream segment ({', '.join(SEGMENTS)}); "
+                           f"the file's joints: {', '.join(j.name for j in self.joints)}. Map them with "
+                           "--map JOINT=SEGMENT (e.g. --map UpperArm_L=LeftArm)")
+
     @property
     def segments(self) -> tuple[str, ...]:
-        """The pose-stream segments this file has, in :data:`SEGMENTS` order."""
-        present = {j.segment for j in self.joints}
-        return tuple(s for s in SEGMENTS if s in present)
+        """The pose-stream segments this file has (by the detected mapping), in :data:`STREAM_SEGMENTS` order."""
+        return self.mapping().segments
 
     def world_rotations(self) -> list[np.ndarray]:
         """Per joint, its world rotation in every frame, shape (frames, 3, 3)."""
@@ -101,17 +119,52 @@ class BvhMotion:
             out.append(local if joint.parent < 0 else out[joint.parent] @ local)
         return out
 
-    def segment_orientations_wxyz(self) -> dict[str, np.ndarray]:
+    def segment_orientations_wxyz(self, mapping: SkeletonMapping | None = None) -> dict[str, np.ndarray]:
         """World orientation of each segment the file has, shape (frames, 4), ``[w, x, y, z]``."""
+        mapping = mapping or self.mapping()
         rotations = self.world_rotations()
-        return {j.segment: matrix_to_quat(r) for j, r in zip(self.joints, rotations, strict=True)
-                if j.segment is not None}
+        index = {j.name: i for i, j in enumerate(self.joints)}
+        return {s: matrix_to_quat(rotations[index[mapping.joints[s]]]) for s in mapping.segments}
 
-    def pose_frames(self, loop: bool = False, start_seq: int = 0) -> Iterator[PoseFrame]:
-        """One pose-stream frame per BVH frame; ``t`` is the frame's time in the file (continuing across loops)."""
-        orientations = self.segment_orientations_wxyz()
-        if not orientations:
-            raise BvhError(f"the motion has none of the segments {', '.join(SEGMENTS)}")
+    def joint_positions(self, frame: int) -> np.ndarray:
+        """Every joint's position at one frame (file units, root at the origin), shape (joints, 3)."""
+        rotations = [r[frame] for r in self.world_rotations()]
+        out = np.zeros((len(self.joints), 3))
+        for i, joint in enumerate(self.joints):
+            if joint.parent >= 0:
+                out[i] = out[joint.parent] + rotations[joint.parent] @ np.asarray(joint.offset)
+        return out
+
+    def bone_directions(self, frame: int, mapping: SkeletonMapping | None = None) -> dict[str, np.ndarray]:
+        """Unit direction, at one frame, of each arm segment's bone: the upper arm from its joint to
+        the forearm's, the forearm to the hand's (for a ``measured`` calibration).
+
+        Segments whose next joint is not mapped are left out.
+        """
+        mapping = mapping or self.mapping()
+        pos = self.joint_positions(frame)
+        index = {j.name: i for i, j in enumerate(self.joints)}
+        out: dict[str, np.ndarray] = {}
+        for side in ("Left", "Right"):
+            for segment, child in ((f"{side}Arm", f"{side}ForeArm"), (f"{side}ForeArm", f"{side}Hand")):
+                if segment in mapping.joints and child in mapping.joints:
+                    bone = pos[index[mapping.joints[child]]] - pos[index[mapping.joints[segment]]]
+                    if np.linalg.norm(bone) > 1e-9:
+                        out[segment] = bone / np.linalg.norm(bone)
+        return out
+
+    def pose_frames(self, loop: bool = False, start_seq: int = 0,
+                    mapping: SkeletonMapping | None = None) -> Iterator[PoseFrame]:
+        """One pose-stream frame per BVH frame; ``t`` is the frame's time in the file (continuing across loops).
+
+        Args:
+            loop: Start over at the end, forever.
+            start_seq: The first frame's ``seq``.
+            mapping: Which joint is which segment (default: detected).
+        """
+        mapping = mapping or self.mapping()
+        self.require_arms(mapping)
+        orientations = self.segment_orientations_wxyz(mapping)
         per_frame = [{s: tuple(float(v) for v in q[i]) for s, q in orientations.items()} for i in range(self.n_frames)]
         seq, lap = start_seq, 0
         while True:

@@ -24,12 +24,20 @@ import mujoco
 
 from studio.control.source import CommandSource, LiveSourceInfo
 from studio.sim.types import Command, ImpedanceMode, Observation
+from studio.sim.types import JOINT_NAMES
 from studio.teleop.exceptions import PoseMessageError
-from studio.teleop.retarget import SEGMENTS, Retargeter
+from studio.teleop.retarget import CALIBRATION_POSES, SEGMENTS, TORSO_SEGMENT, Retargeter
+from studio.teleop.skeleton import STREAM_SEGMENTS, map_stream_names
 
-__all__ = ["DEFAULT_WATCHDOG_S", "SEGMENTS", "PoseFrame", "PoseStreamSource"]
+__all__ = ["CLIP_WINDOW_S", "DEFAULT_WATCHDOG_S", "MAX_STREAM_NAMES", "SEGMENTS", "STREAM_SEGMENTS", "PoseFrame",
+           "PoseStreamSource"]
 
 DEFAULT_WATCHDOG_S = 0.25
+#: the pose status reports, per joint, the fraction of this many last seconds spent at a limit
+CLIP_WINDOW_S = 5.0
+#: distinct sender names one stream may use (a bound on what an unmapped stream can make us keep)
+MAX_STREAM_NAMES = 64
+_AT_LIMIT_RAD = 1e-6
 
 Wxyz = tuple[float, float, float, float]
 
@@ -41,8 +49,10 @@ class PoseFrame:
     Attributes:
         t: The sender's timestamp, seconds (any clock; kept for the record).
         seq: Frame counter; a frame whose ``seq`` is not above the last accepted one is ignored.
-        segments: Unit quaternion ``(w, x, y, z)`` per segment (a non-empty subset of
-            :data:`SEGMENTS`), mocap world frame.
+        segments: Unit quaternion ``(w, x, y, z)`` per segment name as the sender wrote it:
+            a segment of :data:`STREAM_SEGMENTS` or a joint name the stream's mapping (a
+            built-in skeleton profile, or the calibrate message's ``segment_map``) resolves.
+            Mocap world frame.
     """
 
     t: float
@@ -93,7 +103,14 @@ class PoseStreamSource(CommandSource):
 
     def _forget_stream(self) -> None:
         self._latest: dict[str, np.ndarray] = {}
+        self._latest_raw: dict[str, np.ndarray] = {}  # by the sender's names, for a later segment_map
+        self._explicit_map: dict[str, str] = {}
+        self._name_map: dict[str, str] = {}  # sender name -> segment, for the names seen so far
+        self._unmapped: list[str] = []
         self._reference: dict[str, np.ndarray] | None = None
+        self._reference_pose_rad: np.ndarray | None = None
+        self._calibration_pose = "initial"
+        self._at_limit: deque[tuple[float, np.ndarray]] = deque()
         self._last_seq: int | None = None
         self._last_arrival_s: float | None = None
         self._pending_arrivals_s: list[float] = []
@@ -124,41 +141,112 @@ class PoseStreamSource(CommandSource):
             self._forget_stream()
             self.last_input = None  # the previous stream's last frame is not this one's input
 
-    def submit(self, msg: PoseFrame, received_at_s: float | None = None) -> None:
+    def _remap(self, names: list[str]) -> None:
+        """Resolve the names seen so far (called with the lock held)."""
+        self._name_map = map_stream_names(names, self._explicit_map)
+        self._unmapped = [n for n in names if n not in self._name_map]
+        self._latest = {}
+        for name in names:  # in arrival order, so a segment sent under two names takes the later
+            segment = self._name_map.get(name)
+            if segment is not None and name in self._latest_raw:
+                self._latest[segment] = self._latest_raw[name]
+
+    def submit(self, msg: PoseFrame, received_at_s: float | None = None) -> list[str]:
         """Accept one frame (thread-safe); a ``seq`` not above the last accepted one is ignored and counted.
+
+        Names that map to no segment are kept (a calibrate with a ``segment_map`` may map them
+        later) but drive nothing.
 
         Args:
             msg: A validated frame (:meth:`studio.server.messages.pose.PoseMessage.to_frame`).
             received_at_s: Arrival time on ``clock``; defaults to now.
+
+        Returns:
+            The frame's names that map to no segment (empty when all do).
+
+        Raises:
+            PoseMessageError: ``unknown_segment``: none of the frame's names maps to a segment,
+                or the stream already uses :data:`MAX_STREAM_NAMES` other names.
         """
         if not isinstance(msg, PoseFrame):
             raise TypeError(f"expected a PoseFrame, got {type(msg).__name__}")
         now = self._clock() if received_at_s is None else float(received_at_s)
         with self._lock:
+            new = [n for n in msg.segments if n not in self._latest_raw]
             if self._last_seq is not None and msg.seq <= self._last_seq:
                 self._dropped += 1
-                return
-            self._last_seq = msg.seq
-            self._last_arrival_s = now
-            self._frames += 1
-            for segment, wxyz in msg.rotations_wxyz().items():
-                self._latest[segment] = wxyz
-            if self._reference is not None and any(s in self._reference for s in msg.segments):
-                self._dirty = True
-                self._pending_arrivals_s.append(now)
-            self.last_input = msg.as_record()
+                names = map_stream_names([*self._latest_raw, *new], self._explicit_map) if new else self._name_map
+                if any(n in names for n in msg.segments):
+                    return []
+                mapped: list[str] = []  # still say that it could not have driven anything
+            else:
+                mapped = self._accept(msg, new, now)
+            unmapped = [n for n in msg.segments if n not in self._name_map]
+        if not mapped:
+            raise PoseMessageError(f"none of {', '.join(msg.segments)} is a pose-stream segment; expected "
+                                   f"{', '.join(STREAM_SEGMENTS)}, joint names of a built-in skeleton profile, "
+                                   "or names mapped by a calibrate message's segment_map", code="unknown_segment")
+        return unmapped
 
-    def calibrate(self) -> None:
-        """Take the latest value of every segment seen in this stream as the reference (the robot's initial pose).
+    def _accept(self, msg: PoseFrame, new: list[str], now: float) -> list[str]:
+        """Take a fresh frame (lock held); the segments it drives."""
+        if len(self._latest_raw) + len(new) > MAX_STREAM_NAMES:
+            raise PoseMessageError(f"this stream already sent {len(self._latest_raw)} segment names; at most "
+                                   f"{MAX_STREAM_NAMES} per stream (reconnect to start afresh)",
+                                   code="unknown_segment")
+        self._last_seq = msg.seq
+        self._last_arrival_s = now
+        self._frames += 1
+        rotations = msg.rotations_wxyz()
+        self._latest_raw.update(rotations)
+        if new:
+            self._remap(list(self._latest_raw))
+        mapped = []
+        for name, wxyz in rotations.items():
+            segment = self._name_map.get(name)
+            if segment is not None:
+                self._latest[segment] = wxyz
+                mapped.append(segment)
+        if self._reference is not None and any(s in self._reference for s in mapped):
+            self._dirty = True
+            self._pending_arrivals_s.append(now)
+        self.last_input = msg.as_record()
+        return mapped
+
+    def calibrate(self, pose: str = "initial", bones_mocap: Mapping[str, Any] | None = None,
+                  segment_map: Mapping[str, str] | None = None) -> None:
+        """Take the latest value of every segment seen in this stream as the reference.
+
+        Args:
+            pose: What the operator holds now: ``initial`` (the robot's initial pose),
+                ``tpose``, ``apose``, or ``measured`` from ``bones_mocap``
+                (:meth:`~studio.teleop.retarget.Retargeter.calibration_pose_rad`).
+            bones_mocap: For ``measured``: bone direction per segment (or sender name).
+            segment_map: Sender name -> segment, for this stream from now on (and for the
+                frames already received).
 
         Raises:
-            PoseMessageError: If no frame has been received yet.
+            PoseMessageError: ``not_calibrated`` if no frame that maps to a segment has been
+                received yet; ``invalid`` for an unknown pose or segment.
         """
+        if pose not in CALIBRATION_POSES:
+            raise PoseMessageError(f"unknown calibration pose {pose!r}; expected one of {', '.join(CALIBRATION_POSES)}")
         with self._lock:
+            if segment_map is not None:
+                unknown = [s for s in segment_map.values() if s not in STREAM_SEGMENTS]
+                if unknown:
+                    raise PoseMessageError(f"cannot map to {unknown[0]!r}: expected one of {', '.join(STREAM_SEGMENTS)}")
+                self._explicit_map = dict(segment_map)
+                self._remap(list(self._latest_raw))
             if not self._latest:
-                raise PoseMessageError("cannot calibrate: no pose frame received yet; send a frame while holding "
-                                       "the robot's initial posture, then calibrate")
+                seen = f" (received {', '.join(self._unmapped)}, which map to no segment)" if self._unmapped else ""
+                raise PoseMessageError("cannot calibrate: no pose frame received yet" + seen + "; send a frame "
+                                       "while holding the calibration posture, then calibrate", code="not_calibrated")
+            bones = {self._name_map.get(k, k): np.asarray(v, dtype=np.float64) for k, v in (bones_mocap or {}).items()}
+            self._reference_pose_rad = self.retargeter.calibration_pose_rad(pose, bones)
+            self._calibration_pose = pose
             self._reference = {k: v.copy() for k, v in self._latest.items()}
+            self._at_limit.clear()
             self._dirty = True
 
     # -------------------------------------------------------------- source
@@ -176,8 +264,15 @@ class PoseStreamSource(CommandSource):
         now = self._clock()
         with self._lock:
             if self._reference is not None and self._dirty and self._fresh(now):
-                self._targets = self.retargeter.retarget(self._latest, self._reference, self._targets)
+                self._targets = self.retargeter.retarget(self._latest, self._reference, self._targets,
+                                                         self._reference_pose_rad)
                 self._dirty = False
+                limits = self.retargeter.joint_limits_rad
+                at_limit = ((self._targets <= limits[:, 0] + _AT_LIMIT_RAD)
+                            | (self._targets >= limits[:, 1] - _AT_LIMIT_RAD))
+                self._at_limit.append((now, at_limit))
+                while self._at_limit and self._at_limit[0][0] < now - CLIP_WINDOW_S:
+                    self._at_limit.popleft()
                 done = self._clock()
                 self._latencies_s.extend(done - t for t in self._pending_arrivals_s)
                 self._pending_arrivals_s.clear()
@@ -206,19 +301,30 @@ class PoseStreamSource(CommandSource):
     @property
     def status(self) -> dict[str, Any]:
         """``calibrated``, ``stale`` (no frame for > watchdog), ``last_seq`` (-1: none), ``frames``,
-        ``dropped`` (old seq), ``segments`` (calibrated ones), ``uncalibrated_segments``
-        (received but ignored until the next calibrate)."""
+        ``dropped`` (old seq), ``segments`` (calibrated ones, the torso included), ``uncalibrated_segments``
+        (received but ignored until the next calibrate), ``torso_relative`` (the arms are measured
+        against the torso segment; False: against the world, so turning turns the arms),
+        ``calibration_pose``, ``segment_map`` (sender name -> segment, where they differ),
+        ``unmapped_names`` (sent, driving nothing), ``clipped_fraction`` (per joint, the fraction
+        of the retargeted frames of the last :data:`CLIP_WINDOW_S` s whose target sat at a limit)."""
         now = self._clock()
         with self._lock:
             reference = self._reference or {}
+            window = [m for t, m in self._at_limit if t >= now - CLIP_WINDOW_S]
+            fraction = np.mean(window, axis=0) if window else np.zeros(len(JOINT_NAMES))
             return {
                 "calibrated": self._reference is not None,
                 "stale": not self._fresh(now),
                 "last_seq": -1 if self._last_seq is None else self._last_seq,
                 "frames": self._frames,
                 "dropped": self._dropped,
-                "segments": [s for s in SEGMENTS if s in reference],
-                "uncalibrated_segments": [s for s in SEGMENTS if s in self._latest and s not in reference],
+                "segments": [s for s in STREAM_SEGMENTS if s in reference],
+                "uncalibrated_segments": [s for s in STREAM_SEGMENTS if s in self._latest and s not in reference],
+                "torso_relative": TORSO_SEGMENT in reference and TORSO_SEGMENT in self._latest,
+                "calibration_pose": self._calibration_pose,
+                "segment_map": {n: s for n, s in self._name_map.items() if n != s},
+                "unmapped_names": list(self._unmapped),
+                "clipped_fraction": {n: round(float(f), 3) for n, f in zip(JOINT_NAMES, fraction, strict=True)},
             }
 
     @property

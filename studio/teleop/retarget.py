@@ -33,7 +33,19 @@ y axis) and j7 (wrist yaw). Rotation the robot cannot make (the forearm bending 
 the hand twisting about its own length) is dropped. Angles are clipped to the joint limits.
 The right arm's joint axes are the mirror image of the left arm's; the same decomposition
 serves both. The stream carries no torso segment, so upper arms are measured against the
-world: turning one's body after calibrating turns the commanded arms — recalibrate.
+world: turning one's body after calibrating turns the commanded arms — recalibrate. When
+the stream carries the torso segment (:data:`TORSO_SEGMENT`, ``Spine``) in the frame and in
+the reference, every arm segment is first carried back by the torso's own rotation since
+calibration, ``q_ref(torso) · q(torso)⁻¹``, so walking and turning move no joint.
+
+Calibration poses
+-----------------
+The reference need not be the robot's initial pose: :func:`calibration_pose_rad` gives the
+robot joint angles of a T-pose (upper arms out sideways, elbows straight, palms down), an
+A-pose (upper arms 45° down) or a pose measured from the operator's bone directions
+(upper arm from shoulder to elbow, forearm from elbow to wrist): the elbow angle is the
+angle between the two, the upper-arm twist the plane they span. Real clips rarely start in
+the robot's initial pose, whose elbow (140.4°) sits 2.8° short of its limit.
 
 Partial frames
 --------------
@@ -58,6 +70,10 @@ from studio.sim.types import ARM_SIDES, JOINT_NAMES, N_ARM_JOINTS, N_JOINTS
 from studio.teleop.exceptions import RetargetError
 
 SEGMENTS: tuple[str, ...] = ("LeftArm", "LeftForeArm", "LeftHand", "RightArm", "RightForeArm", "RightHand")
+#: the optional torso segment: when a stream carries it, the arms are measured against it
+TORSO_SEGMENT = "Spine"
+#: calibration poses a reference frame may stand for (besides one measured from bone directions)
+CALIBRATION_POSES: tuple[str, ...] = ("initial", "tpose", "apose", "measured")
 
 #: segment -> (MJCF body, joints driven by its rotation relative to its parent)
 _SEGMENT_LINKS: dict[str, tuple[str, tuple[int, ...]]] = {}
@@ -248,6 +264,7 @@ class Retargeter:
         self.joint_limits_rad = np.array([model.jnt_range[model.joint(n).id] for n in JOINT_NAMES])
         self.initial_joint_angles_rad = q0.copy()
         self._initial_rot = self.link_rotations(q0)
+        self._pose_rot_cache: dict[bytes, dict[str, np.ndarray]] = {}
 
     def _group(self, model: mujoco.MjModel, data: mujoco.MjData, segment: str) -> _JointGroup:
         body_name, numbers = _SEGMENT_LINKS[segment]
@@ -298,46 +315,142 @@ class Retargeter:
         return {s: matrix_to_quat(robot_to_mocap(r)) for s, r in self.link_rotations(q_rad).items()}
 
     # ------------------------------------------------------------- inverse
-    def target_rotations(self, segments_wxyz: Mapping[str, np.ndarray],
-                         reference_wxyz: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """World rotation (robot axes) each robot link should take for the operator's segments."""
+    def _reference_rotations(self, reference_pose_rad: np.ndarray | None) -> dict[str, np.ndarray]:
+        if reference_pose_rad is None:
+            return self._initial_rot
+        key = np.asarray(reference_pose_rad, dtype=np.float64).tobytes()
+        cached = self._pose_rot_cache.get(key)
+        if cached is None:
+            cached = self.link_rotations(np.frombuffer(key))
+            self._pose_rot_cache = {key: cached}  # one calibration at a time
+        return cached
+
+    def target_rotations(self, segments_wxyz: Mapping[str, np.ndarray], reference_wxyz: Mapping[str, np.ndarray],
+                         reference_pose_rad: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """World rotation (robot axes) each robot link should take for the operator's segments.
+
+        Args:
+            segments_wxyz: Latest mocap-world orientation per segment, the torso optional.
+            reference_wxyz: The calibration frame.
+            reference_pose_rad: The robot pose the calibration frame stands for (default: initial).
+        """
+        base_rot = self._reference_rotations(reference_pose_rad)
         tracked = [s for s in self.groups if s in segments_wxyz and s in reference_wxyz]
+        torso = TORSO_SEGMENT in segments_wxyz and TORSO_SEGMENT in reference_wxyz
         now_rot: dict[str, np.ndarray] = {}
         ref_rot: dict[str, np.ndarray] = {}
         if tracked:  # one vectorised conversion for all quaternions
-            mats = quat_to_matrix(np.array([segments_wxyz[s] for s in tracked] + [reference_wxyz[s] for s in tracked]))
+            extra = [segments_wxyz[TORSO_SEGMENT], reference_wxyz[TORSO_SEGMENT]] if torso else []
+            mats = quat_to_matrix(np.array([segments_wxyz[s] for s in tracked] + [reference_wxyz[s] for s in tracked]
+                                           + extra))
             now_rot = dict(zip(tracked, mats[:len(tracked)], strict=True))
-            ref_rot = dict(zip(tracked, mats[len(tracked):], strict=True))
+            ref_rot = dict(zip(tracked, mats[len(tracked):2 * len(tracked)], strict=True))
+            if torso:  # carry the arms back by the torso's turn since calibration
+                back = mats[-1] @ mats[-2].T
+                now_rot = {s: back @ r for s, r in now_rot.items()}
         out: dict[str, np.ndarray] = {}
         for segment, group in self.groups.items():
             if segment in now_rot:
                 delta = now_rot[segment] @ ref_rot[segment].T
-                out[segment] = mocap_to_robot(delta) @ self._initial_rot[segment]
+                out[segment] = mocap_to_robot(delta) @ base_rot[segment]
             elif group.parent is None:
-                out[segment] = self._initial_rot[segment]
-            else:  # follow the parent, keeping the initial angles relative to it
-                relative = self._initial_rot[group.parent].T @ self._initial_rot[segment]
+                out[segment] = base_rot[segment]
+            else:  # follow the parent, keeping the reference pose's angles relative to it
+                relative = base_rot[group.parent].T @ base_rot[segment]
                 out[segment] = out[group.parent] @ relative
         return out
 
     def retarget(self, segments_wxyz: Mapping[str, np.ndarray], reference_wxyz: Mapping[str, np.ndarray],
-                 q_prev_rad: np.ndarray | None = None) -> np.ndarray:
+                 q_prev_rad: np.ndarray | None = None, reference_pose_rad: np.ndarray | None = None) -> np.ndarray:
         """14 joint angles (within limits) for the operator's segments.
 
         Args:
-            segments_wxyz: Latest mocap-world orientation per segment (any subset of SEGMENTS).
-            reference_wxyz: The calibration frame, standing for the robot's initial pose.
+            segments_wxyz: Latest mocap-world orientation per segment (any subset of SEGMENTS,
+                plus :data:`TORSO_SEGMENT`).
+            reference_wxyz: The calibration frame.
             q_prev_rad: The previous targets; where two Euler solutions exist the nearer one
                 is taken. Defaults to the initial pose.
+            reference_pose_rad: The robot pose the calibration frame stands for (14 angles,
+                e.g. :meth:`calibration_pose_rad`); defaults to the initial pose.
         """
         prev = self.initial_joint_angles_rad if q_prev_rad is None else np.asarray(q_prev_rad, dtype=np.float64)
-        targets = self.target_rotations(segments_wxyz, reference_wxyz)
+        targets = self.target_rotations(segments_wxyz, reference_wxyz, reference_pose_rad)
         q = np.empty(N_JOINTS)
         for segment, group in self.groups.items():
             parent_rot = self._torso_rot[segment] if group.parent is None else targets[group.parent]
             idx = list(group.q_index)
             q[idx] = group.angles(parent_rot.T @ targets[segment], prev[idx])
         return q
+
+    # --------------------------------------------------------- calibration
+    def calibration_pose_rad(self, pose: str = "initial",
+                             bones_mocap: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        """The 14 joint angles a calibration frame stands for.
+
+        Args:
+            pose: ``initial`` (the robot's initial pose), ``tpose`` (upper arms out sideways,
+                elbows straight, palms down), ``apose`` (the same, upper arms 45° down) or
+                ``measured`` (from ``bones_mocap``).
+            bones_mocap: For ``measured``: per segment (``LeftArm``, ``LeftForeArm``, ...) the
+                direction of its bone in the mocap world at the calibration frame, upper arm
+                shoulder -> elbow, forearm elbow -> wrist. An arm without its upper-arm bone
+                keeps the initial pose; without the forearm's, the elbow is taken straight.
+
+        Raises:
+            ValueError: An unknown pose.
+        """
+        if pose not in CALIBRATION_POSES:
+            raise ValueError(f"unknown calibration pose {pose!r}; expected one of {', '.join(CALIBRATION_POSES)}")
+        q = self.initial_joint_angles_rad.copy()
+        if pose == "initial":
+            return q
+        if pose in ("tpose", "apose"):
+            down = 0.0 if pose == "tpose" else math.pi / 4
+            out = np.array([math.cos(down), -math.sin(down), 0.0])  # mocap: operator's left +x, y up
+            bones_mocap = {"LeftArm": out, "LeftForeArm": out,
+                           "RightArm": out * [-1, 1, 1], "RightForeArm": out * [-1, 1, 1]}
+        for side_index, prefix in enumerate(("Left", "Right")):
+            upper = (bones_mocap or {}).get(f"{prefix}Arm")
+            if upper is None:
+                continue
+            fore = (bones_mocap or {}).get(f"{prefix}ForeArm", upper)
+            arm = _arm_angles_from_bones(self._torso_rot[f"{prefix}Arm"], MOCAP_TO_ROBOT @ np.asarray(upper, float),
+                                         MOCAP_TO_ROBOT @ np.asarray(fore, float), mirror=side_index == 1)
+            if pose in ("tpose", "apose"):
+                arm[4] = -math.pi / 2  # palms down: the forearm turned a quarter about its length
+            idx = list(range(side_index * N_ARM_JOINTS, (side_index + 1) * N_ARM_JOINTS))
+            q[idx] = arm
+        return np.clip(q, self.joint_limits_rad[:, 0], self.joint_limits_rad[:, 1])
+
+
+# The elbow bends the forearm toward the upper arm's +y; below this bend the plane the two
+# bones span (which sets the upper arm's twist) is too ill-defined to measure.
+_MIN_BEND_FOR_TWIST_RAD = math.radians(15.0)
+
+
+def _arm_angles_from_bones(torso_rot: np.ndarray, upper_robot: np.ndarray, fore_robot: np.ndarray,
+                           mirror: bool) -> np.ndarray:
+    """j1..j7 of one arm whose upper arm and forearm point along the given robot-world directions.
+
+    At zero angles both links hang along the torso's -z; j1 turns about x, j2 about y (the
+    right arm's about -y, so the right arm is solved as the mirror image in x), j3 about the
+    upper arm, j4 bends the forearm toward the upper arm's +y. Wrist and forearm twist: 0.
+    """
+    flip = np.diag([-1.0, 1.0, 1.0]) if mirror else np.eye(3)
+    u = flip @ torso_rot.T @ upper_robot
+    f = flip @ torso_rot.T @ fore_robot
+    u, f = u / np.linalg.norm(u), f / np.linalg.norm(f)
+    j2 = math.asin(float(np.clip(-u[0], -1.0, 1.0)))
+    # straight out sideways, j1 is undefined (it turns the arm about its own length): take 0
+    j1 = math.atan2(float(u[1]), float(-u[2])) if math.hypot(u[1], u[2]) > 1e-6 else 0.0
+    j4 = math.acos(float(np.clip(u @ f, -1.0, 1.0)))
+    j3 = 0.0
+    if math.sin(j4) > math.sin(_MIN_BEND_FOR_TWIST_RAD):
+        w = (f - math.cos(j4) * u) / math.sin(j4)  # where the upper arm's +y must point
+        p = axis_rotation(np.array([1.0, 0.0, 0.0]), j1) @ axis_rotation(np.array([0.0, 1.0, 0.0]), j2)
+        local = p.T @ w
+        j3 = math.atan2(-float(local[0]), float(local[1]))
+    return np.array([j1, j2, j3, j4, 0.0, 0.0, 0.0])
 
 
 @functools.cache

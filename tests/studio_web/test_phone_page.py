@@ -56,7 +56,7 @@ class PhoneServer(LoopbackServer):
             except PoseMessageError as exc:
                 await ws.send(json.dumps({"type": "error", "code": "invalid", "error": str(exc)}))
             if self.error_to_send:
-                await ws.send(json.dumps({"type": "error", "code": "ControlHeld", "error": self.error_to_send}))
+                await ws.send(json.dumps({"type": "error", "code": "not_owner", "error": self.error_to_send}))
                 self.error_to_send = None
 
     def frames(self) -> list[dict]:

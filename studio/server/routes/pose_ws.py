@@ -13,10 +13,23 @@ from fastapi import APIRouter, Header, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
 
 from studio.server.auth import TokenBucket
-from studio.server.exceptions import Conflict, StudioServerError
+from studio.server.exceptions import (
+    Conflict,
+    ControlHeld,
+    NotControlHolder,
+    NotPoseOwner,
+    PoseStreamUnavailable,
+    StudioServerError,
+)
 from studio.server.messages import http as m
-from studio.server.messages.pose import (MAX_MESSAGE_BYTES, CalibrateMessage, PoseMessage, parse_client_message,
-                                         pose_protocol_json_schema)
+from studio.server.messages.pose import (
+    MAX_MESSAGE_BYTES,
+    CalibrateMessage,
+    PoseErrorCode,
+    PoseMessage,
+    parse_client_message,
+    pose_protocol_json_schema,
+)
 from studio.server.routes.client_id import client_id
 from studio.server.service import StudioService
 from studio.teleop.exceptions import PoseMessageError
@@ -30,16 +43,31 @@ REFUSED = {409: {"model": m.ErrorResponse}}
 
 
 def apply_pose_message(source: PoseStreamSource, msg: PoseMessage | CalibrateMessage,
-                       received_at_s: float | None = None) -> None:
+                       received_at_s: float | None = None) -> list[str]:
     """What a validated message means to the source: a frame is submitted, a calibrate calibrates.
 
+    Returns:
+        The frame's names that map to no segment (they drive nothing).
+
     Raises:
-        PoseMessageError: A calibrate before any frame.
+        PoseMessageError: A calibrate before any frame (``not_calibrated``), a frame none of
+            whose names is a segment (``unknown_segment``).
     """
     if isinstance(msg, CalibrateMessage):
-        source.calibrate()
-    else:
-        source.submit(msg.to_frame(), received_at_s)
+        source.calibrate(msg.pose, msg.bones, msg.segment_map)
+        return []
+    return source.submit(msg.to_frame(), received_at_s)
+
+
+def error_code(exc: Exception) -> PoseErrorCode:
+    """The protocol's fixed code for an error met while handling a pose message."""
+    if isinstance(exc, PoseMessageError):
+        return exc.code  # type: ignore[return-value]
+    if isinstance(exc, (NotPoseOwner, ControlHeld, NotControlHolder)):
+        return "not_owner"
+    if isinstance(exc, PoseStreamUnavailable):
+        return "not_active"
+    return "invalid"
 
 
 def receive_pose_message(source: PoseStreamSource, raw: str | bytes,
@@ -63,13 +91,15 @@ class _Notices:
         self.suppressed: dict[str, int] = {}
 
     async def send(self, code: str, error: str, kind: str = "error", detail: dict | None = None,
-                   always: bool = False) -> None:
+                   always: bool = False, key: str | None = None) -> None:
+        """One notice; ``key`` (default: the code) is what at most one per second is counted by."""
+        key = code if key is None else key
         now = time.monotonic()
-        if not always and now - self._last.get(code, -1e9) < NOTICE_PERIOD_S:
-            self.suppressed[code] = self.suppressed.get(code, 0) + 1
+        if not always and now - self._last.get(key, -1e9) < NOTICE_PERIOD_S:
+            self.suppressed[key] = self.suppressed.get(key, 0) + 1
             return
-        self._last[code] = now
-        skipped = self.suppressed.pop(code, 0)
+        self._last[key] = now
+        skipped = self.suppressed.pop(key, 0)
         if skipped:
             detail = {**(detail or {}), "suppressed_since_last": skipped}
         await self._ws.send_text(m.ServerNotice(type=kind, code=code, error=error, detail=detail).model_dump_json())
@@ -99,7 +129,9 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
                 raw = message.get("bytes") or b""
             size = len(raw) if isinstance(raw, bytes) else len(raw.encode("utf-8", "surrogatepass"))
             if size > MAX_MESSAGE_BYTES:
-                await ws.close(code=1009, reason=f"message of {size} bytes exceeds the {MAX_MESSAGE_BYTES}-byte limit")
+                reason = f"message of {size} bytes exceeds the {MAX_MESSAGE_BYTES}-byte limit"
+                await notices.send("too_large", reason, always=True)
+                await ws.close(code=1009, reason=reason)
                 return
             if not limiter.allow(arrived_s):
                 counts["rate_limited"] += 1
@@ -109,16 +141,18 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
             try:
                 msg = parse_client_message(raw)
                 pose = service.pose_input(ws, sender_id)
-                apply_pose_message(pose, msg, arrived_s)
+                unmapped = apply_pose_message(pose, msg, arrived_s)
                 if isinstance(msg, CalibrateMessage):
                     await notices.send("calibrated", "", kind="status", detail=pose.status, always=True)
                 counts["accepted"] += 1
-            except PoseMessageError as exc:
+                if unmapped:
+                    await notices.send("unknown_segment", f"{', '.join(unmapped)} map to no segment and drive "
+                                       "nothing; map them with a calibrate message's segment_map",
+                                       detail={"names": unmapped}, key=f"unknown_segment:{','.join(unmapped)}")
+            except (PoseMessageError, StudioServerError, Conflict) as exc:
                 counts["rejected"] += 1
-                await notices.send(f"invalid:{exc}", str(exc))
-            except (StudioServerError, Conflict) as exc:
-                counts["rejected"] += 1
-                await notices.send(type(exc).__name__, str(exc))
+                code = error_code(exc)
+                await notices.send(code, str(exc), key=f"{code}:{exc}")
             now = time.monotonic()
             if now - last_status >= NOTICE_PERIOD_S:
                 last_status = now

@@ -119,7 +119,7 @@ BAD_MESSAGES = [
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [0, 0, 0, 0]}}', "zero quaternion"),
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [2, 0, 0, 0]}}', "unit quaternion"),
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [1, 0, 0]}}', "4 numbers"),
-    ('{"t": 1.0, "seq": 1, "segments": {"LeftLeg": [1, 0, 0, 0]}}', "unknown segment"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftLeg": [1, 0, 0, 0]}}', "none of LeftLeg is a pose-stream segment"),
     ('{"t": 1.0, "seq": 1, "segments": {}}', "at least one"),
     ('{"type": "teleport"}', "unknown message type"),
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [1, 0, 0, 0]}, "x": 1}', "unexpected field"),
@@ -133,8 +133,9 @@ def test_bad_messages_get_clear_errors_the_robot_holds_and_the_stream_carries_on
         held = np.array(_state(api)["joint_targets_rad"])
         for raw, expected in BAD_MESSAGES:
             ws.send(raw)
-            notice = _next_notice(ws, code="invalid", kind="error")
-            assert expected in notice["error"], (raw, notice)
+            code = "unknown_segment" if "LeftLeg" in raw else "invalid"
+            notice = _next_notice(ws, code=code, kind="error")
+            assert notice["code"] == code and expected in notice["error"], (raw, notice)
         ws.send(b"\xff\xfe not utf-8")
         assert "UTF-8" in _next_notice(ws, code="invalid", kind="error")["error"]
         np.testing.assert_allclose(_state(api)["joint_targets_rad"], held, atol=1e-9)
@@ -209,7 +210,7 @@ def test_a_watcher_cannot_stream_poses_while_someone_else_holds_control(server, 
         with connect(_pose_url(server, client_id="watcher-tab"), open_timeout=5) as ws:
             ws.send(_frame(TARGET_RAD, 1))
             notice = _next_notice(ws, kind="error")
-            assert notice["code"] == "ControlHeld" and "Holder" in notice["error"]
+            assert notice["code"] == "not_owner" and "Holder" in notice["error"]
         with connect(_pose_url(server, client_id="holder-tab"), open_timeout=5) as ws:
             _calibrate(ws)
     finally:
@@ -224,7 +225,7 @@ def test_the_newest_pose_connection_owns_the_stream_while_it_is_open(server, api
         with connect(_pose_url(server), open_timeout=5) as newer:
             _calibrate(newer)  # takes the stream over
             older.send(_frame(TARGET_RAD, 5))
-            notice = _next_notice(older, code="Conflict", kind="error")
+            notice = _next_notice(older, code="not_owner", kind="error")
             assert "newer pose connection" in notice["error"]
             newer.send(_frame(INITIAL_JOINT_ANGLES_RAD, 1))
             newer.send('{"type": "calibrate"}')

@@ -118,8 +118,9 @@ def test_malformed_files_raise_a_clear_error(text, expected):
 
 def test_a_file_without_segments_yields_no_messages():
     text = TWO_JOINTS.replace("mixamorig:LeftArm", "Chest").replace("LeftForeArm", "Belly")
-    with pytest.raises(BvhError, match="none of the segments"):
+    with pytest.raises(BvhError, match="none of the joints maps to a pose-stream segment") as info:
         next(parse_bvh(text).pose_frames())
+    assert "the file's joints: Hips, Chest, Belly" in str(info.value)
 
 
 def test_writer_and_reader_round_trip():
@@ -144,7 +145,7 @@ def shipped():
 
 
 def test_shipped_file_has_all_segments_and_starts_in_the_initial_pose(shipped):
-    assert shipped.segments == SEGMENTS
+    assert shipped.segments == (*SEGMENTS, "Spine")  # the Spine both arms hang from is the torso
     assert shipped.frame_rate_hz == pytest.approx(30.0, rel=1e-4)
     assert 10.0 < shipped.duration_s < 20.0
     orientations = shipped.segment_orientations_wxyz()
@@ -260,9 +261,9 @@ def test_stream_bvh_streams_the_shipped_file_and_calibrates_on_frame_0(capsys):
     assert code == 0
     shipped_motion = load_bvh(shipped_bvh_path())
     frames = [json.loads(r) for r in server.raw]
-    assert frames[1] == {"type": "calibrate"}
+    assert frames[1]["type"] == "calibrate" and frames[1]["pose"] == "measured"  # from the file's bones
     assert [f["seq"] for f in frames if "seq" in f] == list(range(shipped_motion.n_frames))
-    assert set(frames[0]) == {"t", "seq", "segments"} and set(frames[0]["segments"]) == set(SEGMENTS)
+    assert set(frames[0]) == {"t", "seq", "segments"} and set(frames[0]["segments"]) == {*SEGMENTS, "Spine"}
     status = server.source.status
     assert status["calibrated"] and status["frames"] == shipped_motion.n_frames and status["dropped"] == 0
     # the robot ends where the file's last frame puts it

@@ -68,7 +68,7 @@ BAD_MESSAGES = {
     "seq negative": ('{"t": 0, "seq": -1, "segments": {"LeftHand": [1, 0, 0, 0]}}', "seq: expected an integer"),
     "segments a list": ('{"t": 0, "seq": 1, "segments": [[1, 0, 0, 0]]}', "segments: expected an object"),
     "no segments": ('{"t": 0, "seq": 1, "segments": {}}', "at least one"),
-    "unknown segment": ('{"t": 0, "seq": 1, "segments": {"Head": [1, 0, 0, 0]}}', 'unknown segment "Head"'),
+    "not a joint name": ('{"t": 0, "seq": 1, "segments": {"{Head}": [1, 0, 0, 0]}}', 'not a joint name'),
     "3 components": ('{"t": 0, "seq": 1, "segments": {"LeftHand": [1, 0, 0]}}', "got 3 items"),
     "string component": ('{"t": 0, "seq": 1, "segments": {"LeftHand": ["1", 0, 0, 0]}}', "must be numbers"),
     "NaN component": ('{"t": 0, "seq": 1, "segments": {"LeftHand": [NaN, 0, 0, 0]}}', "finite"),
@@ -106,7 +106,7 @@ def test_json_schema_describes_both_messages():
             {"type": "pose", "t": 0, "seq": 0, "segments": {"RightForeArm": UNIT}}]
     for message in good:
         assert validator.is_valid(message), message
-    bad = [{"t": 0, "seq": 1, "segments": {"Head": UNIT}}, {"t": 0, "segments": {"LeftArm": UNIT}},
+    bad = [{"t": 0, "seq": 1, "segments": {"{Head}": UNIT}}, {"t": 0, "segments": {"LeftArm": UNIT}},
            {"t": 0, "seq": 1.5, "segments": {"LeftArm": UNIT}}, {"t": 0, "seq": 1, "segments": {}},
            {"t": 0, "seq": 1, "segments": {"LeftArm": [1, 0, 0]}}, {"type": "calibrate", "x": 1},
            {"t": 0, "seq": 1, "segments": {"LeftArm": UNIT}, "extra": True}]
@@ -269,8 +269,12 @@ def test_a_new_stream_starts_over_and_holds_until_calibrated(source, clock):
     source.submit(pose(501, operator(Q_REACH)))
     held = targets(source)
     source.start_stream()  # e.g. the phone page reloaded: its seq starts at 0 again
-    assert source.status == {"calibrated": False, "stale": True, "last_seq": -1, "frames": 0, "dropped": 0,
-                             "segments": [], "uncalibrated_segments": []}
+    status = source.status
+    assert {k: status[k] for k in ("calibrated", "stale", "last_seq", "frames", "dropped", "segments",
+                                   "uncalibrated_segments", "torso_relative", "segment_map", "unmapped_names")} == {
+        "calibrated": False, "stale": True, "last_seq": -1, "frames": 0, "dropped": 0, "segments": [],
+        "uncalibrated_segments": [], "torso_relative": False, "segment_map": {}, "unmapped_names": []}
+    assert set(status["clipped_fraction"].values()) == {0.0}
     source.submit(pose(0, operator(INITIAL_JOINT_ANGLES_RAD)))
     assert np.array_equal(targets(source), held)
     source.calibrate()
