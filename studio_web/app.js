@@ -210,7 +210,10 @@ function render(s) {
   const st = ps.status || {};
   $("pose-status").textContent = `${ps.connections} sender(s) · ` +
     (st.calibrated ? "calibrated" : "not calibrated") + (st.stale === false ? " · live" : " · holding") +
-    (st.frames !== undefined ? ` · ${st.frames} frames` : "");
+    (st.frames !== undefined ? ` · ${st.frames} frames` : "") +
+    (st.calibrated ? (st.torso_relative ? " · arms vs torso" : " · arms vs world (no torso segment)") : "") +
+    (st.clipped_fraction ? Object.entries(st.clipped_fraction).filter(([, f]) => f >= 0.5)
+      .map(([joint, f]) => ` · ${joint} at its limit ${Math.round(100 * f)}%`).join("") : "");
 
   const rows = $("joints").tBodies[0].rows;
   for (let i = 0; i < rows.length && i < s.joint_angles_rad.length; i++) {

@@ -24,8 +24,8 @@ import numpy as np
 
 from studio.teleop.exceptions import BvhError, SkeletonError
 from studio.teleop.pose_stream import PoseFrame
-from studio.teleop.retarget import SEGMENTS, TORSO_SEGMENT, axis_rotation, matrix_to_quat
-from studio.teleop.skeleton import STREAM_SEGMENTS, SkeletonMapping, map_hierarchy
+from studio.teleop.retarget import SEGMENTS, axis_rotation, matrix_to_quat
+from studio.teleop.skeleton import SkeletonMapping, map_hierarchy
 
 _ROTATION_AXES = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
 _POSITION_CHANNELS = {"xposition", "yposition", "zposition"}

@@ -73,7 +73,7 @@ _SEGMENTS_SCHEMA = {
                    "error code unknown_segment.",
 }
 _BONE_SCHEMA = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
-                "description": "bone direction [x, y, z] in the mocap world, not zero"}
+                "not": {"items": {"const": 0}}, "description": "bone direction [x, y, z] in the mocap world, not zero"}
 
 
 def _is_number(value: Any) -> bool:

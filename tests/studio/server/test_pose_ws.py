@@ -12,7 +12,7 @@ from websockets.sync.client import connect
 from waiting import poll
 
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
-from studio.server.messages.pose import MAX_MESSAGE_BYTES
+from studio.server.messages.pose import ERROR_CODES, MAX_MESSAGE_BYTES
 from studio.teleop.retarget import joint_angles_to_segments
 
 # A pose inside the demonstrator's workspace: both shoulders forward and out, elbows opened.
@@ -136,6 +136,7 @@ def test_bad_messages_get_clear_errors_the_robot_holds_and_the_stream_carries_on
             code = "unknown_segment" if "LeftLeg" in raw else "invalid"
             notice = _next_notice(ws, code=code, kind="error")
             assert notice["code"] == code and expected in notice["error"], (raw, notice)
+            assert notice["code"] in ERROR_CODES
         ws.send(b"\xff\xfe not utf-8")
         assert "UTF-8" in _next_notice(ws, code="invalid", kind="error")["error"]
         np.testing.assert_allclose(_state(api)["joint_targets_rad"], held, atol=1e-9)
@@ -149,7 +150,8 @@ def test_bad_messages_get_clear_errors_the_robot_holds_and_the_stream_carries_on
 def test_calibrating_before_any_frame_is_an_error_not_a_crash(server, api):
     with connect(_pose_url(server), open_timeout=5) as ws:
         ws.send('{"type": "calibrate"}')
-        assert "no pose frame" in _next_notice(ws, kind="error")["error"]
+        notice = _next_notice(ws, kind="error")
+        assert notice["code"] == "not_calibrated" and "no pose frame" in notice["error"]
     refused = api.post("/api/pose/calibrate")
     assert refused.status_code in (200, 409)
 
@@ -278,3 +280,34 @@ def test_input_that_arrived_before_a_recording_started_is_not_part_of_it(server,
         episode = library.read(episode_id)
     assert episode.steps >= 1
     assert all(i is None or i.get("seq") != stale["seq"] for i in episode.teleop_input)
+
+
+def test_a_live_suit_with_its_own_names_maps_them_in_the_calibrate_message(server, api):
+    """Frames under the suit's names drive nothing (and say so) until a calibrate maps them; a
+    float seq the schema calls an integer (210.0) is taken; the torso makes the arms torso-relative."""
+    names = {"LeftArm": "Sensor_UA_L", "LeftForeArm": "Sensor_FA_L", "LeftHand": "Sensor_H_L",
+             "RightArm": "Sensor_UA_R", "RightForeArm": "Sensor_FA_R", "RightHand": "Sensor_H_R"}
+
+    def suit_frame(q_rad, seq):
+        segments = {names[k]: [float(v) for v in q] for k, q in joint_angles_to_segments(q_rad).items()}
+        return json.dumps({"t": time.monotonic(), "seq": seq, "segments": {**segments, "Torso_IMU": [1, 0, 0, 0]}})
+
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        ws.send(suit_frame(INITIAL_JOINT_ANGLES_RAD, 1))
+        notice = _next_notice(ws, kind="error")
+        assert notice["code"] == "unknown_segment" and "Sensor_UA_L" in notice["error"]
+        segment_map = {v: k for k, v in names.items()} | {"Torso_IMU": "Spine"}
+        ws.send(json.dumps({"type": "calibrate", "segment_map": segment_map}))
+        calibrated = _next_notice(ws, code="calibrated")["detail"]
+        assert calibrated["calibrated"] and calibrated["torso_relative"] is True
+        assert set(calibrated["segments"]) == {*names, "Spine"}
+        seq = 210
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            ws.send(suit_frame(TARGET_RAD, seq).replace(f'"seq": {seq}', f'"seq": {seq}.0'))
+            seq += 1
+            time.sleep(1 / 60)
+        state = _state(api)
+    np.testing.assert_allclose(state["joint_targets_rad"], TARGET_RAD, atol=np.deg2rad(1.0))
+    status = state["pose_stream"]["status"]
+    assert status["torso_relative"] is True and set(status["clipped_fraction"]) >= {"left_j4", "right_j4"}

@@ -334,3 +334,98 @@ def test_stream_bvh_user_errors(args, expected, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert studio_main(["stream-bvh", *args]) == 2
     assert expected in capsys.readouterr().err
+
+
+# ------------------------------------------------------- calibration on real clips
+def _tpose_walk(n_frames: int = 90, tpose_at: int = 0) -> str:
+    """An Axis-named clip whose rest pose is a T-pose: frame ``tpose_at`` holds it, the others walk
+    (arms hanging and swinging, elbows bent 15-45°, the body turning ±20°)."""
+    joints = [BvhJoint("Hips", -1, (0.0, 90.0, 0.0), ("Xposition", "Yposition", "Zposition") + _ZXY),
+              BvhJoint("Spine", 0, (0.0, 15.0, 0.0), _ZXY),
+              BvhJoint("Spine1", 1, (0.0, 15.0, 0.0), _ZXY)]
+    for side, sign in (("Left", 1.0), ("Right", -1.0)):
+        base = len(joints)
+        joints += [BvhJoint(f"{side}Shoulder", 2, (sign * 5.0, 10.0, 0.0), _ZXY),
+                   BvhJoint(f"{side}Arm", base, (sign * 15.0, 0.0, 0.0), _ZXY),
+                   BvhJoint(f"{side}ForeArm", base + 1, (sign * 28.0, 0.0, 0.0), _ZXY),
+                   BvhJoint(f"{side}Hand", base + 2, (sign * 26.0, 0.0, 0.0), _ZXY, end_site=(sign * 18.0, 0, 0))]
+    rows = []
+    for i in range(n_frames):
+        phase = 2 * np.pi * i / 30.0
+        locals_ = {j.name: np.eye(3) for j in joints}
+        if i != tpose_at:
+            locals_["Hips"] = rot(Y, 20.0 * np.sin(phase / 3))
+            for side, sign in (("Left", 1.0), ("Right", -1.0)):
+                swing = 20.0 * np.sin(phase) * sign
+                locals_[f"{side}Arm"] = rot(X, swing) @ rot(Z, -90.0 * sign)
+                elbow = 30.0 + 15.0 * np.sin(phase + sign)
+                locals_[f"{side}ForeArm"] = rot(Y, -elbow * sign)
+        row = [0.0, 90.0, 0.0]
+        for j in joints:
+            row += list(matrix_to_euler_zxy_deg(locals_[j.name]))
+        rows.append(row)
+    return format_bvh(joints, 1 / 30, np.array(rows))
+
+
+_ZXY = ("Zrotation", "Xrotation", "Yrotation")
+
+
+def _elbow_targets_deg(motion, pose: str) -> tuple[np.ndarray, dict]:
+    world = World(WorldConfig(bed_height_cm=65.0, render=False))
+    now = {"s": 0.0}
+    source = PoseStreamSource(world.model, INITIAL_JOINT_ANGLES_RAD, clock=lambda: now["s"])
+    world.close()
+    frames = list(motion.pose_frames())
+    bones = motion.bone_directions(0) if pose == "measured" else None
+    source.submit(frames[0])
+    source.calibrate(pose, bones)
+    elbows = []
+    for frame in frames[1:]:
+        now["s"] = frame.t
+        source.submit(frame)
+        q = source.command(None).as_array()
+        elbows.append(np.degrees([q[3], q[10]]))
+    return np.array(elbows), source.status
+
+
+def test_a_tpose_calibration_leaves_the_elbow_off_its_limit_and_follows_the_forearm():
+    motion = parse_bvh(_tpose_walk())
+    upper_limit_deg = np.degrees(2.5)
+    truth = np.array([[30.0 + 15.0 * np.sin(2 * np.pi * i / 30.0 + s) for s in (1.0, -1.0)]
+                      for i in range(1, motion.n_frames)])
+    for pose in ("tpose", "measured"):
+        elbows, status = _elbow_targets_deg(motion, pose)
+        assert status["torso_relative"] is True and status["calibration_pose"] == pose
+        assert np.all((elbows > 1.0) & (elbows < upper_limit_deg - 1.0)), pose
+        assert np.max(np.abs(elbows - truth)) < 3.0, pose  # the elbow angle is the forearm's, not 140° + Δ
+        assert status["clipped_fraction"]["left_j4"] == 0.0 and status["clipped_fraction"]["right_j4"] == 0.0
+    # calibrating the same clip as if frame 0 were the robot's initial pose pins the elbows
+    elbows, status = _elbow_targets_deg(motion, "initial")
+    assert np.mean(np.isclose(elbows, upper_limit_deg, atol=0.5)) > 0.9
+    assert status["clipped_fraction"]["left_j4"] > 0.9
+
+
+def test_stream_bvh_calibrates_on_the_frame_and_pose_it_is_given(tmp_path):
+    path = tmp_path / "walk.bvh"
+    path.write_text(_tpose_walk(n_frames=20, tpose_at=7))
+    with PoseServer() as server:
+        assert studio_main(["stream-bvh", str(path), "--url", server.url, "--rate-scale", "20",
+                            "--calibrate-frame", "7", "--calibrate-pose", "tpose"]) == 0
+        status = server.source.status
+        final = server.source.command(None).as_array()
+    sent = [json.loads(r) for r in server.raw]
+    assert sent[1] == {"type": "calibrate", "pose": "tpose"}
+    assert sent[0]["seq"] == 0 and [f["seq"] for f in sent[2:]] == list(range(1, 21))
+    assert status["calibrated"] and status["calibration_pose"] == "tpose" and status["torso_relative"]
+    assert 10.0 < np.degrees(final[3]) < 50.0
+
+
+def test_stream_bvh_maps_joints_it_is_told_to(tmp_path, capsys):
+    text = _tpose_walk(n_frames=6).replace("LeftArm", "Oberarm_links")
+    path = tmp_path / "renamed.bvh"
+    path.write_text(text)
+    with PoseServer() as server:
+        assert studio_main(["stream-bvh", str(path), "--url", server.url, "--rate-scale", "20",
+                            "--map", "Oberarm_links=LeftArm"]) == 0
+    assert "LeftArm" in json.loads(server.raw[0])["segments"]
+    assert "LeftArm=Oberarm_links" in capsys.readouterr().out

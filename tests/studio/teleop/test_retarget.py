@@ -11,7 +11,9 @@ import mujoco
 from studio.sim.types import JOINT_NAMES
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD, World, WorldConfig, model_path
 from studio.teleop.retarget import (
+    MOCAP_TO_ROBOT,
     SEGMENTS,
+    TORSO_SEGMENT,
     Retargeter,
     axis_rotation,
     joint_angles_to_segments,
@@ -188,3 +190,63 @@ def test_model_without_the_expected_arm_is_refused():
     </worldbody></mujoco>""")
     with pytest.raises(ValueError, match="left_upper_arm"):
         Retargeter(bad, INITIAL_JOINT_ANGLES_RAD)
+
+
+# ------------------------------------------------------------- the torso segment
+def _turned(segments: dict[str, np.ndarray], rot_mocap: np.ndarray) -> dict[str, np.ndarray]:
+    return {s: matrix_to_quat(rot_mocap @ quat_to_matrix(q)) for s, q in segments.items()}
+
+
+def test_a_torso_turn_of_180_degrees_moves_no_robot_joint(retargeter):
+    """A performer who turns round (and leans) with the arms still: the arms follow the torso."""
+    q = INITIAL_JOINT_ANGLES_RAD + np.array([0.5, 0.2, -0.3, -0.6, 0.4, 0.3, 0.2,
+                                             0.3, 0.1, 0.2, -0.4, -0.3, -0.2, 0.1])
+    reference = {**joint_angles_to_segments(INITIAL_JOINT_ANGLES_RAD), TORSO_SEGMENT: np.array([1.0, 0, 0, 0])}
+    still = {**joint_angles_to_segments(q), TORSO_SEGMENT: np.array([1.0, 0, 0, 0])}
+    expected = retargeter.retarget(still, reference)
+    np.testing.assert_allclose(expected, q, atol=np.radians(1.0))
+    prev, worst, y_up = expected, 0.0, np.array([0.0, 1.0, 0.0])
+    for yaw_deg in np.linspace(0.0, 180.0, 37):
+        turn = axis_rotation(y_up, np.radians(yaw_deg)) @ axis_rotation(np.array([1.0, 0, 0]),
+                                                                       np.radians(15.0 * yaw_deg / 180.0))
+        prev = retargeter.retarget(_turned(still, turn), reference, prev)
+        worst = max(worst, float(np.degrees(np.max(np.abs(prev - expected)))))
+    assert worst < 2.0
+    # without the torso segment the same turn swings the arms (the world is the reference)
+    no_torso = {s: v for s, v in still.items() if s != TORSO_SEGMENT}
+    turned = retargeter.retarget(_turned(no_torso, axis_rotation(y_up, np.pi)),
+                                 {s: v for s, v in reference.items() if s != TORSO_SEGMENT})
+    assert np.degrees(np.max(np.abs(turned - expected))) > 30.0
+
+
+# ------------------------------------------------------------ calibration poses
+def test_tpose_and_apose_put_the_upper_arms_out_elbows_straight_palms_down(retargeter):
+    for pose, down_deg in (("tpose", 0.0), ("apose", 45.0)):
+        q = retargeter.calibration_pose_rad(pose)
+        links = retargeter.link_rotations(q)
+        for side, out_x in (("Left", -1.0), ("Right", 1.0)):  # robot world: its left is -x
+            along = np.array([out_x * np.cos(np.radians(down_deg)), 0.0, -np.sin(np.radians(down_deg))])
+            for segment in (f"{side}Arm", f"{side}ForeArm", f"{side}Hand"):
+                np.testing.assert_allclose(links[segment] @ [0, 0, -1], along, atol=1e-9)
+            palm = links[f"{side}Hand"] @ [0, 1, 0]
+            assert palm[2] < -0.7  # facing down
+        lo, hi = retargeter.joint_limits_rad.T
+        assert np.all((q >= lo) & (q <= hi))
+
+
+def test_a_measured_pose_gives_back_the_angles_that_point_the_bones(retargeter):
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = INITIAL_JOINT_ANGLES_RAD.copy()
+        for first in (0, 7):
+            q[first:first + 4] = [rng.uniform(-0.8, 2.0), rng.uniform(0.0, 1.4), rng.uniform(-1.2, 1.2),
+                                  rng.uniform(0.4, 2.3)]
+            q[first + 4:first + 7] = 0.0
+        links = retargeter.link_rotations(q)
+        bones = {s: MOCAP_TO_ROBOT.T @ (links[s] @ [0, 0, -1])
+                 for s in ("LeftArm", "LeftForeArm", "RightArm", "RightForeArm")}
+        np.testing.assert_allclose(retargeter.calibration_pose_rad("measured", bones), q, atol=1e-6)
+    # no bones: the initial pose; an unknown pose name: refused
+    np.testing.assert_allclose(retargeter.calibration_pose_rad("measured", {}), INITIAL_JOINT_ANGLES_RAD)
+    with pytest.raises(ValueError, match="expected one of initial, tpose"):
+        retargeter.calibration_pose_rad("ipose")
