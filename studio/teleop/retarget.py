@@ -20,8 +20,8 @@ Calibration
 The operator holds the robot's **initial posture** (upper arms hanging by the sides, a little
 out; elbows bent about 126° so the forearms point forward and up; palms turned up and back)
 and sends ``{"type": "calibrate"}``. That frame becomes the reference: it means "the robot's
-initial pose". Afterwards each segment's robot link is turned by that segment's ``Δ``
-(converted to robot-world axes) from the link's orientation in the initial pose.
+initial pose" (or another pose, below). Afterwards each segment's robot link is turned by that
+segment's ``Δ`` (converted to robot-world axes) from the link's orientation in that pose.
 
 Joints
 ------
