@@ -278,14 +278,14 @@ class StudioService:
                     self.control.submit(lambda: self.control.take_over("pose_stream"))  # a stream starting takes over
         return pose
 
-    def calibrate_pose(self, client_id: str | None) -> dict:
-        """The page's calibrate button: the latest frame becomes the robot's initial pose."""
+    def calibrate_pose(self, client_id: str | None, pose_name: str = "initial") -> dict:
+        """The page's calibrate button: the latest frame stands for ``pose_name`` (default: the robot's initial pose)."""
         self.lock.check(client_id)
         pose = self.control.pose
         if pose is None:
             raise PoseStreamUnavailable("the pose stream is not available")
         try:
-            pose.calibrate()
+            pose.calibrate(pose_name)
         except PoseMessageError as exc:
             raise Conflict(str(exc)) from None
         return pose.status

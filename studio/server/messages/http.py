@@ -55,6 +55,13 @@ class SourceRequest(_Request):
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1, description="Demonstrator seed (scripted only)")
 
 
+class PoseCalibrateRequest(_Request):
+    """The page's *Calibrate*: the latest pose frame stands for ``pose`` (see docs/pose-stream.md)."""
+
+    pose: Literal["initial", "tpose", "apose"] = Field(
+        default="initial", description="what the operator holds: the robot's initial posture, a T-pose or an A-pose")
+
+
 class RecordStartRequest(_Request):
     """Start recording an episode through the recorder.
 

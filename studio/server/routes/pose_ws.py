@@ -174,8 +174,9 @@ def pose_router(service: StudioService) -> APIRouter:
         return JSONResponse(pose_protocol_json_schema(), media_type="application/schema+json")
 
     @router.post("/api/pose/calibrate", response_model=m.PoseStreamState, responses=REFUSED)
-    def calibrate_pose(x_studio_client: str | None = Header(default=None)) -> m.PoseStreamState:
-        status = service.calibrate_pose(client_id(x_studio_client))
+    def calibrate_pose(body: m.PoseCalibrateRequest | None = None,
+                       x_studio_client: str | None = Header(default=None)) -> m.PoseStreamState:
+        status = service.calibrate_pose(client_id(x_studio_client), (body or m.PoseCalibrateRequest()).pose)
         return m.PoseStreamState(connections=service.pose_connections, status=status)
 
     @router.websocket("/ws/pose")

@@ -311,3 +311,13 @@ def test_a_live_suit_with_its_own_names_maps_them_in_the_calibrate_message(serve
     np.testing.assert_allclose(state["joint_targets_rad"], TARGET_RAD, atol=np.deg2rad(1.0))
     status = state["pose_stream"]["status"]
     assert status["torso_relative"] is True and set(status["clipped_fraction"]) >= {"left_j4", "right_j4"}
+
+
+def test_the_page_calibrates_on_a_tpose_when_asked(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        ws.send(_frame(INITIAL_JOINT_ANGLES_RAD, 1))
+        assert poll(lambda: _state(api)["pose_stream"]["status"]["frames"], lambda n: n >= 1) >= 1
+        reply = api.post("/api/pose/calibrate", json={"pose": "tpose"})
+        assert reply.status_code == 200 and reply.json()["status"]["calibration_pose"] == "tpose"
+        assert api.post("/api/pose/calibrate", json={"pose": "ipose"}).status_code == 422
+        assert api.post("/api/pose/calibrate").json()["status"]["calibration_pose"] == "initial"
