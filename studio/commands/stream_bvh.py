@@ -78,11 +78,13 @@ def _run(args: argparse.Namespace) -> int:
     calibrate: dict = {"type": "calibrate"}
     if args.calibrate_pose != "initial":
         calibrate["pose"] = args.calibrate_pose
+    # calibration wants the performer facing +z: turn the whole clip so they do at the calibration frame
+    facing = motion.facing_correction(args.calibrate_frame, mapping)
     if args.calibrate_pose == "measured":
-        bones = motion.bone_directions(args.calibrate_frame, mapping)
+        bones = motion.bone_directions(args.calibrate_frame, mapping, facing)
         calibrate["bones"] = {s: [round(float(v), 6) for v in d] for s, d in bones.items()}
     url = _with_query(args.url, token=args.token, client_id=args.client_id)
-    sent = asyncio.run(_stream(motion, mapping, args.calibrate_frame, json.dumps(calibrate), url, args.url,
+    sent = asyncio.run(_stream(motion, mapping, facing, args.calibrate_frame, json.dumps(calibrate), url, args.url,
                                args.token, args.loop, args.rate_scale))
     profile = f"profile {mapping.profile}, " if mapping.profile else ""
     print(f"streamed {sent} frames ({sent * motion.frame_time_s:.1f} s of motion, {profile}segments "
@@ -113,23 +115,23 @@ def _describe_reply(raw: str | bytes) -> str | None:
     return None
 
 
-def _frames(motion, mapping, calibrate_frame: int, loop: bool):
+def _frames(motion, mapping, facing, calibrate_frame: int, loop: bool):
     """The calibration frame first (seq 0, ``None`` after it: the cue to calibrate), then the clip
     from its start; with ``calibrate_frame`` 0 the clip's frame 0 is the calibration frame."""
-    frames = motion.pose_frames(loop=loop, start_seq=0 if calibrate_frame == 0 else 1, mapping=mapping)
+    frames = motion.pose_frames(loop=loop, start_seq=0 if calibrate_frame == 0 else 1, mapping=mapping, facing=facing)
     if calibrate_frame == 0:
         yield next(frames)
     else:
         from studio.teleop.pose_stream import PoseFrame
 
-        orientations = motion.segment_orientations_wxyz(mapping)
+        orientations = motion.segment_orientations_wxyz(mapping, facing)
         yield PoseFrame(t=0.0, seq=0, segments={s: tuple(float(v) for v in q[calibrate_frame])
                                                  for s, q in orientations.items()})
     yield None
     yield from frames
 
 
-async def _stream(motion, mapping, calibrate_frame: int, calibrate_json: str, url: str, shown_url: str,
+async def _stream(motion, mapping, facing, calibrate_frame: int, calibrate_json: str, url: str, shown_url: str,
                   token: str | None, loop: bool, rate_scale: float) -> int:
     from websockets.asyncio.client import connect
     from websockets.exceptions import (
@@ -171,7 +173,7 @@ async def _stream(motion, mapping, calibrate_frame: int, calibrate_json: str, ur
     clock = asyncio.get_running_loop().time
     try:
         start = clock()
-        for frame in _frames(motion, mapping, calibrate_frame, loop):
+        for frame in _frames(motion, mapping, facing, calibrate_frame, loop):
             if frame is None:
                 await ws.send(calibrate_json)
                 continue

@@ -24,7 +24,7 @@ import numpy as np
 
 from studio.teleop.exceptions import BvhError, SkeletonError
 from studio.teleop.pose_stream import PoseFrame
-from studio.teleop.retarget import SEGMENTS, axis_rotation, matrix_to_quat
+from studio.teleop.retarget import SEGMENTS, TORSO_SEGMENT, axis_rotation, matrix_to_quat
 from studio.teleop.skeleton import SkeletonMapping, map_hierarchy
 
 _ROTATION_AXES = {"xrotation": 0, "yrotation": 1, "zrotation": 2}
@@ -119,12 +119,35 @@ class BvhMotion:
             out.append(local if joint.parent < 0 else out[joint.parent] @ local)
         return out
 
-    def segment_orientations_wxyz(self, mapping: SkeletonMapping | None = None) -> dict[str, np.ndarray]:
-        """World orientation of each segment the file has, shape (frames, 4), ``[w, x, y, z]``."""
+    def facing_correction(self, frame: int, mapping: SkeletonMapping | None = None) -> np.ndarray:
+        """The turn about y (3x3) that makes the body face +z at ``frame``, as calibration wants.
+
+        The body's heading is its torso joint's (else the root's) rest +z axis, turned by the
+        joint's world rotation and laid flat; a body lying or facing straight up or down keeps
+        its heading (identity).
+        """
+        mapping = mapping or self.mapping()
+        index = {j.name: i for i, j in enumerate(self.joints)}
+        body = index.get(mapping.joints.get(TORSO_SEGMENT, ""), 0)
+        forward = self.world_rotations()[body][frame] @ np.array([0.0, 0.0, 1.0])
+        if np.hypot(forward[0], forward[2]) < 0.2:
+            return np.eye(3)
+        heading_rad = np.arctan2(forward[0], forward[2])  # from +z toward +x
+        return axis_rotation(np.array([0.0, 1.0, 0.0]), -heading_rad)
+
+    def segment_orientations_wxyz(self, mapping: SkeletonMapping | None = None,
+                                  facing: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """World orientation of each segment the file has, shape (frames, 4), ``[w, x, y, z]``.
+
+        Args:
+            mapping: Which joint is which segment (default: detected).
+            facing: A world rotation applied to every frame (:meth:`facing_correction`).
+        """
         mapping = mapping or self.mapping()
         rotations = self.world_rotations()
         index = {j.name: i for i, j in enumerate(self.joints)}
-        return {s: matrix_to_quat(rotations[index[mapping.joints[s]]]) for s in mapping.segments}
+        turn = np.eye(3) if facing is None else np.asarray(facing)
+        return {s: matrix_to_quat(turn @ rotations[index[mapping.joints[s]]]) for s in mapping.segments}
 
     def joint_positions(self, frame: int) -> np.ndarray:
         """Every joint's position at one frame (file units, root at the origin), shape (joints, 3)."""
@@ -135,7 +158,8 @@ class BvhMotion:
                 out[i] = out[joint.parent] + rotations[joint.parent] @ np.asarray(joint.offset)
         return out
 
-    def bone_directions(self, frame: int, mapping: SkeletonMapping | None = None) -> dict[str, np.ndarray]:
+    def bone_directions(self, frame: int, mapping: SkeletonMapping | None = None,
+                        facing: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Unit direction, at one frame, of each arm segment's bone: the upper arm from its joint to
         the forearm's, the forearm to the hand's (for a ``measured`` calibration).
 
@@ -150,21 +174,22 @@ class BvhMotion:
                 if segment in mapping.joints and child in mapping.joints:
                     bone = pos[index[mapping.joints[child]]] - pos[index[mapping.joints[segment]]]
                     if np.linalg.norm(bone) > 1e-9:
-                        out[segment] = bone / np.linalg.norm(bone)
+                        out[segment] = (np.eye(3) if facing is None else facing) @ bone / np.linalg.norm(bone)
         return out
 
-    def pose_frames(self, loop: bool = False, start_seq: int = 0,
-                    mapping: SkeletonMapping | None = None) -> Iterator[PoseFrame]:
+    def pose_frames(self, loop: bool = False, start_seq: int = 0, mapping: SkeletonMapping | None = None,
+                    facing: np.ndarray | None = None) -> Iterator[PoseFrame]:
         """One pose-stream frame per BVH frame; ``t`` is the frame's time in the file (continuing across loops).
 
         Args:
             loop: Start over at the end, forever.
             start_seq: The first frame's ``seq``.
             mapping: Which joint is which segment (default: detected).
+            facing: A world rotation applied to every frame (:meth:`facing_correction`).
         """
         mapping = mapping or self.mapping()
         self.require_arms(mapping)
-        orientations = self.segment_orientations_wxyz(mapping)
+        orientations = self.segment_orientations_wxyz(mapping, facing)
         per_frame = [{s: tuple(float(v) for v in q[i]) for s, q in orientations.items()} for i in range(self.n_frames)]
         seq, lap = start_seq, 0
         while True:

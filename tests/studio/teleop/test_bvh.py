@@ -337,7 +337,7 @@ def test_stream_bvh_user_errors(args, expected, capsys, tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------- calibration on real clips
-def _tpose_walk(n_frames: int = 90, tpose_at: int = 0) -> str:
+def _tpose_walk(n_frames: int = 90, tpose_at: int = 0, heading_deg: float = 0.0) -> str:
     """An Axis-named clip whose rest pose is a T-pose: frame ``tpose_at`` holds it, the others walk
     (arms hanging and swinging, elbows bent 15-45°, the body turning ±20°)."""
     joints = [BvhJoint("Hips", -1, (0.0, 90.0, 0.0), ("Xposition", "Yposition", "Zposition") + _ZXY),
@@ -353,8 +353,9 @@ def _tpose_walk(n_frames: int = 90, tpose_at: int = 0) -> str:
     for i in range(n_frames):
         phase = 2 * np.pi * i / 30.0
         locals_ = {j.name: np.eye(3) for j in joints}
+        locals_["Hips"] = rot(Y, heading_deg)
         if i != tpose_at:
-            locals_["Hips"] = rot(Y, 20.0 * np.sin(phase / 3))
+            locals_["Hips"] = rot(Y, heading_deg + 20.0 * np.sin(phase / 3))
             for side, sign in (("Left", 1.0), ("Right", -1.0)):
                 swing = 20.0 * np.sin(phase) * sign
                 locals_[f"{side}Arm"] = rot(X, swing) @ rot(Z, -90.0 * sign)
@@ -370,22 +371,33 @@ def _tpose_walk(n_frames: int = 90, tpose_at: int = 0) -> str:
 _ZXY = ("Zrotation", "Xrotation", "Yrotation")
 
 
-def _elbow_targets_deg(motion, pose: str) -> tuple[np.ndarray, dict]:
-    world = World(WorldConfig(bed_height_cm=65.0, render=False))
+def _targets_deg(motion, pose: str, facing: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """The 14 targets (degrees) a pose-stream source calibrated on frame 0 as ``pose`` gives for the other frames."""
     now = {"s": 0.0}
-    source = PoseStreamSource(world.model, INITIAL_JOINT_ANGLES_RAD, clock=lambda: now["s"])
-    world.close()
-    frames = list(motion.pose_frames())
-    bones = motion.bone_directions(0) if pose == "measured" else None
+    source = PoseStreamSource(default_retargeter_model(), INITIAL_JOINT_ANGLES_RAD, clock=lambda: now["s"])
+    frames = list(motion.pose_frames(facing=facing))
+    bones = motion.bone_directions(0, facing=facing) if pose == "measured" else None
     source.submit(frames[0])
     source.calibrate(pose, bones)
-    elbows = []
+    targets = []
     for frame in frames[1:]:
         now["s"] = frame.t
         source.submit(frame)
-        q = source.command(None).as_array()
-        elbows.append(np.degrees([q[3], q[10]]))
-    return np.array(elbows), source.status
+        targets.append(np.degrees(source.command(None).as_array()))
+    return np.array(targets), source.status
+
+
+def _elbow_targets_deg(motion, pose: str) -> tuple[np.ndarray, dict]:
+    targets, status = _targets_deg(motion, pose)
+    return targets[:, [3, 10]], status
+
+
+def default_retargeter_model():
+    import mujoco
+
+    from studio.sim.world import model_path
+
+    return mujoco.MjModel.from_xml_path(model_path())
 
 
 def test_a_tpose_calibration_leaves_the_elbow_off_its_limit_and_follows_the_forearm():
@@ -429,3 +441,15 @@ def test_stream_bvh_maps_joints_it_is_told_to(tmp_path, capsys):
                             "--map", "Oberarm_links=LeftArm"]) == 0
     assert "LeftArm" in json.loads(server.raw[0])["segments"]
     assert "LeftArm=Oberarm_links" in capsys.readouterr().out
+
+
+def test_a_clip_facing_another_way_is_turned_to_face_plus_z_at_the_calibration_frame():
+    straight = parse_bvh(_tpose_walk(n_frames=40))
+    turned = parse_bvh(_tpose_walk(n_frames=40, heading_deg=90.0))
+    expected, _ = _targets_deg(straight, "measured")
+    facing = turned.facing_correction(0)
+    np.testing.assert_allclose(facing @ [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], atol=1e-9)  # facing +x, turned to +z
+    got, _ = _targets_deg(turned, "measured", facing)
+    assert np.max(np.abs(got - expected)) < 0.5
+    uncorrected, _ = _targets_deg(turned, "measured")  # calibration takes the mocap world's +z as forward
+    assert np.max(np.abs(uncorrected - expected)) > 10.0
