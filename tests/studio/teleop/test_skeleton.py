@@ -152,3 +152,12 @@ def test_live_stream_names_map_without_a_hierarchy():
         "LeftArm": "LeftArm", "LeftForeArm": "LeftForeArm", "Spine3": "Spine"}
     assert map_stream_names(["LeftShoulder", "LeftElbow", "LeftWrist"])["LeftShoulder"] == "LeftArm"
     assert map_stream_names(["Sensor7"], {"Sensor7": "RightHand"}) == {"Sensor7": "RightHand"}
+
+
+def test_twist_bones_between_the_arm_joints_do_not_confuse_the_chain():
+    arm = {side: [f"{side.capitalize()}{n}" for n in ("Shoulder", "Arm", "ArmRoll", "ForeArm", "ForeArmRoll",
+                                                       "Hand")] for side in ("left", "right")}
+    mapping = motion(skeleton(["Hips", "Spine", "Spine1"], arm)).mapping()
+    assert mapping.profile == "axis"
+    assert [mapping.joints[s] for s in ("LeftArm", "LeftForeArm", "LeftHand", "Spine")] == [
+        "LeftArm", "LeftForeArm", "LeftHand", "Spine1"]
