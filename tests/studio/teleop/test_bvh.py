@@ -329,6 +329,10 @@ def test_stream_bvh_to_an_unreachable_server_fails_with_one_line(tiny_bvh, capsy
     (["missing.bvh"], "cannot read missing.bvh"),
     (["--rate-scale", "0"], "--rate-scale must be a positive number"),
     (["--url", "http://127.0.0.1:1/ws/pose"], "not a WebSocket URL"),
+    (["--calibrate-frame", "100000"], "--calibrate-frame must be a frame of"),
+    (["--map", "LeftArm"], "--map expects JOINT=SEGMENT"),
+    (["--map", "LeftArm=Head"], "expected one of LeftArm"),
+    (["--map", "Elbow=LeftForeArm"], "'Elbow', which the file does not have; its joints: Hips, Spine"),
 ])
 def test_stream_bvh_user_errors(args, expected, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
