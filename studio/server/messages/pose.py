@@ -58,8 +58,14 @@ PoseErrorCode = Literal["invalid", "unknown_segment", "rate_limited", "not_activ
 ERROR_CODES: tuple[str, ...] = get_args(PoseErrorCode)
 
 
+#: |t| is at most this many seconds (sender clocks, epoch milliseconds included, stay far below)
+MAX_ABS_T_S = 1e15
+#: a bone direction's components are at most this large (file units)
+MAX_ABS_BONE = 1e6
+
 _QUATERNION_SCHEMA = {
-    "type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4,
+    "type": "array", "minItems": 4, "maxItems": 4,
+    "items": {"type": "number", "minimum": -1 - UNIT_NORM_TOLERANCE, "maximum": 1 + UNIT_NORM_TOLERANCE},
     "description": f"unit quaternion [w, x, y, z] (norm within {UNIT_NORM_TOLERANCE} of 1), segment frame -> "
                    "mocap world (y up, operator facing +z, operator's left +x)",
 }
@@ -72,12 +78,21 @@ _SEGMENTS_SCHEMA = {
                    "keep their last value). A frame none of whose names maps to a segment is answered with "
                    "error code unknown_segment.",
 }
-_BONE_SCHEMA = {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
+_BONE_SCHEMA = {"type": "array", "items": {"type": "number", "minimum": -MAX_ABS_BONE, "maximum": MAX_ABS_BONE},
+                "minItems": 3, "maxItems": 3,
                 "not": {"items": {"const": 0}}, "description": "bone direction [x, y, z] in the mocap world, not zero"}
 
 
 def _is_number(value: Any) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _finite(value: int | float) -> bool:
+    """Finite as a float: a JSON integer too large for one (10**400) is not."""
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def _check_quaternion(segment: str, value: Any) -> Wxyz:
@@ -87,7 +102,7 @@ def _check_quaternion(segment: str, value: Any) -> Wxyz:
         raise ValueError(f"expected a quaternion [w, x, y, z] of 4 numbers for {segment}, got {len(value)} items")
     if not all(_is_number(v) for v in value):
         raise ValueError(f"{segment}'s quaternion components must be numbers, got {shown(value)}")
-    if not all(math.isfinite(v) for v in value):
+    if not all(_finite(v) for v in value):
         raise ValueError(f"{segment}'s quaternion components must be finite (no NaN/inf), got {shown(value)}")
     norm = math.sqrt(sum(float(v) * float(v) for v in value))
     if norm == 0.0:
@@ -114,7 +129,7 @@ class PoseMessage(BaseModel):
                        "that grows within a stream, and a unit quaternion per segment)."})
 
     type: Literal["pose"] = "pose"
-    t: Annotated[float, Field(description="sender timestamp, seconds")]
+    t: Annotated[float, Field(ge=-MAX_ABS_T_S, le=MAX_ABS_T_S, description="sender timestamp, seconds")]
     seq: Annotated[int, Field(ge=0, le=MAX_SEQ, description="frame counter, increasing within a stream "
                                                               "(an integer; 210.0 counts as 210)")]
     segments: Annotated[dict[str, Wxyz], WithJsonSchema(_SEGMENTS_SCHEMA)]
@@ -124,8 +139,10 @@ class PoseMessage(BaseModel):
     def _finite_time(cls, value: Any) -> float:
         if not _is_number(value):
             raise ValueError(f"expected a number of seconds, got {shown(value)}")
-        if not math.isfinite(value):
-            raise ValueError(f"expected a finite number of seconds, got {value}")
+        if not _finite(value):
+            raise ValueError(f"expected a finite number of seconds, got {shown(value)}")
+        if abs(value) > MAX_ABS_T_S:
+            raise ValueError(f"expected at most {MAX_ABS_T_S:g} seconds either side of 0, got {shown(value)}")
         return float(value)
 
     @field_validator("seq", mode="before")
@@ -165,8 +182,9 @@ class PoseMessage(BaseModel):
 def _check_bone(segment: str, value: Any) -> tuple[float, float, float]:
     if not isinstance(value, (list, tuple)) or len(value) != 3 or not all(_is_number(v) for v in value):
         raise ValueError(f"expected a bone direction [x, y, z] of 3 numbers for {segment}, got {shown(value)}")
-    if not all(math.isfinite(v) for v in value) or not any(v != 0 for v in value):
-        raise ValueError(f"{segment}'s bone direction must be finite and not zero, got {shown(value)}")
+    if not all(_finite(v) and abs(v) <= MAX_ABS_BONE for v in value) or not any(v != 0 for v in value):
+        raise ValueError(f"{segment}'s bone direction must be finite, within ±{MAX_ABS_BONE:g} and not zero, "
+                         f"got {shown(value)}")
     return tuple(float(v) for v in value)  # type: ignore[return-value]
 
 
@@ -262,6 +280,8 @@ def parse_client_message(raw: str | bytes) -> PoseMessage | CalibrateMessage:
         raise PoseMessageError(f"malformed JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except RecursionError:
         raise PoseMessageError("malformed JSON: nested too deeply") from None
+    except ValueError as exc:  # valid JSON Python will not read: an integer of over 4300 digits
+        raise PoseMessageError(f"a number too long to read: {str(exc)[:80]}") from None
     if not isinstance(obj, dict):
         raise PoseMessageError(f"expected a JSON object (a pose frame or {{\"type\": \"calibrate\"}}), "
                                f"got {type(obj).__name__ if obj is not None else 'null'}")

@@ -34,7 +34,8 @@ BASES = [
     {"type": "calibrate", "segment_map": {"UpperArm_L": "LeftArm", "Chest": "Spine"}},
 ]
 # JSON values of every type, and the edges the schema's keywords draw (integer vs float, bounds)
-VALUES = [None, True, False, 0, 1, -1, 210, 210.0, 1.5, -0.0, 2**63 - 1, 2**63, 1e300, "x", "", "LeftArm",
+VALUES = [None, True, False, 0, 1, -1, 210, 210.0, 1.5, -0.0, 1.005, 2**63 - 1, 2**63, 1e300, 10**400, 1e15, 1e16,
+          "x", "", "LeftArm",
           "tpose", [], {}, UNIT, [1, 0, 0], [0, -1, 0], HALF, {"LeftArm": UNIT}, {"LeftArm": "RightArm"}]
 NAMES = ["Head", "LeftArm", "Spine", "{bad}", "", "9Arm", "UpperArm_L", "x" * 64, "x" * 65, "Bip01 L Hand"]
 
@@ -58,7 +59,7 @@ def variants(message: dict) -> Iterator[dict]:
                     yield {**message, key: {**{n: v for n, v in inner.items() if n != name}, new: inner[name]}}
                 if isinstance(inner[name], list):
                     for i in range(len(inner[name])):
-                        for value in VALUES[:12]:
+                        for value in VALUES[:17]:
                             changed = copy.deepcopy(inner)
                             changed[name][i] = value
                             yield {**message, key: changed}
@@ -103,6 +104,16 @@ def test_what_the_schema_accepts_the_server_accepts_and_what_it_refuses_the_serv
                 disagreements.append((schema_ok, message))
     assert not disagreements, (len(disagreements), disagreements[:8])
     assert checked > 800
+
+
+def test_numbers_python_cannot_hold_are_refused_not_crashed_on():
+    for raw in ['{"t": 1' + "0" * 400 + ', "seq": 1, "segments": {"LeftArm": [1, 0, 0, 0]}}',
+                '{"t": 1, "seq": 1, "segments": {"LeftArm": [1' + "0" * 400 + ', 0, 0, 0]}}',
+                '{"t": 1, "seq": 1' + "0" * 5000 + ', "segments": {"LeftArm": [1, 0, 0, 0]}}',
+                '{"type": "calibrate", "pose": "measured", "bones": {"LeftArm": [1' + "0" * 400 + ', 0, 0]}}']:
+        with pytest.raises(PoseMessageError) as info:
+            parse_client_message(raw)
+        assert info.value.code == "invalid"
 
 
 def test_an_integral_float_seq_is_an_integer_as_the_schema_says():
