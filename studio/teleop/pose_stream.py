@@ -3,8 +3,11 @@
 The wire protocol (messages, validation, JSON Schema) is :mod:`studio.server.messages.pose`;
 what reaches this source is a :class:`PoseFrame`, already validated: segment orientations as
 unit quaternions in the mocap world frame (y up, operator facing +z; see
-:mod:`studio.teleop.retarget`). The operator holds the robot's initial posture and calibrates;
-from then on the robot follows. No fresh frame for 250 ms and the robot holds its last targets.
+:mod:`studio.teleop.retarget`), keyed by segment or by a sender's joint names, which the source
+maps (:func:`studio.teleop.skeleton.map_stream_names`, plus a calibrate's ``segment_map``). The
+operator holds a calibration posture (the robot's initial one, a T- or A-pose, or one measured
+from bone directions) and calibrates; from then on the robot follows, relative to the torso
+when the stream carries one. No fresh frame for 250 ms and the robot holds its last targets.
 """
 
 from __future__ import annotations
@@ -23,8 +26,7 @@ import studio  # noqa: F401
 import mujoco
 
 from studio.control.source import CommandSource, LiveSourceInfo
-from studio.sim.types import Command, ImpedanceMode, Observation
-from studio.sim.types import JOINT_NAMES
+from studio.sim.types import JOINT_NAMES, Command, ImpedanceMode, Observation
 from studio.teleop.exceptions import PoseMessageError
 from studio.teleop.retarget import CALIBRATION_POSES, SEGMENTS, TORSO_SEGMENT, Retargeter
 from studio.teleop.skeleton import STREAM_SEGMENTS, map_stream_names
@@ -267,15 +269,15 @@ class PoseStreamSource(CommandSource):
                 self._targets = self.retargeter.retarget(self._latest, self._reference, self._targets,
                                                          self._reference_pose_rad)
                 self._dirty = False
+                done = self._clock()
+                self._latencies_s.extend(done - t for t in self._pending_arrivals_s)
+                self._pending_arrivals_s.clear()
                 limits = self.retargeter.joint_limits_rad
                 at_limit = ((self._targets <= limits[:, 0] + _AT_LIMIT_RAD)
                             | (self._targets >= limits[:, 1] - _AT_LIMIT_RAD))
                 self._at_limit.append((now, at_limit))
                 while self._at_limit and self._at_limit[0][0] < now - CLIP_WINDOW_S:
                     self._at_limit.popleft()
-                done = self._clock()
-                self._latencies_s.extend(done - t for t in self._pending_arrivals_s)
-                self._pending_arrivals_s.clear()
             targets = self._targets.copy()
         return Command.from_array(targets, self._mode, self.name)
 
