@@ -345,3 +345,24 @@ def test_submit_from_a_network_thread_while_the_control_loop_commands(source, cl
 def test_submit_wants_a_validated_message(source):
     with pytest.raises(TypeError):
         source.submit({"t": 0, "seq": 1, "segments": {}})
+
+
+def test_the_status_reports_per_joint_the_fraction_of_the_last_seconds_at_a_limit(source, clock):
+    past_the_elbow_limit = INITIAL_JOINT_ANGLES_RAD.copy()
+    past_the_elbow_limit[3] = 2.9  # the left elbow's limit is 2.5 rad
+    source.submit(pose(1, operator(INITIAL_JOINT_ANGLES_RAD)))
+    source.calibrate()
+    seq = 2
+    for i in range(60):  # 1 s pinned, then 1 s free
+        clock.now_s += 1 / 30
+        source.submit(pose(seq, operator(past_the_elbow_limit if i < 30 else Q_REACH)))
+        seq += 1
+        targets(source)
+    fraction = source.status["clipped_fraction"]
+    assert fraction["left_j4"] == pytest.approx(0.5, abs=0.05) and fraction["right_j4"] == 0.0
+    for _ in range(6 * 30):  # the window is the last 5 s
+        clock.now_s += 1 / 30
+        source.submit(pose(seq, operator(Q_REACH)))
+        seq += 1
+        targets(source)
+    assert source.status["clipped_fraction"]["left_j4"] == 0.0
