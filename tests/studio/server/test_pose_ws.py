@@ -12,7 +12,7 @@ from websockets.sync.client import connect
 from waiting import poll
 
 from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
-from studio.server.messages.pose import MAX_MESSAGE_BYTES
+from studio.server.messages.pose import ERROR_CODES, MAX_MESSAGE_BYTES
 from studio.teleop.retarget import joint_angles_to_segments
 
 # A pose inside the demonstrator's workspace: both shoulders forward and out, elbows opened.
@@ -119,7 +119,7 @@ BAD_MESSAGES = [
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [0, 0, 0, 0]}}', "zero quaternion"),
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [2, 0, 0, 0]}}', "unit quaternion"),
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [1, 0, 0]}}', "4 numbers"),
-    ('{"t": 1.0, "seq": 1, "segments": {"LeftLeg": [1, 0, 0, 0]}}', "unknown segment"),
+    ('{"t": 1.0, "seq": 1, "segments": {"LeftLeg": [1, 0, 0, 0]}}', "none of LeftLeg is a pose-stream segment"),
     ('{"t": 1.0, "seq": 1, "segments": {}}', "at least one"),
     ('{"type": "teleport"}', "unknown message type"),
     ('{"t": 1.0, "seq": 1, "segments": {"LeftArm": [1, 0, 0, 0]}, "x": 1}', "unexpected field"),
@@ -133,8 +133,10 @@ def test_bad_messages_get_clear_errors_the_robot_holds_and_the_stream_carries_on
         held = np.array(_state(api)["joint_targets_rad"])
         for raw, expected in BAD_MESSAGES:
             ws.send(raw)
-            notice = _next_notice(ws, code="invalid", kind="error")
-            assert expected in notice["error"], (raw, notice)
+            code = "unknown_segment" if "LeftLeg" in raw else "invalid"
+            notice = _next_notice(ws, code=code, kind="error")
+            assert notice["code"] == code and expected in notice["error"], (raw, notice)
+            assert notice["code"] in ERROR_CODES
         ws.send(b"\xff\xfe not utf-8")
         assert "UTF-8" in _next_notice(ws, code="invalid", kind="error")["error"]
         np.testing.assert_allclose(_state(api)["joint_targets_rad"], held, atol=1e-9)
@@ -148,7 +150,8 @@ def test_bad_messages_get_clear_errors_the_robot_holds_and_the_stream_carries_on
 def test_calibrating_before_any_frame_is_an_error_not_a_crash(server, api):
     with connect(_pose_url(server), open_timeout=5) as ws:
         ws.send('{"type": "calibrate"}')
-        assert "no pose frame" in _next_notice(ws, kind="error")["error"]
+        notice = _next_notice(ws, kind="error")
+        assert notice["code"] == "not_calibrated" and "no pose frame" in notice["error"]
     refused = api.post("/api/pose/calibrate")
     assert refused.status_code in (200, 409)
 
@@ -209,7 +212,7 @@ def test_a_watcher_cannot_stream_poses_while_someone_else_holds_control(server, 
         with connect(_pose_url(server, client_id="watcher-tab"), open_timeout=5) as ws:
             ws.send(_frame(TARGET_RAD, 1))
             notice = _next_notice(ws, kind="error")
-            assert notice["code"] == "ControlHeld" and "Holder" in notice["error"]
+            assert notice["code"] == "not_owner" and "Holder" in notice["error"]
         with connect(_pose_url(server, client_id="holder-tab"), open_timeout=5) as ws:
             _calibrate(ws)
     finally:
@@ -224,7 +227,7 @@ def test_the_newest_pose_connection_owns_the_stream_while_it_is_open(server, api
         with connect(_pose_url(server), open_timeout=5) as newer:
             _calibrate(newer)  # takes the stream over
             older.send(_frame(TARGET_RAD, 5))
-            notice = _next_notice(older, code="Conflict", kind="error")
+            notice = _next_notice(older, code="not_owner", kind="error")
             assert "newer pose connection" in notice["error"]
             newer.send(_frame(INITIAL_JOINT_ANGLES_RAD, 1))
             newer.send('{"type": "calibrate"}')
@@ -277,3 +280,44 @@ def test_input_that_arrived_before_a_recording_started_is_not_part_of_it(server,
         episode = library.read(episode_id)
     assert episode.steps >= 1
     assert all(i is None or i.get("seq") != stale["seq"] for i in episode.teleop_input)
+
+
+def test_a_live_suit_with_its_own_names_maps_them_in_the_calibrate_message(server, api):
+    """Frames under the suit's names drive nothing (and say so) until a calibrate maps them; a
+    float seq the schema calls an integer (210.0) is taken; the torso makes the arms torso-relative."""
+    names = {"LeftArm": "Sensor_UA_L", "LeftForeArm": "Sensor_FA_L", "LeftHand": "Sensor_H_L",
+             "RightArm": "Sensor_UA_R", "RightForeArm": "Sensor_FA_R", "RightHand": "Sensor_H_R"}
+
+    def suit_frame(q_rad, seq):
+        segments = {names[k]: [float(v) for v in q] for k, q in joint_angles_to_segments(q_rad).items()}
+        return json.dumps({"t": time.monotonic(), "seq": seq, "segments": {**segments, "Torso_IMU": [1, 0, 0, 0]}})
+
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        ws.send(suit_frame(INITIAL_JOINT_ANGLES_RAD, 1))
+        notice = _next_notice(ws, kind="error")
+        assert notice["code"] == "unknown_segment" and "Sensor_UA_L" in notice["error"]
+        segment_map = {v: k for k, v in names.items()} | {"Torso_IMU": "Spine"}
+        ws.send(json.dumps({"type": "calibrate", "segment_map": segment_map}))
+        calibrated = _next_notice(ws, code="calibrated")["detail"]
+        assert calibrated["calibrated"] and calibrated["torso_relative"] is True
+        assert set(calibrated["segments"]) == {*names, "Spine"}
+        seq = 210
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            ws.send(suit_frame(TARGET_RAD, seq).replace(f'"seq": {seq}', f'"seq": {seq}.0'))
+            seq += 1
+            time.sleep(1 / 60)
+        state = _state(api)
+    np.testing.assert_allclose(state["joint_targets_rad"], TARGET_RAD, atol=np.deg2rad(1.0))
+    status = state["pose_stream"]["status"]
+    assert status["torso_relative"] is True and set(status["clipped_fraction"]) >= {"left_j4", "right_j4"}
+
+
+def test_the_page_calibrates_on_a_tpose_when_asked(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        ws.send(_frame(INITIAL_JOINT_ANGLES_RAD, 1))
+        assert poll(lambda: _state(api)["pose_stream"]["status"]["frames"], lambda n: n >= 1) >= 1
+        reply = api.post("/api/pose/calibrate", json={"pose": "tpose"})
+        assert reply.status_code == 200 and reply.json()["status"]["calibration_pose"] == "tpose"
+        assert api.post("/api/pose/calibrate", json={"pose": "ipose"}).status_code == 422
+        assert api.post("/api/pose/calibrate").json()["status"]["calibration_pose"] == "initial"

@@ -118,8 +118,9 @@ def test_malformed_files_raise_a_clear_error(text, expected):
 
 def test_a_file_without_segments_yields_no_messages():
     text = TWO_JOINTS.replace("mixamorig:LeftArm", "Chest").replace("LeftForeArm", "Belly")
-    with pytest.raises(BvhError, match="none of the segments"):
+    with pytest.raises(BvhError, match="none of the joints maps to a pose-stream segment") as info:
         next(parse_bvh(text).pose_frames())
+    assert "the file's joints: Hips, Chest, Belly" in str(info.value)
 
 
 def test_writer_and_reader_round_trip():
@@ -144,7 +145,7 @@ def shipped():
 
 
 def test_shipped_file_has_all_segments_and_starts_in_the_initial_pose(shipped):
-    assert shipped.segments == SEGMENTS
+    assert shipped.segments == (*SEGMENTS, "Spine")  # the Spine both arms hang from is the torso
     assert shipped.frame_rate_hz == pytest.approx(30.0, rel=1e-4)
     assert 10.0 < shipped.duration_s < 20.0
     orientations = shipped.segment_orientations_wxyz()
@@ -260,9 +261,9 @@ def test_stream_bvh_streams_the_shipped_file_and_calibrates_on_frame_0(capsys):
     assert code == 0
     shipped_motion = load_bvh(shipped_bvh_path())
     frames = [json.loads(r) for r in server.raw]
-    assert frames[1] == {"type": "calibrate"}
+    assert frames[1]["type"] == "calibrate" and frames[1]["pose"] == "measured"  # from the file's bones
     assert [f["seq"] for f in frames if "seq" in f] == list(range(shipped_motion.n_frames))
-    assert set(frames[0]) == {"t", "seq", "segments"} and set(frames[0]["segments"]) == set(SEGMENTS)
+    assert set(frames[0]) == {"t", "seq", "segments"} and set(frames[0]["segments"]) == {*SEGMENTS, "Spine"}
     status = server.source.status
     assert status["calibrated"] and status["frames"] == shipped_motion.n_frames and status["dropped"] == 0
     # the robot ends where the file's last frame puts it
@@ -328,8 +329,131 @@ def test_stream_bvh_to_an_unreachable_server_fails_with_one_line(tiny_bvh, capsy
     (["missing.bvh"], "cannot read missing.bvh"),
     (["--rate-scale", "0"], "--rate-scale must be a positive number"),
     (["--url", "http://127.0.0.1:1/ws/pose"], "not a WebSocket URL"),
+    (["--calibrate-frame", "100000"], "--calibrate-frame must be a frame of"),
+    (["--map", "LeftArm"], "--map expects JOINT=SEGMENT"),
+    (["--map", "LeftArm=Head"], "expected one of LeftArm"),
+    (["--map", "Elbow=LeftForeArm"], "'Elbow', which the file does not have; its joints: Hips, Spine"),
 ])
 def test_stream_bvh_user_errors(args, expected, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert studio_main(["stream-bvh", *args]) == 2
     assert expected in capsys.readouterr().err
+
+
+# ------------------------------------------------------- calibration on real clips
+def _tpose_walk(n_frames: int = 90, tpose_at: int = 0, heading_deg: float = 0.0) -> str:
+    """An Axis-named clip whose rest pose is a T-pose: frame ``tpose_at`` holds it, the others walk
+    (arms hanging and swinging, elbows bent 15-45°, the body turning ±20°)."""
+    joints = [BvhJoint("Hips", -1, (0.0, 90.0, 0.0), ("Xposition", "Yposition", "Zposition") + _ZXY),
+              BvhJoint("Spine", 0, (0.0, 15.0, 0.0), _ZXY),
+              BvhJoint("Spine1", 1, (0.0, 15.0, 0.0), _ZXY)]
+    for side, sign in (("Left", 1.0), ("Right", -1.0)):
+        base = len(joints)
+        joints += [BvhJoint(f"{side}Shoulder", 2, (sign * 5.0, 10.0, 0.0), _ZXY),
+                   BvhJoint(f"{side}Arm", base, (sign * 15.0, 0.0, 0.0), _ZXY),
+                   BvhJoint(f"{side}ForeArm", base + 1, (sign * 28.0, 0.0, 0.0), _ZXY),
+                   BvhJoint(f"{side}Hand", base + 2, (sign * 26.0, 0.0, 0.0), _ZXY, end_site=(sign * 18.0, 0, 0))]
+    rows = []
+    for i in range(n_frames):
+        phase = 2 * np.pi * i / 30.0
+        locals_ = {j.name: np.eye(3) for j in joints}
+        locals_["Hips"] = rot(Y, heading_deg)
+        if i != tpose_at:
+            locals_["Hips"] = rot(Y, heading_deg + 20.0 * np.sin(phase / 3))
+            for side, sign in (("Left", 1.0), ("Right", -1.0)):
+                swing = 20.0 * np.sin(phase) * sign
+                locals_[f"{side}Arm"] = rot(X, swing) @ rot(Z, -90.0 * sign)
+                elbow = 30.0 + 15.0 * np.sin(phase + sign)
+                locals_[f"{side}ForeArm"] = rot(Y, -elbow * sign)
+        row = [0.0, 90.0, 0.0]
+        for j in joints:
+            row += list(matrix_to_euler_zxy_deg(locals_[j.name]))
+        rows.append(row)
+    return format_bvh(joints, 1 / 30, np.array(rows))
+
+
+_ZXY = ("Zrotation", "Xrotation", "Yrotation")
+
+
+def _targets_deg(motion, pose: str, facing: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """The 14 targets (degrees) a pose-stream source calibrated on frame 0 as ``pose`` gives for the other frames."""
+    now = {"s": 0.0}
+    source = PoseStreamSource(default_retargeter_model(), INITIAL_JOINT_ANGLES_RAD, clock=lambda: now["s"])
+    frames = list(motion.pose_frames(facing=facing))
+    bones = motion.bone_directions(0, facing=facing) if pose == "measured" else None
+    source.submit(frames[0])
+    source.calibrate(pose, bones)
+    targets = []
+    for frame in frames[1:]:
+        now["s"] = frame.t
+        source.submit(frame)
+        targets.append(np.degrees(source.command(None).as_array()))
+    return np.array(targets), source.status
+
+
+def _elbow_targets_deg(motion, pose: str) -> tuple[np.ndarray, dict]:
+    targets, status = _targets_deg(motion, pose)
+    return targets[:, [3, 10]], status
+
+
+def default_retargeter_model():
+    import mujoco
+
+    from studio.sim.world import model_path
+
+    return mujoco.MjModel.from_xml_path(model_path())
+
+
+def test_a_tpose_calibration_leaves_the_elbow_off_its_limit_and_follows_the_forearm():
+    motion = parse_bvh(_tpose_walk())
+    upper_limit_deg = np.degrees(2.5)
+    truth = np.array([[30.0 + 15.0 * np.sin(2 * np.pi * i / 30.0 + s) for s in (1.0, -1.0)]
+                      for i in range(1, motion.n_frames)])
+    for pose in ("tpose", "measured"):
+        elbows, status = _elbow_targets_deg(motion, pose)
+        assert status["torso_relative"] is True and status["calibration_pose"] == pose
+        assert np.all((elbows > 1.0) & (elbows < upper_limit_deg - 1.0)), pose
+        assert np.max(np.abs(elbows - truth)) < 3.0, pose  # the elbow angle is the forearm's, not 140° + Δ
+        assert status["clipped_fraction"]["left_j4"] == 0.0 and status["clipped_fraction"]["right_j4"] == 0.0
+    # calibrating the same clip as if frame 0 were the robot's initial pose pins the elbows
+    elbows, status = _elbow_targets_deg(motion, "initial")
+    assert np.mean(np.isclose(elbows, upper_limit_deg, atol=0.5)) > 0.9
+    assert status["clipped_fraction"]["left_j4"] > 0.9
+
+
+def test_stream_bvh_calibrates_on_the_frame_and_pose_it_is_given(tmp_path):
+    path = tmp_path / "walk.bvh"
+    path.write_text(_tpose_walk(n_frames=20, tpose_at=7))
+    with PoseServer() as server:
+        assert studio_main(["stream-bvh", str(path), "--url", server.url, "--rate-scale", "20",
+                            "--calibrate-frame", "7", "--calibrate-pose", "tpose"]) == 0
+        status = server.source.status
+        final = server.source.command(None).as_array()
+    sent = [json.loads(r) for r in server.raw]
+    assert sent[1] == {"type": "calibrate", "pose": "tpose"}
+    assert sent[0]["seq"] == 0 and [f["seq"] for f in sent[2:]] == list(range(1, 21))
+    assert status["calibrated"] and status["calibration_pose"] == "tpose" and status["torso_relative"]
+    assert 10.0 < np.degrees(final[3]) < 50.0
+
+
+def test_stream_bvh_maps_joints_it_is_told_to(tmp_path, capsys):
+    text = _tpose_walk(n_frames=6).replace("LeftArm", "Oberarm_links")
+    path = tmp_path / "renamed.bvh"
+    path.write_text(text)
+    with PoseServer() as server:
+        assert studio_main(["stream-bvh", str(path), "--url", server.url, "--rate-scale", "20",
+                            "--map", "Oberarm_links=LeftArm"]) == 0
+    assert "LeftArm" in json.loads(server.raw[0])["segments"]
+    assert "LeftArm=Oberarm_links" in capsys.readouterr().out
+
+
+def test_a_clip_facing_another_way_is_turned_to_face_plus_z_at_the_calibration_frame():
+    straight = parse_bvh(_tpose_walk(n_frames=40))
+    turned = parse_bvh(_tpose_walk(n_frames=40, heading_deg=90.0))
+    expected, _ = _targets_deg(straight, "measured")
+    facing = turned.facing_correction(0)
+    np.testing.assert_allclose(facing @ [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], atol=1e-9)  # facing +x, turned to +z
+    got, _ = _targets_deg(turned, "measured", facing)
+    assert np.max(np.abs(got - expected)) < 0.5
+    uncorrected, _ = _targets_deg(turned, "measured")  # calibration takes the mocap world's +z as forward
+    assert np.max(np.abs(uncorrected - expected)) > 10.0

@@ -68,7 +68,7 @@ BAD_MESSAGES = {
     "seq negative": ('{"t": 0, "seq": -1, "segments": {"LeftHand": [1, 0, 0, 0]}}', "seq: expected an integer"),
     "segments a list": ('{"t": 0, "seq": 1, "segments": [[1, 0, 0, 0]]}', "segments: expected an object"),
     "no segments": ('{"t": 0, "seq": 1, "segments": {}}', "at least one"),
-    "unknown segment": ('{"t": 0, "seq": 1, "segments": {"Head": [1, 0, 0, 0]}}', 'unknown segment "Head"'),
+    "not a joint name": ('{"t": 0, "seq": 1, "segments": {"{Head}": [1, 0, 0, 0]}}', 'not a joint name'),
     "3 components": ('{"t": 0, "seq": 1, "segments": {"LeftHand": [1, 0, 0]}}', "got 3 items"),
     "string component": ('{"t": 0, "seq": 1, "segments": {"LeftHand": ["1", 0, 0, 0]}}', "must be numbers"),
     "NaN component": ('{"t": 0, "seq": 1, "segments": {"LeftHand": [NaN, 0, 0, 0]}}', "finite"),
@@ -106,7 +106,7 @@ def test_json_schema_describes_both_messages():
             {"type": "pose", "t": 0, "seq": 0, "segments": {"RightForeArm": UNIT}}]
     for message in good:
         assert validator.is_valid(message), message
-    bad = [{"t": 0, "seq": 1, "segments": {"Head": UNIT}}, {"t": 0, "segments": {"LeftArm": UNIT}},
+    bad = [{"t": 0, "seq": 1, "segments": {"{Head}": UNIT}}, {"t": 0, "segments": {"LeftArm": UNIT}},
            {"t": 0, "seq": 1.5, "segments": {"LeftArm": UNIT}}, {"t": 0, "seq": 1, "segments": {}},
            {"t": 0, "seq": 1, "segments": {"LeftArm": [1, 0, 0]}}, {"type": "calibrate", "x": 1},
            {"t": 0, "seq": 1, "segments": {"LeftArm": UNIT}, "extra": True}]
@@ -269,8 +269,12 @@ def test_a_new_stream_starts_over_and_holds_until_calibrated(source, clock):
     source.submit(pose(501, operator(Q_REACH)))
     held = targets(source)
     source.start_stream()  # e.g. the phone page reloaded: its seq starts at 0 again
-    assert source.status == {"calibrated": False, "stale": True, "last_seq": -1, "frames": 0, "dropped": 0,
-                             "segments": [], "uncalibrated_segments": []}
+    status = source.status
+    assert {k: status[k] for k in ("calibrated", "stale", "last_seq", "frames", "dropped", "segments",
+                                   "uncalibrated_segments", "torso_relative", "segment_map", "unmapped_names")} == {
+        "calibrated": False, "stale": True, "last_seq": -1, "frames": 0, "dropped": 0, "segments": [],
+        "uncalibrated_segments": [], "torso_relative": False, "segment_map": {}, "unmapped_names": []}
+    assert set(status["clipped_fraction"].values()) == {0.0}
     source.submit(pose(0, operator(INITIAL_JOINT_ANGLES_RAD)))
     assert np.array_equal(targets(source), held)
     source.calibrate()
@@ -341,3 +345,24 @@ def test_submit_from_a_network_thread_while_the_control_loop_commands(source, cl
 def test_submit_wants_a_validated_message(source):
     with pytest.raises(TypeError):
         source.submit({"t": 0, "seq": 1, "segments": {}})
+
+
+def test_the_status_reports_per_joint_the_fraction_of_the_last_seconds_at_a_limit(source, clock):
+    past_the_elbow_limit = INITIAL_JOINT_ANGLES_RAD.copy()
+    past_the_elbow_limit[3] = 2.9  # the left elbow's limit is 2.5 rad
+    source.submit(pose(1, operator(INITIAL_JOINT_ANGLES_RAD)))
+    source.calibrate()
+    seq = 2
+    for i in range(60):  # 1 s pinned, then 1 s free
+        clock.now_s += 1 / 30
+        source.submit(pose(seq, operator(past_the_elbow_limit if i < 30 else Q_REACH)))
+        seq += 1
+        targets(source)
+    fraction = source.status["clipped_fraction"]
+    assert fraction["left_j4"] == pytest.approx(0.5, abs=0.05) and fraction["right_j4"] == 0.0
+    for _ in range(6 * 30):  # the window is the last 5 s
+        clock.now_s += 1 / 30
+        source.submit(pose(seq, operator(Q_REACH)))
+        seq += 1
+        targets(source)
+    assert source.status["clipped_fraction"]["left_j4"] == 0.0
