@@ -209,6 +209,7 @@ function render(s) {
   const ps = s.pose_stream;
   const st = ps.status || {};
   $("pose-status").textContent = `${ps.connections} sender(s) · ` +
+    (st.sender ? `driven by ${st.sender} · ` : "") +
     (st.calibrated ? "calibrated" : "not calibrated") + (st.stale === false ? " · live" : " · holding") +
     (st.frames !== undefined ? ` · ${st.frames} frames` : "") +
     (st.calibrated ? (st.torso_relative ? " · arms vs torso" : " · arms vs world (no torso segment)") : "") +

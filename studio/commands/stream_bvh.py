@@ -8,6 +8,10 @@ file's bones point in that frame (elbow angle from the forearm's direction); ``t
 ``apose`` for a performer holding one; ``initial`` for a file made in the robot's initial pose.
 Joints are mapped to segments by the built-in skeleton profiles, or by ``--map JOINT=SEGMENT``.
 Server error replies are printed on stderr.
+
+Never silent: before streaming it makes the pose stream the studio's active source through the
+HTTP API beside the socket (and says so), or exits with the studio's reason when it cannot (a
+browser holds control: pass its ``--client-id``); at the end it says how far each arm moved.
 """
 
 from __future__ import annotations
@@ -84,13 +88,133 @@ def _run(args: argparse.Namespace) -> int:
         bones = motion.bone_directions(args.calibrate_frame, mapping, facing)
         calibrate["bones"] = {s: [round(float(v), 6) for v in d] for s, d in bones.items()}
     url = _with_query(args.url, token=args.token, client_id=args.client_id)
+    studio = _StudioApi(args.url, args.token, args.client_id)
+    watch = studio.select_pose_source()  # never silent: frames to a source that does not drive move nothing
     sent = asyncio.run(_stream(motion, mapping, facing, args.calibrate_frame, json.dumps(calibrate), url, args.url,
                                args.token, args.loop, args.rate_scale))
+    moved = watch.finish() if watch is not None else None
     profile = f"profile {mapping.profile}, " if mapping.profile else ""
     print(f"streamed {sent} frames ({sent * motion.frame_time_s:.1f} s of motion, {profile}segments "
           f"{', '.join(f'{s}={j}' if s != j else s for s, j in mapping.joints.items())}, "
           f"calibrated on frame {args.calibrate_frame} as {args.calibrate_pose}) to {args.url}")
+    if moved is not None:
+        print(moved)
     return 0
+
+
+class _StudioApi:
+    """The studio's HTTP API beside its ``/ws/pose`` (the same host and port): the active source,
+    the joint angles."""
+
+    def __init__(self, ws_url: str, token: str | None, client_id: str | None) -> None:
+        parts = urlsplit(ws_url)
+        scheme = {"ws": "http", "wss": "https"}.get(parts.scheme, parts.scheme)
+        self.base = urlunsplit((scheme, parts.netloc, "", "", ""))
+        self.headers = {"Content-Type": "application/json"}
+        if token:
+            self.headers["Authorization"] = f"Bearer {token}"
+        if client_id:
+            self.headers["X-Studio-Client"] = client_id
+
+    def request(self, path: str, body: dict | None = None) -> dict:
+        import urllib.request
+
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.base + path, data=data, headers=self.headers,
+                                     method="GET" if body is None else "POST")
+        with urllib.request.urlopen(req, timeout=CONNECT_TIMEOUT_S) as response:
+            return json.loads(response.read())
+
+    def select_pose_source(self) -> _MovementWatch | None:
+        """Make the pose stream the active source if it is not (and say so); None where no studio API
+        answers beside the socket (a bare pose relay: nothing to select, nothing to watch).
+
+        Raises:
+            CommandError: The studio refused (another browser holds control): the robot would not move.
+        """
+        import urllib.error
+
+        unchecked = "the active source is not checked and the robot's movement is not reported"
+        try:
+            state = self.request("/api/state")
+            source = state["source"]
+        except urllib.error.HTTPError as exc:
+            why = "refused the token" if exc.code in (401, 403) else "answered"
+            print(f"note: the HTTP API at {self.base} {why} (HTTP {exc.code}): {unchecked}", file=sys.stderr)
+            return None
+        except (ValueError, KeyError, TypeError):
+            print(f"note: no studio API at {self.base}: {unchecked}", file=sys.stderr)
+            return None
+        except OSError:
+            return None  # nothing listens there: connecting to the socket says so
+        if source != "pose_stream":
+            try:
+                self.request("/api/source", {"source": "pose_stream"})
+            except urllib.error.HTTPError as exc:
+                raise CommandError(f"cannot make the pose stream the active source ({source} drives): "
+                                   f"{_error_text(exc)}; the robot would not move") from None
+            except OSError as exc:
+                raise CommandError(f"cannot make the pose stream the active source at {self.base}: {exc}") from None
+            print(f"selected the pose_stream source (it was {source})", file=sys.stderr)
+        return _MovementWatch(self, state["joint_angles_rad"]).start()
+
+
+def _error_text(exc) -> str:
+    try:
+        return json.loads(exc.read()).get("error") or f"HTTP {exc.code}"
+    except (ValueError, AttributeError, OSError):
+        return f"HTTP {exc.code}"
+
+
+class _MovementWatch:
+    """How far the robot's joints went while the clip streamed (the studio's state, read 4 times a second)."""
+
+    PERIOD_S = 0.25
+
+    def __init__(self, api: _StudioApi, first_angles_rad: list[float]) -> None:
+        import threading
+
+        self.api = api
+        self.low = list(first_angles_rad)
+        self.high = list(first_angles_rad)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._watch, name="stream-bvh-watch", daemon=True)
+
+    def start(self) -> _MovementWatch:
+        self._thread.start()
+        return self
+
+    def _sample(self) -> None:
+        try:
+            angles = self.api.request("/api/state")["joint_angles_rad"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return
+        self.low = [min(a, b) for a, b in zip(self.low, angles)]
+        self.high = [max(a, b) for a, b in zip(self.high, angles)]
+
+    def _watch(self) -> None:
+        while not self._stop.wait(self.PERIOD_S):
+            self._sample()
+
+    def finish(self) -> str:
+        """Stop watching; a line saying how far each arm moved (its joint that moved most)."""
+        self._stop.set()
+        self._thread.join(2.0)
+        self._sample()
+        spans = [math.degrees(h - lo) for lo, h in zip(self.low, self.high)]
+        parts = []
+        for arm, offset in (("left", 0), ("right", 7)):
+            arm_spans = spans[offset:offset + 7]
+            j = max(range(7), key=arm_spans.__getitem__)
+            parts.append(f"{arm} arm up to {arm_spans[j]:.1f}° (j{j + 1})")
+        if max(spans) < MOVED_DEG:
+            return (f"the robot did not move ({', '.join(parts)}): was the stream calibrated, and did the "
+                    "server's replies above say why frames were ignored?")
+        return "the robot moved: " + ", ".join(parts)
+
+
+#: below this range on every joint, the robot is said not to have moved
+MOVED_DEG = 0.5
 
 
 def _with_query(url: str, **params: str | None) -> str:

@@ -248,13 +248,24 @@ class StudioService:
         with self._pose_mutex:
             self._pose_serials[id(connection)] = next(self._pose_order)
 
-    def pose_input(self, connection: object, client_id: str | None) -> PoseStreamSource:
+    def pose_driving(self) -> bool:
+        """The pose stream's frames move the robot now (it is the source, or the operator's takeover of a run)."""
+        control = self.control
+        if control.source_name == "pose_stream":
+            return True
+        run = control.autonomy
+        return control.source_name == "policy" and run is not None and run.driver == "operator" \
+            and run.operator_name == "pose_stream"
+
+    def pose_input(self, connection: object, client_id: str | None, label: str | None = None) -> PoseStreamSource:
         """The pose source, for a connection about to submit; a new sender starts a new stream.
 
         Once a connection has sent, no older connection can take the stream from it: an older
         one still sending (a closed tab's backlog, a second device) is refused while the newer
         one is connected, so its frames cannot restart the stream under it or be recorded as
-        its input.
+        its input. When the owner leaves, the next connection to send takes the stream as a new
+        one: it must calibrate again (its old calibration is not reused: the performer may have
+        moved meanwhile); ``label`` names it on the page.
 
         Raises:
             ControlHeld: Another browser holds the control lock.
@@ -273,6 +284,7 @@ class StudioService:
                                    "(close the other sender, or reconnect this one)")
                 self._pose_owner = connection
                 pose.start_stream()
+                pose.sender = label
                 run = self.control.autonomy
                 if self.control.source_name == "policy" and run is not None and run.driver == "policy":
                     self.control.submit(lambda: self.control.take_over("pose_stream"))  # a stream starting takes over
@@ -295,3 +307,5 @@ class StudioService:
             self._pose_serials.pop(id(connection), None)
             if self._pose_owner is connection:
                 self._pose_owner = None
+                if self.control is not None and self.control.pose is not None:
+                    self.control.pose.sender = None

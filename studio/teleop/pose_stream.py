@@ -96,6 +96,8 @@ class PoseStreamSource(CommandSource):
         self.watchdog_s = float(watchdog_s)
         self._clock = clock
         self._lock = threading.Lock()
+        #: the connection that owns the stream, as the server names it (shown on the page); None: none
+        self.sender: str | None = None
         self._mode = ImpedanceMode.SOFT
         self._targets = self.retargeter.initial_joint_angles_rad.copy()
         self._latencies_s: deque[float] = deque(maxlen=100_000)
@@ -132,6 +134,11 @@ class PoseStreamSource(CommandSource):
 
     def set_operator_mode(self, mode: ImpedanceMode) -> None:
         self.mode = mode
+
+    @property
+    def calibrated(self) -> bool:
+        """The current stream has calibrated (its frames drive the robot)."""
+        return self._reference is not None
 
     def start_stream(self) -> None:
         """A new client stream begins (e.g. a WebSocket connected).
@@ -308,7 +315,8 @@ class PoseStreamSource(CommandSource):
         against the torso segment; False: against the world, so turning turns the arms),
         ``calibration_pose``, ``segment_map`` (sender name -> segment, where they differ),
         ``unmapped_names`` (sent, driving nothing), ``clipped_fraction`` (per joint, the fraction
-        of the retargeted frames of the last :data:`CLIP_WINDOW_S` s whose target sat at a limit)."""
+        of the retargeted frames of the last :data:`CLIP_WINDOW_S` s whose target sat at a limit),
+        ``sender`` (the connection that owns the stream, as the server names it; None: none)."""
         now = self._clock()
         with self._lock:
             reference = self._reference or {}
@@ -327,6 +335,7 @@ class PoseStreamSource(CommandSource):
                 "segment_map": {n: s for n, s in self._name_map.items() if n != s},
                 "unmapped_names": list(self._unmapped),
                 "clipped_fraction": {n: round(float(f), 3) for n, f in zip(JOINT_NAMES, fraction, strict=True)},
+                "sender": self.sender,
             }
 
     @property

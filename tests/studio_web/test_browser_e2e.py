@@ -165,3 +165,29 @@ def test_the_api_docs_render_without_the_internet(browser, studio_server, errors
         assert not outside, f"the docs page asked outside this machine: {outside}"
     finally:
         context.close()
+
+
+def test_the_pose_line_names_the_sender_that_drives(open_page, studio_api, studio_server):
+    import json as _json
+
+    from websockets.sync.client import connect
+
+    from studio.sim.world import INITIAL_JOINT_ANGLES_RAD
+    from studio.teleop.retarget import joint_angles_to_segments
+
+    page = open_page()
+    assert studio_api.post("/api/source", json={"source": "pose_stream"}).status_code == 200
+    url = studio_server.ws_url("/ws/pose")
+    url += ("&" if "?" in url else "?") + "client_id=suit-7"
+    segments = {k: [float(v) for v in q] for k, q in joint_angles_to_segments(INITIAL_JOINT_ANGLES_RAD).items()}
+    try:
+        with connect(url, open_timeout=5) as ws:
+            ws.send(_json.dumps({"t": 0.0, "seq": 1, "segments": segments}))
+            ws.send('{"type": "calibrate"}')
+            wait_js(page, "document.getElementById('pose-status').textContent.includes('driven by suit-7') && "
+                          "document.getElementById('pose-status').textContent.includes(' calibrated')",
+                    "the pose line to name the sender suit-7, calibrated")
+        wait_js(page, "!document.getElementById('pose-status').textContent.includes('driven by')",
+                "the pose line to drop the sender once it left")
+    finally:
+        studio_api.post("/api/source", json={"source": "gizmo"})

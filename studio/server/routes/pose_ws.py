@@ -2,7 +2,10 @@
 
 Each message is validated (:mod:`studio.server.messages.pose`), rate-limited, checked against
 the control lock and the stream's owner, then handed to the pose-stream source
-(:func:`apply_pose_message`); a bad message gets one notice and the connection stays open.
+(:func:`apply_pose_message`); a bad message gets one notice a second and the connection stays
+open. A frame that drives nothing because of who sends it or when (another connection owns the
+stream, the stream is not the active source, it is not calibrated) is answered on every such
+frame, with the fixed code that says which.
 """
 
 from __future__ import annotations
@@ -40,6 +43,12 @@ POSE_BURST = 60.0
 NOTICE_PERIOD_S = 1.0
 
 REFUSED = {409: {"model": m.ErrorResponse}}
+#: refusals a sender hears on every frame they apply to (short notices: at most one per frame it sends)
+EVERY_FRAME = frozenset({"not_owner", "not_active", "not_calibrated"})
+NOT_CALIBRATED = ('frame held: this stream is not calibrated (a new stream, or the stream passed back to you after '
+                  'another sender left): hold the calibration posture and send {"type": "calibrate"}')
+NOT_ACTIVE = ('frame ignored: the pose stream is not driving (source: {source}); select it with POST /api/source '
+              '{{"source": "pose_stream"}} or the page\'s source menu')
 
 
 def apply_pose_message(source: PoseStreamSource, msg: PoseMessage | CalibrateMessage,
@@ -116,7 +125,7 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
     service.pose_connected(ws)
     notices = _Notices(ws)
     limiter = TokenBucket(POSE_RATE_PER_S, POSE_BURST)
-    counts = {"accepted": 0, "rejected": 0, "rate_limited": 0}
+    counts = {"accepted": 0, "rejected": 0, "rate_limited": 0, "ignored": 0}
     last_status = time.monotonic()
     try:
         while True:
@@ -140,11 +149,19 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
                 continue
             try:
                 msg = parse_client_message(raw)
-                pose = service.pose_input(ws, sender_id)
+                pose = service.pose_input(ws, sender_id, label=sender_id or f"pose connection {id(ws) % 10000}")
                 unmapped = apply_pose_message(pose, msg, arrived_s)
                 if isinstance(msg, CalibrateMessage):
                     await notices.send("calibrated", "", kind="status", detail=pose.status, always=True)
                 counts["accepted"] += 1
+                if not isinstance(msg, CalibrateMessage):  # never silent: a frame that drives nothing says why
+                    if not pose.calibrated:
+                        counts["ignored"] += 1
+                        await notices.send("not_calibrated", NOT_CALIBRATED, always=True)
+                    elif not service.pose_driving():
+                        counts["ignored"] += 1
+                        await notices.send("not_active", NOT_ACTIVE.format(source=service.control.source_name),
+                                           always=True)
                 if unmapped:
                     await notices.send("unknown_segment", f"{', '.join(unmapped)} map to no segment and drive "
                                        "nothing; map them with a calibrate message's segment_map",
@@ -152,7 +169,8 @@ async def _pose_session(ws: WebSocket, service: StudioService) -> None:
             except (PoseMessageError, StudioServerError, Conflict) as exc:
                 counts["rejected"] += 1
                 code = error_code(exc)
-                await notices.send(code, str(exc), key=f"{code}:{exc}")
+                # a frame refused for who sends it is answered every time; malformed floods once a second
+                await notices.send(code, str(exc), key=f"{code}:{exc}", always=code in EVERY_FRAME)
             now = time.monotonic()
             if now - last_status >= NOTICE_PERIOD_S:
                 last_status = now

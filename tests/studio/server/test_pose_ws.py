@@ -321,3 +321,86 @@ def test_the_page_calibrates_on_a_tpose_when_asked(server, api):
         assert reply.status_code == 200 and reply.json()["status"]["calibration_pose"] == "tpose"
         assert api.post("/api/pose/calibrate", json={"pose": "ipose"}).status_code == 422
         assert api.post("/api/pose/calibrate").json()["status"]["calibration_pose"] == "initial"
+
+
+def _notices_for(ws, frames: int, first_seq: int, q_rad=TARGET_RAD, timeout_s=5.0) -> list[dict]:
+    """Send ``frames`` frames; the error notices that come back within ``timeout_s``."""
+    for k in range(frames):
+        ws.send(_frame(q_rad, first_seq + k))
+    out, deadline = [], time.monotonic() + timeout_s
+    while len(out) < frames and time.monotonic() < deadline:
+        try:
+            notice = json.loads(ws.recv(timeout=max(0.01, deadline - time.monotonic())))
+        except TimeoutError:
+            break
+        if notice["type"] == "error":
+            out.append(notice)
+    return out
+
+
+def test_frames_before_calibrating_are_each_told_that_they_are_held(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        notices = _notices_for(ws, 6, first_seq=1)
+        assert [n["code"] for n in notices] == ["not_calibrated"] * 6  # every frame, not one a second
+        assert '{"type": "calibrate"}' in notices[0]["error"]
+
+
+def test_frames_while_another_source_drives_are_each_told_so_and_the_robot_does_not_move(server, api):
+    with connect(_pose_url(server), open_timeout=5) as ws:
+        _calibrate(ws)
+        assert api.post("/api/source", json={"source": "gizmo"}).status_code == 200
+        before = np.array(_state(api)["joint_targets_rad"])
+        notices = _notices_for(ws, 6, first_seq=1)
+        assert [n["code"] for n in notices] == ["not_active"] * 6
+        assert "source: gizmo" in notices[0]["error"] and "/api/source" in notices[0]["error"]
+        np.testing.assert_allclose(_state(api)["joint_targets_rad"], before, atol=1e-9)
+
+
+def test_the_page_shows_who_sends_and_a_sender_left_alone_is_told_to_recalibrate(server, api):
+    base = _pose_url(server)
+    with connect(base + ("&" if "?" in base else "?") + "client_id=phone-a", open_timeout=5) as older:
+        _calibrate(older)
+        poll(lambda: _state(api)["pose_stream"]["status"]["sender"], lambda s: s == "phone-a", timeout_s=5)
+        with connect(base + ("&" if "?" in base else "?") + "client_id=suit-b", open_timeout=5) as newer:
+            _calibrate(newer)
+            poll(lambda: _state(api)["pose_stream"]["status"]["sender"], lambda s: s == "suit-b", timeout_s=5)
+        # the owner left: the older sender's next frames take the stream as a new one, held until it calibrates
+        poll(lambda: _state(api)["pose_stream"]["status"]["sender"], lambda s: s is None, timeout_s=5)
+        notices = _notices_for(older, 3, first_seq=100)
+        assert [n["code"] for n in notices] == ["not_calibrated"] * 3
+        assert "another sender left" in notices[0]["error"]
+        poll(lambda: _state(api)["pose_stream"]["status"]["sender"], lambda s: s == "phone-a", timeout_s=5)
+        _calibrate(older, seq=200)
+        poll(lambda: _state(api)["pose_stream"]["status"]["calibrated"], lambda c: c is True, timeout_s=5)
+
+
+def test_stream_bvh_selects_the_pose_source_says_so_and_reports_how_far_the_arms_moved(server, studio_api, capsys):
+    from studio.commands.main import main as studio_main
+
+    assert studio_api.post("/api/source", json={"source": "gizmo"}).status_code == 200
+    code = studio_main(["stream-bvh", "--url", server.ws_url("/ws/pose"), "--rate-scale", "4",
+                        "--calibrate-pose", "initial"])
+    out, err = capsys.readouterr()
+    assert code == 0
+    assert "selected the pose_stream source (it was gizmo)" in err
+    moved = [line for line in out.splitlines() if line.startswith("the robot moved: ")]
+    assert len(moved) == 1 and "left arm up to" in moved[0] and "right arm up to" in moved[0]
+    left = float(moved[0].split("left arm up to ")[1].split("°")[0])
+    assert left > 5.0  # the shipped clip reaches down to the bed
+    assert _state(studio_api)["source"] == "pose_stream"
+
+
+def test_stream_bvh_exits_with_the_studios_reason_when_a_browser_holds_control(server, studio_api, capsys):
+    from studio.commands.main import main as studio_main
+
+    studio_api.post("/api/source", json={"source": "gizmo"})
+    studio_api.post("/api/control/take", json={"client_id": "holder-tab", "label": "Holder"})
+    try:
+        code = studio_main(["stream-bvh", "--url", server.ws_url("/ws/pose"), "--rate-scale", "20"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2
+        assert len(err) == 1 and "cannot make the pose stream the active source (gizmo drives)" in err[0]
+        assert "Holder" in err[0] and "the robot would not move" in err[0]
+        assert _state(studio_api)["source"] == "gizmo"
+    finally:
+        studio_api.post("/api/control/release", json={"client_id": "holder-tab"})

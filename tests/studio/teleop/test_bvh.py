@@ -300,6 +300,8 @@ def test_stream_bvh_loops_until_the_server_hangs_up(tiny_bvh, capsys):
     seqs = [json.loads(r).get("seq") for r in server.raw]
     assert [s for s in seqs if s is not None][:25] == list(range(25))  # seq goes on across laps
     err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("note: the HTTP API at")  # a bare pose server: nothing to select or watch, said once
+    err = err[1:]
     assert len(err) == 1 and "server closed the connection" in err[0] and "test server says stop" in err[0]
 
 
@@ -310,7 +312,7 @@ def test_stream_bvh_sends_the_token(tiny_bvh, capsys):
         path, headers = server.requests[-1]
         assert "token=s3cret" in path and headers.get("Authorization") == "Bearer s3cret"
         assert studio_main(["stream-bvh", str(tiny_bvh), "--url", server.url]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if not line.startswith("note: ")]
     assert err == [f"studio stream-bvh: error: server at {server.url} refused the connection: HTTP 403 "
                    "(wrong or missing --token?)"]
 
