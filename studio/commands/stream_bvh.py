@@ -29,7 +29,7 @@ from studio.core.progress import bar
 
 DEFAULT_URL = "ws://127.0.0.1:8000/ws/pose"
 CONNECT_TIMEOUT_S = 5.0
-CALIBRATE_POSES = ("measured", "tpose", "apose", "initial")
+CALIBRATE_POSES = ("measured", "tpose", "apose", "initial", "frame0")
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -47,7 +47,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibrate-pose", choices=CALIBRATE_POSES, default="measured",
                         help="what the calibration frame stands for: measured (default: the robot pose matching the "
                              "file's bone directions in that frame), tpose, apose (the performer holds one, palms "
-                             "down), initial (the frame is in the robot's initial pose)")
+                             "down), initial (the frame is in the robot's initial pose), frame0 (measured on frame 0: "
+                             "the default)")
     parser.add_argument("--url", default=DEFAULT_URL, help=f"pose-stream WebSocket (default {DEFAULT_URL})")
     parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
     parser.add_argument("--rate-scale", type=float, default=1.0, metavar="X",
@@ -63,6 +64,11 @@ def _run(args: argparse.Namespace) -> int:
     from studio.teleop.exceptions import BvhError, SkeletonError
     from studio.teleop.skeleton import parse_map_option
 
+    if args.calibrate_pose == "frame0":  # the performer's own pose on the clip's first frame
+        if args.calibrate_frame != 0:
+            raise CommandError(f"--calibrate-pose frame0 calibrates on frame 0; drop --calibrate-frame "
+                               f"{args.calibrate_frame} or give --calibrate-pose measured")
+        args.calibrate_pose = "measured"
     if not (math.isfinite(args.rate_scale) and args.rate_scale > 0):
         raise CommandError(f"--rate-scale must be a positive number, got {args.rate_scale}")
     path = args.file if args.file is not None else shipped_bvh_path()

@@ -335,6 +335,7 @@ def test_stream_bvh_to_an_unreachable_server_fails_with_one_line(tiny_bvh, capsy
     (["--map", "LeftArm"], "--map expects JOINT=SEGMENT"),
     (["--map", "LeftArm=Head"], "expected one of LeftArm"),
     (["--map", "Elbow=LeftForeArm"], "'Elbow', which the file does not have; its joints: Hips, Spine"),
+    (["--calibrate-pose", "frame0", "--calibrate-frame", "3"], "--calibrate-pose frame0 calibrates on frame 0"),
 ])
 def test_stream_bvh_user_errors(args, expected, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
@@ -459,3 +460,16 @@ def test_a_clip_facing_another_way_is_turned_to_face_plus_z_at_the_calibration_f
     assert np.max(np.abs(got - expected)) < 0.5
     uncorrected, _ = _targets_deg(turned, "measured")  # calibration takes the mocap world's +z as forward
     assert np.max(np.abs(uncorrected - expected)) > 10.0
+
+
+def test_stream_bvh_frame0_calibrates_on_the_performers_own_pose_in_the_first_frame(tmp_path):
+    path = tmp_path / "walk.bvh"
+    path.write_text(_tpose_walk(n_frames=8, tpose_at=0))
+    with PoseServer() as server:
+        assert studio_main(["stream-bvh", str(path), "--url", server.url, "--rate-scale", "20",
+                            "--calibrate-pose", "frame0"]) == 0
+        status = server.source.status
+    sent = [json.loads(r) for r in server.raw]
+    calibrate = next(m for m in sent if m.get("type") == "calibrate")
+    assert calibrate["pose"] == "measured" and "bones" in calibrate and sent[0]["seq"] == 0
+    assert status["calibrated"] and status["calibration_pose"] == "measured"
