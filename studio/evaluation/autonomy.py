@@ -79,6 +79,9 @@ class AutonomousRun(CommandSource):
         steps: Control steps of the run (260: the paper's 13 s episode).
         checkpoint: The checkpoint's path (named in the recording and the page).
         model_hash: The checkpoint's hash (the recording's ``model_hash``).
+        step_budget_s: How long a step's first slice waits for the policy's step (None: until
+            it is ready, as offline evaluation steps: a run driven by ``ControlLoop.step``, one
+            call a step, that must not depend on how loaded the machine is).
     """
 
     policy: CommandSource
@@ -86,6 +89,7 @@ class AutonomousRun(CommandSource):
     steps: int = 260
     checkpoint: str = ""
     model_hash: str | None = None
+    step_budget_s: float | None = STEP_BUDGET_S
     driver: str = "policy"
     operator_name: str = ""
     takeovers: list[Takeover] = field(default_factory=list)
@@ -132,7 +136,7 @@ class AutonomousRun(CommandSource):
             elif not self._waited:  # the step's first slice waits, within the budget
                 self._waited = True
                 try:
-                    self._pending.result(timeout=STEP_BUDGET_S)
+                    self._pending.result(timeout=self.step_budget_s)
                 except concurrent.futures.TimeoutError:
                     self.overruns += 1  # the last command holds until it is ready
             self._take()

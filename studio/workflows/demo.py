@@ -15,7 +15,7 @@ from studio.control.loop import ControlLoop
 from studio.evaluation.success import Trajectory, judge
 from studio.episodes.exceptions import EpisodeLibraryError
 from studio.episodes.library import EpisodeLibrary
-from studio.sim.types import Observation
+from studio.sim.types import Observation, WorldTruth
 from studio.sim.world import MannequinPlacement, World, WorldConfig
 from studio.control.source import CommandSource
 from studio.teleop.scripted import EPISODE_STEPS, ScriptedDemonstrator
@@ -82,9 +82,14 @@ def record_scripted_episodes(library: EpisodeLibrary, episodes: int,
 def record_episode(library: EpisodeLibrary, world: World, source: CommandSource, observation: Observation, *,
                    bed_height_cm: float, seed: int, placement: MannequinPlacement, steps: int = EPISODE_STEPS,
                    operator: str = "", model_hash: str | None = None, tags: tuple[str, ...] = (),
-                   on_step: Callable[[int], None] | None = None) -> RecordedEpisode:
+                   on_step: Callable[[int], None] | None = None,
+                   observe: Callable[[Observation, WorldTruth], None] | None = None) -> RecordedEpisode:
     """Let ``source`` drive ``world`` from ``observation`` (its reset) through the control loop
     into a new recording, then label it with the success checker's verdict and ``tags``.
+
+    ``observe(observation, truth)``, if given, runs after every step with what the step ended in
+    (before the source's next command: a supervisor can take over there, as the live server's
+    control thread does after each step).
 
     Raises:
         RecordingWriteError: The disk filled up (the partial episode is kept).
@@ -100,7 +105,10 @@ def record_episode(library: EpisodeLibrary, world: World, source: CommandSource,
         with recorder:
             while loop.observation.step < steps and not source.done(loop.observation):
                 loop.step(source)
-                trajectory.append(loop.observation, world.truth())
+                truth = world.truth()
+                trajectory.append(loop.observation, truth)
+                if observe is not None:
+                    observe(loop.observation, truth)
                 if on_step is not None:
                     on_step(loop.observation.step)
     except BaseException:
