@@ -1,7 +1,7 @@
 """Policy rollouts with takeovers by the scripted demonstrator standing in for the operator (HG-DAgger's data).
 
     python -m research.hg_takeovers --checkpoint CKPT --data DIR [--bed-heights 59,65,71] [--rollouts N]
-        [--seed S] [--corridor-cm 3] [--back-within-cm 1.5] [--back-after-steps 5] [--json]
+        [--seed S] [--corridor-cm 3] [--back-within-cm 1.5] [--back-after-steps 5] [--steps 260] [--json]
 
 Per scene (the scenes `studio dagger --seed S --rollouts N` draws): the demonstrator's run (kept,
 tagged relabel-only: the reference), then the policy's run (an AutonomousRun, hard mode, recorded
@@ -24,6 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     from policy.checkpoint import checkpoint_drive
     from studio.commands.options import open_library, parse_bed_heights
     from studio.evaluation.runner import KNOWN_BED_HEIGHTS_CM
+    from studio.teleop.scripted import EPISODE_STEPS
     from studio.workflows.takeover import (
         BACK_AFTER_STEPS,
         BACK_WITHIN_M,
@@ -41,6 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--corridor-cm", type=float, default=CORRIDOR_M * 100)
     parser.add_argument("--back-within-cm", type=float, default=BACK_WITHIN_M * 100)
     parser.add_argument("--back-after-steps", type=int, default=BACK_AFTER_STEPS)
+    parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help=f"steps per episode (default {EPISODE_STEPS})")
     parser.add_argument("--json", action="store_true", help="print one JSON object when done")
     args = parser.parse_args(argv)
 
@@ -61,7 +63,8 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr, flush=True)
 
     try:
-        rollouts = collect_takeover_rollouts(args.checkpoint, library, settings, on_rollout=on_rollout)
+        rollouts = collect_takeover_rollouts(args.checkpoint, library, settings, steps=args.steps,
+                                             on_rollout=on_rollout)
     finally:
         library.close()
     summary = {"rollouts": len(rollouts), "with_takeover": sum(bool(r.takeovers) for r in rollouts),
