@@ -239,10 +239,11 @@ def record_takeover_rollout(world: World, library, policy: CommandSource, model_
     finally:
         run.close()
     stretches = [(t.start_step, t.end_step if t.end_step is not None else run.step_count) for t in run.takeovers]
-    if stretches:
+    if stretches:  # as the live studio labels a run with a takeover: who drove when, then the checker's reasons
+        checker = library.get(rollout.id).labels.notes
         library.label(rollout.id, tags=(ROLLOUT_TAG, TAKEOVER_TAG),
                       notes=f"operator ({OPERATOR_SOURCE}, corridor {rule.corridor_m * 100:g} cm) drove steps "
-                            + ", ".join(f"{a}-{b}" for a, b in stretches))
+                            + ", ".join(f"{a}-{b}" for a, b in stretches) + (f"; checker: {checker}" if checker else ""))
     return TakeoverRollout(rollout_id=rollout.id, reference_id=reference_episode.id, bed_height_cm=height, seed=seed,
                            takeovers=stretches, operator_steps=sum(b - a for a, b in stretches), steps=rollout.steps,
                            max_distance_m=max(supervisor.distances_m, default=0.0),

@@ -117,6 +117,7 @@ def test_pushed_off_the_operator_takes_over_brings_it_back_and_each_step_names_i
     assert result.operator_steps == expected.count(OPERATOR_SOURCE)
     assert OPERATOR_SOURCE not in POLICY_DRIVERS  # `--imitate operator` learns these steps
     assert "takeover" in summary.labels.tags and f"{start}-{end}" in summary.labels.notes
+    assert "checker: " in summary.labels.notes  # 60 steps lift nothing: the checker's reasons stay
     # the operator brought the palm back (it handed back), and the still pushing policy left again
     assert len(result.takeovers) >= 2 and end < STEPS
     assert summary.source == "policy" and set(data.impedance_mode.tolist()) == {"hard"}
