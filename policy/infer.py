@@ -52,7 +52,11 @@ class PolicyStep:
         points_predicted_px: ``[K, 2]`` predicted points f̂(t+1), (x, y) pixels.
         points_right_px: ``[K, 2]`` attention points of I_r(0) on the right image.
         sk_a, sk_b: SKNet branch weights per modality ``{"angle": .., "torque": ..}``
-            (a: 3×1 kernel, b: 5×1 kernel, a + b = 1); None for the baseline.
+            (a: 3×1 kernel, b: 5×1 kernel, a + b = 1): the mean over that modality's channels;
+            None for the baseline.
+        sk_a_channels: SKNet's a per branch channel ``{"angle": [..], "torque": [..]}``, each
+            ``sk_channels_per_modality`` values (the 3×1 branch's weight of that output channel;
+            b = 1 − a channel by channel); ``sk_a`` is their mean. None for the baseline.
         predicted_image: ``[H, W, 3]`` uint8 predicted left image I_l(t+1), if asked for.
         ahead_targets_rad: ``[H − 1, 14]`` the compensated angles predicted for steps t+2 … t+H
             by a multi-step joint head (``joint_horizon`` H > 1), else None.
@@ -67,6 +71,7 @@ class PolicyStep:
     sk_b: dict[str, float] | None
     predicted_image: np.ndarray | None = None
     ahead_targets_rad: np.ndarray | None = None
+    sk_a_channels: dict[str, list[float]] | None = None
 
 
 class PolicyRunner:
@@ -158,10 +163,12 @@ class PolicyRunner:
         self.steps += 1
         angles, torques = self.bounds.denormalise(out.joints)
         ahead = None if out.joints_ahead is None else self.bounds.denormalise(out.joints_ahead)[0]
-        sk_a = sk_b = None
+        sk_a = sk_b = sk_channels = None
         if out.sk_a is not None and self.model.sknet is not None:
-            sk_a = {k: float(v) for k, v in self.model.sknet.per_modality(out.sk_a).items()}
+            sk = self.model.sknet
+            sk_a = {k: float(v) for k, v in sk.per_modality(out.sk_a).items()}
             sk_b = {k: 1.0 - v for k, v in sk_a.items()}  # b = 1 - a per channel, so per modality too
+            sk_channels = {k: [float(x) for x in v] for k, v in sk.per_channel(out.sk_a).items()}
         predicted = None
         if out.image is not None:
             predicted = (out.image.clamp(0.0, 1.0) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
@@ -169,7 +176,7 @@ class PolicyRunner:
                           points_current_px=self._to_px(out.points_left),
                           points_predicted_px=self._to_px(out.points_predicted),
                           points_right_px=self._to_px(self._points_right), sk_a=sk_a, sk_b=sk_b,
-                          predicted_image=predicted, ahead_targets_rad=ahead)
+                          predicted_image=predicted, ahead_targets_rad=ahead, sk_a_channels=sk_channels)
 
 
 @lru_cache(maxsize=16)  # an ensemble's members, each read once per worker

@@ -111,5 +111,12 @@ class SelectiveKernel(nn.Module):
 
     def per_modality(self, weights: torch.Tensor) -> dict[str, torch.Tensor]:
         """Channel weights ``[..., 2 * channels_per_modality]`` → ``{"angle": [...], "torque": [...]}`` means."""
+        return {name: w.mean(dim=-1) for name, w in self.per_channel(weights).items()}
+
+    def per_channel(self, weights: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Channel weights ``[..., 2 * channels_per_modality]`` → ``{"angle": [..., m], "torque": [..., m]}``.
+
+        The channel layout of :meth:`forward`'s a and b: the first ``channels_per_modality``
+        output channels are the angles' (grouped convolution), the rest the torques'."""
         m = self.channels_per_modality
-        return {name: weights[..., i * m:(i + 1) * m].mean(dim=-1) for i, name in enumerate(MODALITIES)}
+        return {name: weights[..., i * m:(i + 1) * m] for i, name in enumerate(MODALITIES)}

@@ -221,7 +221,8 @@ class AutonomousRun(CommandSource):
         if step is not None:
             out.update(points_current_px=np.round(step.points_current_px, 2).tolist(),
                        points_predicted_px=np.round(step.points_predicted_px, 2).tolist(),
-                       points_right_px=np.round(step.points_right_px, 2).tolist(), sk_a=step.sk_a, sk_b=step.sk_b)
+                       points_right_px=np.round(step.points_right_px, 2).tolist(), sk_a=step.sk_a, sk_b=step.sk_b,
+                       sk_a_channels=getattr(step, "sk_a_channels", None))
         return out
 
     def telemetry(self) -> dict[str, Any]:

@@ -56,7 +56,8 @@ _JSON_SCHEMAS: dict[str, dict[str, Any]] = {
     POLICY_TELEMETRY: {
         "title": "studio.PolicyTelemetry",
         "description": "What a policy saw and thought at the step: attention points (pixels), SKNet a / b per "
-                       "modality, who drove (policy or operator). Only steps a policy run recorded.",
+                       "modality and a per branch channel (sk_a_channels; b = 1 - a), who drove (policy or "
+                       "operator). Only steps a policy run recorded.",
         "type": "object",
         "properties": {
             "step": {"type": "integer"},
@@ -64,6 +65,7 @@ _JSON_SCHEMAS: dict[str, dict[str, Any]] = {
             "points_current_px": {"type": "array"}, "points_predicted_px": {"type": "array"},
             "points_right_px": {"type": "array"},
             "sk_a": {"type": ["object", "null"]}, "sk_b": {"type": ["object", "null"]},
+            "sk_a_channels": {"type": ["object", "null"]},
         },
     },
     EVENTS: {

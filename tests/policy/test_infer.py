@@ -441,3 +441,43 @@ def test_bench_reports_the_documented_figures():
     assert out["epoch_s"] > 0 and out["train_seq_per_s"] == pytest.approx(2 / out["epoch_s"], rel=0.01)
     assert 0 < out["infer_ms_p50"] <= out["infer_ms_p99"]
     assert out["params"] == sum(p.numel() for p in SARNN(ModelConfig()).parameters())
+
+
+def test_sknet_a_per_channel_is_reported_and_its_modality_means_are_sk_a(tmp_path, episodes):
+    """PolicyStep.sk_a_channels: channels_per_modality values per modality, the model's own a for that step
+    (b = 1 − a channel by channel), and each modality's mean is the sk_a the step already reports."""
+    path, _ = _checkpoint(tmp_path, episodes)
+    runner = PolicyRunner.load(path)
+    m = runner.metadata.model.sk_channels_per_modality
+    seen = []
+    model_step = runner.model.step
+
+    def recording_step(*args, **kwargs):
+        out = model_step(*args, **kwargs)
+        seen.append((out.sk_a.clone(), out.sk_b.clone()))
+        return out
+
+    runner.model.step = recording_step
+    obs = _observation(episodes[0], 0)
+    runner.reset(obs)
+    channels = []
+    for t in range(3):
+        step = runner.step(_observation(episodes[0], t))
+        a, b = seen[-1]
+        assert set(step.sk_a_channels) == {"angle", "torque"}
+        assert all(len(v) == m for v in step.sk_a_channels.values())
+        flat = np.array(step.sk_a_channels["angle"] + step.sk_a_channels["torque"])
+        np.testing.assert_allclose(flat, a.numpy(), atol=1e-7)  # angles' channels first, as sknet.py lays them
+        np.testing.assert_allclose(flat + b.numpy(), 1.0, atol=1e-6)
+        for modality in ("angle", "torque"):
+            assert np.mean(step.sk_a_channels[modality]) == pytest.approx(step.sk_a[modality], abs=1e-6)
+        channels.append(flat)
+    assert not np.allclose(channels[0], channels[-1], atol=0, rtol=0)  # read per step, not a constant
+
+
+def test_the_baseline_reports_no_channel_weights(tmp_path, episodes):
+    path, _ = _checkpoint(tmp_path, episodes, kind="baseline")
+    runner = PolicyRunner.load(path)
+    obs = _observation(episodes[0], 0)
+    runner.reset(obs)
+    assert runner.step(obs).sk_a_channels is None

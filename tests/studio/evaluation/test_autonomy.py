@@ -86,3 +86,21 @@ def test_a_takeover_starts_from_the_targets_in_force_and_the_policy_keeps_steppi
     run.hand_back()
     assert run.driver == "policy" and run.command(later).source == "stand_in"
     run.close()
+
+
+def test_the_step_annotations_carry_sknet_a_per_channel():
+    """What is recorded with each step (/policy/telemetry) and shown live holds a per branch channel."""
+    from policy.infer import PolicyStep
+
+    policy = CountingPolicy()
+    points = np.zeros((5, 2))
+    channels = {"angle": [0.25, 0.75], "torque": [0.125, 0.5]}
+    policy.last_step = PolicyStep(joint_targets_rad=np.zeros(14), predicted_torques_nm=np.zeros(14),
+                                  points_current_px=points, points_predicted_px=points, points_right_px=points,
+                                  sk_a={"angle": 0.5, "torque": 0.3125}, sk_b={"angle": 0.5, "torque": 0.6875},
+                                  sk_a_channels=channels)
+    run = AutonomousRun(policy=policy)
+    run.reset(_observation(0))
+    assert run.step_annotations()["sk_a_channels"] == channels
+    assert run.telemetry()["sk_a_channels"] == channels
+    run.close()
