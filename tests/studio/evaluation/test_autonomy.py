@@ -104,3 +104,21 @@ def test_the_published_inference_percentiles_follow_the_run_and_cover_every_step
                                lift_onset_step=None, max_reach_wrist_torque_nm=0.0, max_torso_pitch_deg=0.0, reasons=[])
     assert run.telemetry()["infer_ms_p99"] > 5.0  # judged: every step counts
     run.close()
+
+
+def test_the_step_annotations_carry_sknet_a_per_channel():
+    """What is recorded with each step (/policy/telemetry) and shown live holds a per branch channel."""
+    from policy.infer import PolicyStep
+
+    policy = CountingPolicy()
+    points = np.zeros((5, 2))
+    channels = {"angle": [0.25, 0.75], "torque": [0.125, 0.5]}
+    policy.last_step = PolicyStep(joint_targets_rad=np.zeros(14), predicted_torques_nm=np.zeros(14),
+                                  points_current_px=points, points_predicted_px=points, points_right_px=points,
+                                  sk_a={"angle": 0.5, "torque": 0.3125}, sk_b={"angle": 0.5, "torque": 0.6875},
+                                  sk_a_channels=channels)
+    run = AutonomousRun(policy=policy)
+    run.reset(_observation(0))
+    assert run.step_annotations()["sk_a_channels"] == channels
+    assert run.telemetry()["sk_a_channels"] == channels
+    run.close()
