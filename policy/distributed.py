@@ -1,7 +1,8 @@
 """Data-parallel training over processes: ``torchrun --nproc_per_node N -m studio train ...``.
 
 torchrun starts N copies of the command with ``RANK`` / ``WORLD_SIZE`` / ``MASTER_ADDR`` /
-``MASTER_PORT`` set; :func:`from_env` joins them into one process group (gloo: CPUs). Each
+``MASTER_PORT`` set; :func:`from_env` joins them into one process group (gloo on CPUs, nccl on
+GPUs: one GPU a process, ``LOCAL_RANK``'s; see :func:`policy.device.resolve_device`). Each
 batch of ``batch_size`` sequences (the *global* batch, as in a one-process run) is drawn and
 augmented the same way in every process, from the same seeded generator, and each process
 trains on its share of the rows (:meth:`Ranks.share`); the model is wrapped in PyTorch's
@@ -58,8 +59,14 @@ class Ranks:
 SINGLE = Ranks()
 
 
-def from_env() -> Ranks:
-    """The process group torchrun describes in the environment (one process: :data:`SINGLE`).
+def local_rank() -> int:
+    """This process's index on its node (torchrun's ``LOCAL_RANK``; 0 outside torchrun)."""
+    return int(os.environ.get("LOCAL_RANK", "0") or 0)
+
+
+def from_env(device: torch.device | None = None) -> Ranks:
+    """The process group torchrun describes in the environment (one process: :data:`SINGLE`),
+    over nccl when ``device`` is a GPU (made this process's current one), else gloo.
 
     Raises:
         RuntimeError: ``WORLD_SIZE`` > 1 but the group cannot be formed (its reason).
@@ -68,7 +75,11 @@ def from_env() -> Ranks:
     if world_size <= 1:
         return SINGLE
     if not torch.distributed.is_initialized():
-        torch.distributed.init_process_group(backend="gloo", timeout=TIMEOUT)
+        backend = "gloo"
+        if device is not None and device.type == "cuda":
+            torch.cuda.set_device(device)
+            backend = "nccl"
+        torch.distributed.init_process_group(backend=backend, timeout=TIMEOUT)
     return Ranks(rank=torch.distributed.get_rank(), world_size=torch.distributed.get_world_size())
 
 

@@ -40,6 +40,7 @@ from policy.config import (
     snapshot_name,
 )
 from policy.data import Augmenter, SequenceDataset, images_to_tensor, load_dataset, select_episodes
+from policy.device import autocast
 from policy.distributed import SINGLE, Ranks
 from policy.drive import DriveSettings
 from policy.exceptions import CheckpointError, EmptySelection, MismatchedEpisodes, RunDirError
@@ -154,6 +155,10 @@ class Trainer:
         train_set: Training sequences (their bounds normalise everything).
         validation_set: Held-out sequences with the training bounds, or None: then the
             un-augmented training loss stands in for validation.
+        ranks: Which of several data-parallel processes this is.
+        device: Where the model trains (:func:`policy.device.resolve_device`). The data stay
+            in memory on the CPU, each batch is drawn and augmented there and moved; on a GPU
+            the forward pass runs under :func:`policy.device.autocast`, the loss in float32.
 
     With ``config.imitate`` ``operator`` (HG-DAgger) the loss weighs only the steps no policy
     drove (:attr:`SequenceDataset.imitated`; see :func:`prediction_loss`'s ``step_weights``),
@@ -166,7 +171,8 @@ class Trainer:
     """
 
     def __init__(self, config: TrainConfig, train_set: SequenceDataset,
-                 validation_set: SequenceDataset | None = None, ranks: Ranks = SINGLE) -> None:
+                 validation_set: SequenceDataset | None = None, ranks: Ranks = SINGLE,
+                 device: torch.device | str = "cpu") -> None:
         if config.model.image_size_px != train_set.image_size_px:
             config = config.model_copy(update={"model": config.model.model_copy(
                 update={"image_size_px": train_set.image_size_px})})
@@ -187,16 +193,20 @@ class Trainer:
         self.validation_set = validation_set
         #: which of the data-parallel processes this is (:mod:`policy.distributed`)
         self.ranks = ranks
+        self.device = torch.device(device)
         #: the drive its checkpoints name (:attr:`CheckpointMetadata.drive`): the config's, else a fine-tune's start's
         self.drive: DriveSettings | None = None
         torch.manual_seed(config.seed)
         self.model = SARNN(config.model)
         if config.model.joint_prediction != "absolute":
             self.model.joint_step_scale.copy_(train_set.step_scale())
-        self.model.bf16_convolutions = config.bf16_convolutions and cpu.bf16_supported()
+        # the CPU's own bf16 convolutions (a GPU has autocast instead)
+        self.model.bf16_convolutions = (config.bf16_convolutions and self.device.type == "cpu"
+                                        and cpu.bf16_supported())
         self.input_dtype = torch.bfloat16 if self.model.bf16_convolutions else torch.float32
+        self.model.to(self.device)
         #: with ``loss_weights.placement`` > 0, the placement readout trained beside the model
-        self.placement_readout = (PlacementReadout(config.model.hidden_size)
+        self.placement_readout = (PlacementReadout(config.model.hidden_size).to(self.device)
                                   if config.loss_weights.placement > 0.0 else None)
         skip = self.model.point_skip
         skip_ids = {id(p) for p in skip.parameters()} if skip is not None else set()
@@ -211,7 +221,8 @@ class Trainer:
         # which averages the gradients over the processes in backward (a readout beside it: by hand)
         self.network: torch.nn.Module = self.model
         if ranks.distributed:
-            self.network = torch.nn.parallel.DistributedDataParallel(self.model)
+            self.network = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.augmenter = Augmenter(config.augmentation, self.generator)
         #: ``[2K]`` how I_r(0)'s points move per cm of the mannequin along the body (for
@@ -230,12 +241,12 @@ class Trainer:
 
     def set_anchor(self, state_dict: dict) -> None:
         """Pull the model's parameters toward ``state_dict``'s values (the start checkpoint's)."""
-        self.anchor = [(p, state_dict[name].detach().clone().to(p.dtype))
+        self.anchor = [(p, state_dict[name].detach().clone().to(p.device, p.dtype))
                        for name, p in self.model.named_parameters()]
 
     def _anchor_drift(self) -> torch.Tensor:
         """Σ (θ − θ_anchor)² over the anchored parameters, differentiable (0 with no anchor)."""
-        drift = torch.zeros(())
+        drift = torch.zeros((), device=self.device)
         for p, start in self.anchor:
             drift = drift + (p - start).pow(2).sum()
         return drift
@@ -292,7 +303,7 @@ class Trainer:
             # every process draws and augments the whole batch alike (one generator, one seed), then
             # trains on its share of the rows, its loss scaled by that share: the processes' gradients,
             # averaged, are the whole batch's (one process: its share is the batch, the scale 1)
-            batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype)
+            batch = self.train_set.batch(chunk, self.augmenter, self.input_dtype).to(self.device)
             weights = self.step_weights(batch)
             if weights is not None and not bool(weights.any()):  # only a policy's steps: nothing to imitate
                 if on_step is not None:
@@ -305,9 +316,10 @@ class Trainer:
                 rows = rows or [0]  # a short last batch: a row at weight 0, so this process joins the average
                 batch = batch.rows(rows)
                 points_right = points_right[rows] if points_right is not None else None
-            output = self.network(batch.images_left, batch.image_right0 if points_right is None else None,
-                                  batch.joints, prior_joints=batch.prior_joints, joint_input_mix=cfg.joint_input_mix,
-                                  points_right=points_right)
+            with autocast(self.device):
+                output = self.network(batch.images_left, batch.image_right0 if points_right is None else None,
+                                      batch.joints, prior_joints=batch.prior_joints,
+                                      joint_input_mix=cfg.joint_input_mix, points_right=points_right)
             loss = self._loss(output, batch, weights)
             total = loss.total * share
             if cfg.anchor_weight > 0.0:
@@ -331,7 +343,7 @@ class Trainer:
         """The epoch's mean losses over every process's rows (each process: its rows' share)."""
         if not self.ranks.distributed:
             return EpochLosses.mean(terms)
-        sums = torch.zeros(len(_TERMS) + 1, dtype=torch.float64)
+        sums = torch.zeros(len(_TERMS) + 1, dtype=torch.float64, device=self.device)
         for loss, count in terms:
             sums[:-1] += torch.tensor([float(getattr(loss, name)) for name in _TERMS], dtype=torch.float64) * count
             sums[-1] += count
@@ -347,10 +359,11 @@ class Trainer:
         """Refit the right-point standardisation (if the model has it) to the clean I_r(0), and
         the along-body direction of the right points (if ``right_dx_noise_cm`` asks for it)."""
         if self.config.model.right_point_norm:
-            self.model.fit_right_point_norm(images_to_tensor(self.train_set.images_right0))
+            self.model.fit_right_point_norm(images_to_tensor(self.train_set.images_right0).to(self.device))
         if self.config.augmentation.right_dx_noise_cm > 0.0:
             with torch.no_grad():
-                points = self.model.attention_points(images_to_tensor(self.train_set.images_right0), right=True)
+                points = self.model.attention_points(
+                    images_to_tensor(self.train_set.images_right0).to(self.device), right=True)
             self.right_dx_direction = fit_dx_direction(points.reshape(len(points), -1).float(),
                                                        self.train_set.placement_cm)
 
@@ -361,7 +374,7 @@ class Trainer:
         if sigma_cm <= 0.0 or self.right_dx_direction is None:
             return None
         points = self.model.attention_points(image_right0, right=True)  # [B, K, 2], the gradient flows
-        shift_cm = sigma_cm * torch.randn(len(points), generator=self.generator)
+        shift_cm = (sigma_cm * torch.randn(len(points), generator=self.generator)).to(points.device)
         return points + (shift_cm[:, None] * self.right_dx_direction).reshape(points.shape).to(points.dtype)
 
     @torch.no_grad()
@@ -371,11 +384,12 @@ class Trainer:
         terms = []
         for start in range(0, len(dataset), self.config.batch_size):
             chunk = list(range(start, min(start + self.config.batch_size, len(dataset))))
-            batch = dataset.batch(chunk, None, self.input_dtype)
+            batch = dataset.batch(chunk, None, self.input_dtype).to(self.device)
             weights = self.step_weights(batch)
             if weights is not None and not bool(weights.any()):
                 continue
-            output = self.model(batch.images_left, batch.image_right0, batch.joints)
+            with autocast(self.device):
+                output = self.model(batch.images_left, batch.image_right0, batch.joints)
             terms.append((self._loss(output, batch, weights), len(chunk) if weights is None else int(weights.sum())))
         return EpochLosses.mean(terms)
 
@@ -432,8 +446,11 @@ def fit_dx_direction(points: torch.Tensor, placement_cm: torch.Tensor) -> torch.
         raise MismatchedEpisodes("augmentation.right_dx_noise_cm needs episodes whose mannequin lay at "
                                  "different places along the body (their metadata's placement_dx_m); "
                                  f"{n} episode(s), dx spread {spread_cm:.3g} cm")
-    design = torch.cat([torch.ones(n, 1), placement_cm.float()], dim=1).double()
-    return torch.linalg.lstsq(design, points.double()).solution[1].float()
+    design = torch.cat([torch.ones(n, 1), placement_cm.float().cpu()], dim=1).double()
+    # the least-squares solution's dx row, pinv(design)[1] @ points: the design is on the CPU, the
+    # points where the model is (the product stays there)
+    dx_row = torch.linalg.pinv(design)[1].to(points.device)
+    return (dx_row @ points.double()).float()
 
 
 def _detached(loss: LossTerms) -> LossTerms:
@@ -470,7 +487,8 @@ def _initialised_config(config: TrainConfig, init) -> TrainConfig:
 
 def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
           on_epoch: Callable[[EpochLogRow], None] | None = None, library=None,
-          on_step: Callable[[int, int], None] | None = None, ranks: Ranks = SINGLE) -> TrainResult:
+          on_step: Callable[[int, int], None] | None = None, ranks: Ranks = SINGLE,
+          device: torch.device | str = "cpu") -> TrainResult:
     """Train (or resume training) into ``run_dir``.
 
     Args:
@@ -484,6 +502,9 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
             ``config.data_dir`` when None).
         ranks: Which of several data-parallel processes this is (:mod:`policy.distributed`):
             only rank 0 writes the run folder and calls ``on_epoch``.
+        device: Where to train (:func:`policy.device.resolve_device`); not part of the run's
+            settings: a run resumes on whichever device is given then, and its checkpoints
+            load on any.
 
     Raises:
         RunDirError: ``run_dir`` holds a run and ``resume`` is False, or it cannot be resumed.
@@ -539,7 +560,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
         raise RunDirError(f"cannot resume {run_dir}: its training episodes changed since (data hash "
                           f"{previous.metadata.data_hash[:12]} then, {train_set.data_hash[:12]} now)")
     try:
-        trainer = Trainer(config, train_set, validation_set, ranks=ranks)
+        trainer = Trainer(config, train_set, validation_set, ranks=ranks, device=device)
     except ValueError as exc:
         raise RunDirError(str(exc)) from None
     # the drive asked for, else the start's: a fine-tune is driven as its start

@@ -78,6 +78,13 @@ class Batch:
         """The same batch with only the sequences at ``indices`` (a data-parallel process's share)."""
         return Batch(**{name: None if value is None else value[indices] for name, value in vars(self).items()})
 
+    def to(self, device: torch.device) -> "Batch":
+        """The same batch on ``device`` (itself where it is there already)."""
+        if self.joints.device == device:
+            return self
+        return Batch(**{name: None if value is None else value.to(device, non_blocking=True)
+                        for name, value in vars(self).items()})
+
 
 class SequenceDataset:
     """Episodes as equal-length, normalised sequences held in memory (images as uint8).

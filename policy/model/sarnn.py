@@ -527,7 +527,7 @@ def prediction_loss(output: SarnnOutput, next_images: torch.Tensor, next_joints:
 
     def angle_mse(sq: torch.Tensor) -> torch.Tensor:
         sq = sq[..., :n]
-        return (sq * channel.to(sq.dtype)).mean() if channel is not None else sq.mean()
+        return (sq * channel.to(sq.device, sq.dtype)).mean() if channel is not None else sq.mean()
 
     angle, torque = angle_mse(squared), squared[..., n:].mean()
     if output.images is not None:
@@ -591,7 +591,7 @@ def _weighted_prediction_loss(output: SarnnOutput, next_images: torch.Tensor, ne
 
     def angle_per_step(sq: torch.Tensor) -> torch.Tensor:
         sq = sq[..., :n]
-        return (sq * channel.to(sq.dtype)).mean(-1) if channel is not None else sq.mean(-1)
+        return (sq * channel.to(sq.device, sq.dtype)).mean(-1) if channel is not None else sq.mean(-1)
 
     def palm_per_step(angle_error: torch.Tensor, sensitivity: torch.Tensor) -> torch.Tensor:
         shift = torch.einsum("btpn,btn->btp", sensitivity.to(angle_error.dtype), angle_error)

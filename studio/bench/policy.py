@@ -1,10 +1,14 @@
 """``studio bench policy --json``: training and inference speed of the default model.
 
 Prints ``{"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params", "cpu", "threads",
-"flops_per_epoch", "peak_gflops", "compute_efficiency"}`` for the
+"flops_per_epoch", "peak_gflops", "compute_efficiency", "device"}`` for the
 default :class:`~policy.config.TrainConfig` on 9 sequences × 260 steps × 64×64 images with
 28 joint channels (the paper's training set), and the conditions it ran under on stderr.
 The data are seeded random arrays: speed does not depend on what the images show.
+
+``--device cuda`` times training on the GPU (under its bf16 autocast where it has one; the peak
+is then the GPU's matmul rate in that dtype); inference is timed on the CPU in every case, as the
+studio drives policies there.
 """
 
 from __future__ import annotations
@@ -48,17 +52,30 @@ def _observation(episode: SimpleNamespace, t: int) -> SimpleNamespace:
 
 
 def measure_training(config: TrainConfig, dataset: SequenceDataset, epochs: int = BENCH_EPOCHS,
-                     threads: int | None = None) -> list[float]:
-    """Seconds per epoch for ``epochs`` epochs after one warm-up epoch, with ``threads`` CPU threads."""
+                     threads: int | None = None, device=None) -> list[float]:
+    """Seconds per epoch for ``epochs`` epochs after one warm-up epoch, with ``threads`` CPU threads
+    (on ``device``: the CPU by default; a GPU's epochs end when its queued work has)."""
+    import torch
+
+    device = torch.device(device or "cpu")
     configure_threads(threads)
-    trainer = Trainer(config, dataset)
+    trainer = Trainer(config, dataset, device=device)
     trainer.train_epoch()
     times = []
     for _ in range(epochs):
+        _synchronize(device)
         start = time.perf_counter()
         trainer.train_epoch()
+        _synchronize(device)
         times.append(time.perf_counter() - start)
     return times
+
+
+def _synchronize(device) -> None:
+    if device.type == "cuda":
+        import torch
+
+        torch.cuda.synchronize(device)
 
 
 def measure_inference(config: TrainConfig, dataset: SequenceDataset, episode: SimpleNamespace,
@@ -81,7 +98,7 @@ def measure_inference(config: TrainConfig, dataset: SequenceDataset, episode: Si
 
 
 def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epochs: int = BENCH_EPOCHS,
-              infer_steps: int = INFER_STEPS, seed: int = 0, report=sys.stderr) -> dict:
+              infer_steps: int = INFER_STEPS, seed: int = 0, report=sys.stderr, device=None) -> dict:
     """Measure the default model; returns the figures of ``studio bench policy``.
 
     Training is timed with all cores and with one thread, as :class:`policy.train.ThreadChooser`
@@ -93,12 +110,20 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
         infer_steps: Timed closed-loop steps (after a warm-up); p50/p99 over them.
         seed: Seeds the data and the model.
         report: Where the conditions line goes (None: nowhere).
+        device: Where training is timed (:func:`policy.device.resolve_device`'s; the CPU by
+            default). On a GPU one thread setting is timed (the CPU only draws the batches).
     """
+    import torch
+
+    from policy.device import autocast_dtype, describe
+
+    device = torch.device(device or "cpu")
     config = TrainConfig(seed=seed, sequence_steps=steps)
     episodes = synthetic_episodes(sequences, steps, seed)
     dataset = SequenceDataset(episodes, sequence_steps=steps)
     chooser = ThreadChooser(fixed=config.threads)
-    epoch_times = {n: measure_training(config, dataset, epochs, threads=n) for n in chooser.candidates}
+    candidates = chooser.candidates if device.type == "cpu" else [max(chooser.candidates)]
+    epoch_times = {n: measure_training(config, dataset, epochs, threads=n, device=device) for n in candidates}
     medians = {n: statistics.median(times) for n, times in epoch_times.items()}
     best_threads = min(medians, key=medians.__getitem__)
     infer_ms = measure_inference(config, dataset, episodes[0], infer_steps)
@@ -108,11 +133,16 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
         load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
         timings = "; ".join(f"{n} thread{'s' if n > 1 else ''}: {', '.join(f'{t:.2f}' for t in times)} s"
                             for n, times in epoch_times.items())
-        print(f"policy bench: {config.model.kind}, {sequences} seq x {steps} steps, batch {config.batch_size}, "
+        print(f"policy bench: {config.model.kind} on {describe(device)}, {sequences} seq x {steps} steps, "
+              f"batch {config.batch_size}, "
               f"bf16 convs {trainer.model.bf16_convolutions}; epochs with {timings}; inference 1 thread; "
               f"load average {load[0]:.2f} {load[1]:.2f} on {os.cpu_count()} cores", file=report)
     flops = epoch_flops(config, dataset)
-    peak = peak_gflops(best_threads, "bfloat16" if trainer.model.bf16_convolutions else "float32")
+    if device.type == "cuda":
+        peak = peak_gflops(best_threads, str(autocast_dtype(device) or torch.float32).removeprefix("torch."),
+                           device=device)
+    else:
+        peak = peak_gflops(best_threads, "bfloat16" if trainer.model.bf16_convolutions else "float32")
     configure_threads(config.threads)
     return {
         "train_seq_per_s": _significant(sequences / epoch_s),
@@ -125,6 +155,7 @@ def benchmark(sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS, epo
         "flops_per_epoch": flops,
         "peak_gflops": _significant(peak),
         "compute_efficiency": _significant(flops / epoch_s / (peak * 1e9)),
+        "device": describe(device),
     }
 
 
@@ -149,22 +180,28 @@ def epoch_flops(config: TrainConfig, dataset: SequenceDataset) -> int:
     return int(counter.get_total_flops()) * batches
 
 
-def peak_gflops(threads: int, dtype_name: str = "float32", size: int = 1536, repeats: int = 8) -> float:
+def peak_gflops(threads: int, dtype_name: str = "float32", size: int = 1536, repeats: int = 8,
+                device=None) -> float:
     """This machine's matmul rate in ``dtype_name`` with ``threads`` threads (GFLOP/s, the best of
-    ``repeats``): the ceiling an epoch's arithmetic is measured against."""
+    ``repeats``; on ``device``, the CPU by default): the ceiling an epoch's arithmetic is measured against."""
     import torch
 
+    device = torch.device(device or "cpu")
+    if device.type == "cuda":
+        size *= 4  # a GPU needs a larger product to run at its rate
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
         dtype = getattr(torch, dtype_name)
-        a = torch.randn(size, size).to(dtype)
-        b = torch.randn(size, size).to(dtype)
+        a = torch.randn(size, size).to(device, dtype)
+        b = torch.randn(size, size).to(device, dtype)
         a @ b  # warm-up
         best = math.inf
         for _ in range(repeats):
+            _synchronize(device)
             start = time.perf_counter()
             a @ b
+            _synchronize(device)
             best = min(best, time.perf_counter() - start)
         return 2.0 * size ** 3 / best / 1e9
     finally:
@@ -182,7 +219,7 @@ def cpu_summary() -> dict:
 
 
 def benchmark_distributed(ranks, sequences: int = BENCH_SEQUENCES, steps: int = SEQUENCE_STEPS,
-                          epochs: int = BENCH_EPOCHS, seed: int = 0) -> dict | None:
+                          epochs: int = BENCH_EPOCHS, seed: int = 0, device=None) -> dict | None:
     """The epoch time of data-parallel training (``torchrun --nproc_per_node N -m studio bench policy``):
     every process one thread, a global batch of one sequence per process (each process's work per
     step as in a one-process run of batch 1), one warm-up epoch then ``epochs`` timed. Returns the
@@ -192,13 +229,18 @@ def benchmark_distributed(ranks, sequences: int = BENCH_SEQUENCES, steps: int = 
     configure_threads(1)
     config = TrainConfig(seed=seed, sequence_steps=steps, batch_size=ranks.world_size, threads=1)
     dataset = SequenceDataset(synthetic_episodes(sequences, steps, seed), sequence_steps=steps)
-    trainer = Trainer(config, dataset, ranks=ranks)
+    import torch
+
+    device = torch.device(device or "cpu")
+    trainer = Trainer(config, dataset, ranks=ranks, device=device)
     trainer.train_epoch()
     times = []
     for _ in range(epochs):
+        _synchronize(device)
         ranks.barrier()
         start = time.perf_counter()
         trainer.train_epoch()
+        _synchronize(device)
         ranks.barrier()  # an epoch ends when the slowest process has finished it
         times.append(time.perf_counter() - start)
     distributed.finish(ranks)
@@ -207,7 +249,7 @@ def benchmark_distributed(ranks, sequences: int = BENCH_SEQUENCES, steps: int = 
     epoch_s = statistics.median(times)
     return {"processes": ranks.world_size, "epoch_s": _significant(epoch_s),
             "train_seq_per_s": _significant(sequences / epoch_s), "batch_size": config.batch_size,
-            "threads_per_process": 1, "epochs_timed": [round(t, 3) for t in times]}
+            "threads_per_process": 1, "epochs_timed": [round(t, 3) for t in times], "device": str(device)}
 
 
 def _significant(value: float, digits: int = 4) -> float:

@@ -40,10 +40,17 @@ def _policy(args: argparse.Namespace) -> dict | None:
     from policy import distributed
     from studio.bench.policy import benchmark, benchmark_distributed
 
-    ranks = distributed.from_env()  # under torchrun: the epoch time over its processes
+    from policy.device import resolve_device
+    from policy.exceptions import PolicyError
+
+    try:
+        device = resolve_device(args.device, local_rank=distributed.local_rank())
+    except (ValueError, PolicyError) as exc:
+        raise CommandError(str(exc)) from exc
+    ranks = distributed.from_env(device)  # under torchrun: the epoch time over its processes
     if ranks.distributed:
-        return benchmark_distributed(ranks, seed=args.seed)
-    return benchmark(seed=args.seed)
+        return benchmark_distributed(ranks, seed=args.seed, device=device)
+    return benchmark(seed=args.seed, device=device)
 
 
 def _library(args: argparse.Namespace) -> dict:
@@ -71,6 +78,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--during-training", action="store_true",
                         help="teleop only: measure while a training job runs on the same machine, and how much "
                              "slower its epochs get (about a minute more)")
+    parser.add_argument("--device", default=None, metavar="auto|cpu|cuda",
+                        help="policy only: where training is timed (default cpu; auto: a GPU where there is one)")
     parser.add_argument("--rate-hz", type=_rates, default=None, metavar="R[,R...]",
                         help="teleop only: the pose stream's rates to measure, one row each (e.g. 30,60,120,240)")
     parser.set_defaults(func=_run)
@@ -81,6 +90,9 @@ def _run(args: argparse.Namespace) -> int:
         raise CommandError(f"--during-training is for `studio bench teleop`, not `studio bench {args.which}`")
     if args.rate_hz is not None and (args.which != "teleop" or args.during_training):
         raise CommandError("--rate-hz is for `studio bench teleop` without --during-training")
+    if args.device is not None and args.which != "policy":
+        raise CommandError(f"--device is for `studio bench policy`, not `studio bench {args.which}`")
+    args.device = args.device or "cpu"
     from policy.model.cpu import host_features
 
     result = BENCHES[args.which](args)

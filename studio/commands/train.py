@@ -65,6 +65,11 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="run folder: config.json, log.jsonl, best.pt, last.pt, epoch_NNNN.pt snapshots")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its last.pt, with the settings it was started with")
+    parser.add_argument("--device", default="auto", metavar="auto|cpu|cuda",
+                        help="where to train: auto (a GPU where PyTorch sees one, else the CPU), cpu, cuda or "
+                             "cuda:K; on a GPU with bfloat16 the forward pass runs under bf16 autocast. Not a "
+                             "setting of the run: resume on any device, and its checkpoints drive on any "
+                             "(default auto)")
     parser.add_argument("--threads", type=int, metavar="N",
                         help="CPU threads (default: the faster of 1 and all cores, measured while training)")
     parser.add_argument("--config", metavar="FILE",
@@ -211,12 +216,21 @@ def _train(args: argparse.Namespace) -> int:
         config = config_from_args(args)
         kind = config.model.kind
         done = 0
+    from policy.device import resolve_device
+
+    try:
+        device = resolve_device(args.device, local_rank=distributed.local_rank())
+    except ValueError as exc:  # DeviceUnavailable is a PolicyError, not a ValueError
+        raise CommandError(f"--device: {exc}") from exc
+    except PolicyError as exc:
+        raise CommandError(str(exc)) from exc
     try:  # under torchrun: one of several data-parallel processes (policy.distributed)
-        ranks = distributed.from_env()
+        ranks = distributed.from_env(device)
     except (RuntimeError, ValueError) as exc:
         raise CommandError(f"cannot join the other training processes: {str(exc).splitlines()[0]}") from exc
     if not ranks.main:
-        return _train_quietly(config, args, ranks, train, (PolicyError, EpisodeLibraryError, RecordingError))
+        return _train_quietly(config, args, ranks, train, (PolicyError, EpisodeLibraryError, RecordingError),
+                              device)
     progress = bar(config.epochs, desc=f"train {kind}", json_output=args.json or args.progress_jsonl, unit="epoch")
     progress.update(min(done, config.epochs))
     lines = ProgressLines() if args.progress_jsonl else None
@@ -239,7 +253,7 @@ def _train(args: argparse.Namespace) -> int:
 
     try:
         result = train(config, args.out, resume=args.resume, on_epoch=on_epoch,
-                       on_step=on_step if lines is not None else None, ranks=ranks)
+                       on_step=on_step if lines is not None else None, ranks=ranks, device=device)
     except (PolicyError, EpisodeLibraryError, RecordingError) as exc:
         raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
     finally:
@@ -248,7 +262,7 @@ def _train(args: argparse.Namespace) -> int:
     summary = {"run_dir": str(result.run_dir), "best_checkpoint": str(result.best_checkpoint),
                "last_checkpoint": str(result.last_checkpoint), "epochs": result.epochs,
                "best_epoch": result.best_epoch, "best_validation_loss": result.best_validation_loss,
-               "validation_source": result.validation_source}
+               "validation_source": result.validation_source, "device": str(device)}
     if lines is not None:
         lines.emit("result", **summary)
     elif args.json:
@@ -261,12 +275,12 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _train_quietly(config: TrainConfig, args: argparse.Namespace, ranks, train, errors: tuple) -> int:
+def _train_quietly(config: TrainConfig, args: argparse.Namespace, ranks, train, errors: tuple, device) -> int:
     """A data-parallel process other than rank 0: it trains its share and prints nothing (rank 0 reports)."""
     from policy import distributed
 
     try:
-        train(config, args.out, resume=args.resume, ranks=ranks)
+        train(config, args.out, resume=args.resume, ranks=ranks, device=device)
     except errors as exc:
         raise CommandError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from exc
     finally:

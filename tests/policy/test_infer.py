@@ -438,11 +438,12 @@ def test_bench_reports_the_documented_figures():
 
     out = benchmark(sequences=2, steps=12, epochs=1, infer_steps=5, report=None)
     assert set(out) == {"train_seq_per_s", "epoch_s", "infer_ms_p50", "infer_ms_p99", "params", "cpu", "threads",
-                        "flops_per_epoch", "peak_gflops", "compute_efficiency"}
+                        "flops_per_epoch", "peak_gflops", "compute_efficiency", "device"}
     assert out["epoch_s"] > 0 and out["train_seq_per_s"] == pytest.approx(2 / out["epoch_s"], rel=0.01)
     assert 0 < out["infer_ms_p50"] <= out["infer_ms_p99"]
     assert out["params"] == sum(p.numel() for p in SARNN(ModelConfig()).parameters())
     assert out["cpu"]["model"] and set(out["cpu"]["features"]) <= {"bf16", "amx", "avx512", "avx2"}
+    assert out["device"] == "cpu"  # training is timed on the CPU unless --device names a GPU
     assert out["compute_efficiency"] == pytest.approx(
         out["flops_per_epoch"] / out["epoch_s"] / (out["peak_gflops"] * 1e9), rel=1e-3)
 
