@@ -1,4 +1,4 @@
-"""`studio bench sim|teleop|policy|library|autonomy --json`: each prints one JSON object on stdout.
+"""`studio bench sim|teleop|policy|library|autonomy|ik --json`: each prints one JSON object on stdout.
 
 ``studio bench teleop --during-training`` measures teleoperation while a training job runs beside
 the server (the JSON says ``"job": "train"`` and how much slower its epochs ran).
@@ -65,8 +65,15 @@ def _autonomy(args: argparse.Namespace) -> dict:
     return run(json_output=args.json)
 
 
+def _ik(args: argparse.Namespace) -> dict:
+    from studio.bench.ik import run
+
+    return run(seed=args.seed)
+
+
 # benchmark -> what measures it (each module is imported only when its benchmark runs)
-BENCHES = {"sim": _sim, "teleop": _teleop, "policy": _policy, "library": _library, "autonomy": _autonomy}
+BENCHES = {"sim": _sim, "teleop": _teleop, "policy": _policy, "library": _library, "autonomy": _autonomy,
+           "ik": _ik}
 #: the benchmarks that can run beside a training job
 DURING_TRAINING = frozenset({"teleop"})
 

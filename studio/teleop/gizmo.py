@@ -1,10 +1,12 @@
 """Gizmo teleoperation: a palm pose per hand (dragged in the 3D view) -> IK -> 7 joint targets.
 
 The viser transform controls call :meth:`GizmoSource.set_palm_target` from viser's thread
-pool; IK runs there on the solver's private MjData (never the live simulation), and the
-control thread only reads the latest solution in :meth:`GizmoSource.command`. Targets stay
-within the joint limits (the solver clips), and the world's command-rate limit turns a fast
-drag into a smooth motion through the impedance controller.
+pool; IK (:class:`~studio.control.mink_ik.MinkArmIK`: mink's differential IK with joint,
+speed and collision limits, so a drag cannot drive a hand into the mattress, a rail or the
+other arm) runs there on the solver's private model copy (never the live simulation), outside
+the lock the control thread reads the targets under, so a slow solve never delays
+:meth:`GizmoSource.command`. The world's command-rate limit turns a fast drag into a smooth
+motion through the impedance controller.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import numpy as np
 import studio  # noqa: F401  (MUJOCO_GL)
 import mujoco
 
-from studio.control.ik import ArmIK, IKResult
+from studio.control.ik import IKResult
+from studio.control.mink_ik import MinkArmIK
 from studio.control.source import CommandSource, LiveSourceInfo
 from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
 from studio.teleop.exceptions import GizmoTargetError
@@ -51,12 +54,14 @@ class GizmoSource(CommandSource):
 
     def __init__(self, model: mujoco.MjModel, initial_joint_angles_rad: np.ndarray,
                  mode: ImpedanceMode = ImpedanceMode.SOFT) -> None:
-        self._ik = {side: ArmIK(model, side) for side in ARM_SIDES}
-        self._mutex = threading.Lock()
+        self._ik = {side: MinkArmIK(model, side) for side in ARM_SIDES}
+        self._solving = {side: threading.Lock() for side in ARM_SIDES}  # one solve per arm at a time
+        self._mutex = threading.Lock()  # the held targets: never held through a solve
         self._q_rad = self._checked_joints(initial_joint_angles_rad)
         self.mode = ImpedanceMode(mode)
         self.last_result: dict[str, IKResult | None] = {side: None for side in ARM_SIDES}
         self._pending_input: dict[str, Any] | None = None
+        self._held_generation = 0
 
     @staticmethod
     def _checked_joints(q_rad: np.ndarray) -> np.ndarray:
@@ -70,19 +75,25 @@ class GizmoSource(CommandSource):
         q = self._checked_joints(joint_angles_rad)
         with self._mutex:
             self._q_rad = q
+            self._held_generation += 1  # a solve begun before this hold is dropped
 
     def reset(self, observation: Observation) -> None:
         self.hold(observation.commanded_angles_rad)
 
     def palm_pose(self, side: str) -> tuple[np.ndarray, np.ndarray]:
         """Where the held targets put one palm: position (m) and ``wxyz``, world frame."""
-        arm = self._arm(side)
+        arm, other = self._arm(side), self._arm(self._other(side))
         with self._mutex:
-            pos, rot = self._ik[side].forward(self._q_rad[arm])
+            q_arm, q_other = self._q_rad[arm].copy(), self._q_rad[other].copy()
+        with self._solving[side]:
+            pos, rot = self._ik[side].forward(q_arm, q_other)
         return pos, matrix_to_wxyz(rot)
 
     def set_palm_target(self, side: str, position_m: np.ndarray, wxyz: np.ndarray) -> IKResult:
         """Solve IK for one palm pose and hold the result (the other arm keeps its targets).
+
+        The solve stops short of the mattress, the rails and the other arm (its held targets):
+        a target inside them gives the nearest reachable pose, ``converged`` False.
 
         Raises:
             GizmoTargetError: Unknown side, non-finite position, or a zero/non-finite quaternion.
@@ -96,13 +107,20 @@ class GizmoSource(CommandSource):
         if norm < 1e-6:
             raise GizmoTargetError(f"palm orientation must be a non-zero quaternion [w, x, y, z], got {quat.tolist()}")
         rot = wxyz_to_matrix(quat / norm)
-        with self._mutex:
-            result = self._ik[side].solve(pos, rot, self._q_rad[arm], iterations=30)
-            self._q_rad[arm] = result.joint_angles_rad
-            self.last_result[side] = result
-            self._pending_input = {"type": "gizmo", "side": side, "position_m": pos.tolist(),
-                                   "wxyz": (quat / norm).tolist(), "ik_converged": result.converged,
-                                   "ik_position_error_m": result.position_error_m}
+        other = self._arm(self._other(side))
+        with self._solving[side]:
+            with self._mutex:
+                q_arm, q_other = self._q_rad[arm].copy(), self._q_rad[other].copy()
+                generation = self._held_generation
+            result = self._ik[side].solve(pos, rot, q_arm, q_other=q_other, iterations=30)
+            with self._mutex:
+                if generation != self._held_generation:  # reset or handed over meanwhile
+                    return result
+                self._q_rad[arm] = result.joint_angles_rad
+                self.last_result[side] = result
+                self._pending_input = {"type": "gizmo", "side": side, "position_m": pos.tolist(),
+                                       "wxyz": (quat / norm).tolist(), "ik_converged": result.converged,
+                                       "ik_position_error_m": result.position_error_m}
         return result
 
     def set_operator_mode(self, mode: ImpedanceMode) -> None:
@@ -123,6 +141,10 @@ class GizmoSource(CommandSource):
         with self._mutex:
             q = self._q_rad.copy()
         return Command.from_array(q, self.mode, self.name)
+
+    @staticmethod
+    def _other(side: str) -> str:
+        return ARM_SIDES[1 - ARM_SIDES.index(side)]
 
     @staticmethod
     def _arm(side: str) -> slice:

@@ -110,3 +110,17 @@ def test_bad_rates_are_refused_by_the_parser(rates, capsys):
     with pytest.raises(SystemExit) as exited:
         main(["bench", "teleop", "--rate-hz", rates, "--json"])
     assert exited.value.code == 2 and "rate" in capsys.readouterr().err
+
+
+def test_the_ik_bench_times_both_solvers_and_only_mink_keeps_the_hands_out(capsys):
+    import json
+
+    assert main(["bench", "ik", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["rows"]) == {f"{s}/{k}/{side}" for s in ("dls", "mink") for k in ("drag", "plunge")
+                                   for side in ("left", "right")}
+    for row in result["rows"].values():
+        assert row["solves"] > 0 and 0.0 < row["solve_ms_p50"] <= row["solve_ms_p99"]
+    assert result["mink"]["deepest_inside_mm"] == 0.0
+    assert result["dls"]["deepest_inside_mm"] > 50.0  # the hand-written solver plunges through the mattress
+    assert result["host"]["cpu_model"]
