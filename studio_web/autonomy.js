@@ -3,7 +3,7 @@
 // take over and hand back (key O). Uses app.js's globals: $, api, toast, state, policyChosen.
 "use strict";
 
-const auto = { plot: null, rows: [[], [], [], [], []], runKey: null, choicesLoaded: false, jointsPlot: null, joints: null };
+const auto = { plot: null, rows: null, ab: null, runKey: null, choicesLoaded: false, jointsPlot: null, joints: null };
 const LEFT_COLORS = ["#4e79a7", "#59a14f", "#9c755f", "#f28e2b", "#edc948", "#e15759", "#76b7b2"];
 const SVG = "http://www.w3.org/2000/svg";
 
@@ -57,23 +57,47 @@ function drawPoints(svg, now, next) {
   svg.dataset.points = String((now || []).length);
 }
 
+// SKNet's a per branch channel (b = 1 - a): what moves, if anything, is a channel, not a modality's mean
+const AB_COLOURS = { angle: "#4e79a7", torque: "#e15759" };
+
+function abSeries(run) {
+  const channels = run.sk_a_channels;
+  if (!channels) {  // a policy that reports only the modality means
+    return { title: "SKNet a (3×1) / b (5×1) per modality",
+      series: [{ label: "angle a", stroke: AB_COLOURS.angle }, { label: "angle b", stroke: AB_COLOURS.angle, dash: [4, 3] },
+        { label: "torque a", stroke: AB_COLOURS.torque }, { label: "torque b", stroke: AB_COLOURS.torque, dash: [4, 3] }],
+      values: (r) => [r.sk_a.angle, r.sk_b.angle, r.sk_a.torque, r.sk_b.torque] };
+  }
+  const series = [];
+  for (const modality of ["angle", "torque"]) {
+    channels[modality].forEach((_, k) => series.push({ label: `${modality}${k} a`, stroke: AB_COLOURS[modality],
+      dash: k % 2 ? [4, 3] : undefined }));
+  }
+  return { title: "SKNet a (3×1) per channel; b = 1 − a", series,
+    values: (r) => [...r.sk_a_channels.angle, ...r.sk_a_channels.torque] };
+}
+
 function drawAb(run) {
   const key = `${run.checkpoint}|${run.steps}`;
-  if (auto.runKey !== key || run.step < auto.rows[0].length) {  // a new run: a new plot
+  if (auto.runKey !== key || (auto.rows && run.step < auto.rows[0].length)) {  // a new run: a new plot
     auto.runKey = key;
-    auto.rows = [[], [], [], [], []];
+    auto.rows = null;
     if (auto.plot) { auto.plot.destroy(); auto.plot = null; }
   }
-  if (!run.sk_a || auto.rows[0][auto.rows[0].length - 1] === run.step) return;
+  if (!run.sk_a) return;
+  if (!auto.rows) {
+    auto.ab = abSeries(run);
+    auto.rows = [[], ...auto.ab.series.map(() => [])];
+  }
+  if (auto.rows[0][auto.rows[0].length - 1] === run.step) return;
   auto.rows[0].push(run.step);
-  auto.rows[1].push(run.sk_a.angle); auto.rows[2].push(run.sk_b.angle);
-  auto.rows[3].push(run.sk_a.torque); auto.rows[4].push(run.sk_b.torque);
+  auto.ab.values(run).forEach((v, k) => auto.rows[k + 1].push(v));
   $("plot-ab").dataset.points = String(auto.rows[0].length);
+  $("plot-ab").dataset.series = String(auto.ab.series.length);
   if (!auto.plot) {
-    auto.plot = new uPlot({ title: "SKNet a (3×1) / b (5×1) per modality", width: 340, height: 150,
+    auto.plot = new uPlot({ title: auto.ab.title, width: 340, height: 150,
       scales: { x: { time: false }, y: { range: [0, 1] } }, legend: { live: false },
-      series: [{ label: "step" }, { label: "angle a", stroke: "#4e79a7" }, { label: "angle b", stroke: "#4e79a7", dash: [4, 3] },
-        { label: "torque a", stroke: "#e15759" }, { label: "torque b", stroke: "#e15759", dash: [4, 3] }] },
+      series: [{ label: "step" }, ...auto.ab.series] },
     auto.rows, $("plot-ab"));
   } else if (auto.rows[0].length % 10 === 0) {  // redraw twice a second: a plot per frame starves a slow page
     auto.plot.setData(auto.rows);

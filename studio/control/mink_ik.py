@@ -16,8 +16,9 @@ solved by DAQP) on a private kinematic copy of the world's model:
 The mannequin is left out of the collision pairs on purpose: the task is contact with it (the
 palm presses under the neck and lifts the upper body), which a distance limit would forbid.
 The scripted demonstrator keeps the damped-least-squares solver of :mod:`studio.control.ik`:
-its episodes trained the shipped policy and relabel DAgger's rollouts, and its margins are
-measured against that solver's paths (docs/research/demonstrator.md).
+with this solver it still scores 180/180, but its joint trajectories move by up to 0.33 rad (the
+redundancy resolved elsewhere), and its episodes trained the shipped policies and relabel their
+rollouts (docs/research/demonstrator.md, "The demonstrator through mink").
 
 The copy follows the live model's body placements at every solve (the bed moves with its
 height). In the world's own model the two arms' geoms do not collide with each other (their
