@@ -22,7 +22,7 @@ from studio.commands.settings import nested_model, settings
 from studio.commands.train import config_from_args
 
 USER_OPTIONS = {"--help", "--data", "--episodes", "--validation-episodes", "--success-only", "--tag", "--source",
-                "--model", "--init", "--imitate", "--epochs", "--seed", "--out", "--resume", "--threads", "--json",
+                "--model", "--init", "--imitate", "--epochs", "--seed", "--out", "--resume", "--threads", "--device", "--json",
                 "--progress-jsonl", "--config", "--set", "--list-settings"}
 
 
