@@ -19,7 +19,7 @@ import numpy as np
 import studio  # noqa: F401  (MUJOCO_GL)
 import mujoco
 
-from studio.control.ik import IKResult
+from studio.control.ik import ArmIK, IKResult
 from studio.control.mink_ik import MinkArmIK
 from studio.control.source import CommandSource, LiveSourceInfo
 from studio.sim.types import ARM_SIDES, N_ARM_JOINTS, N_JOINTS, Command, ImpedanceMode, Observation
@@ -56,6 +56,10 @@ class GizmoSource(CommandSource):
                  mode: ImpedanceMode = ImpedanceMode.SOFT) -> None:
         self._ik = {side: MinkArmIK(model, side) for side in ARM_SIDES}
         self._solving = {side: threading.Lock() for side in ARM_SIDES}  # one solve per arm at a time
+        # where the held targets put a palm (the 3D view asks 40 times a second): its own kinematics,
+        # so that it never waits for a solve
+        self._fk = {side: ArmIK(model, side) for side in ARM_SIDES}
+        self._fk_lock = threading.Lock()
         self._mutex = threading.Lock()  # the held targets: never held through a solve
         self._q_rad = self._checked_joints(initial_joint_angles_rad)
         self.mode = ImpedanceMode(mode)
@@ -82,11 +86,11 @@ class GizmoSource(CommandSource):
 
     def palm_pose(self, side: str) -> tuple[np.ndarray, np.ndarray]:
         """Where the held targets put one palm: position (m) and ``wxyz``, world frame."""
-        arm, other = self._arm(side), self._arm(self._other(side))
+        arm = self._arm(side)
         with self._mutex:
-            q_arm, q_other = self._q_rad[arm].copy(), self._q_rad[other].copy()
-        with self._solving[side]:
-            pos, rot = self._ik[side].forward(q_arm, q_other)
+            q_arm = self._q_rad[arm].copy()
+        with self._fk_lock:
+            pos, rot = self._fk[side].forward(q_arm)
         return pos, matrix_to_wxyz(rot)
 
     def set_palm_target(self, side: str, position_m: np.ndarray, wxyz: np.ndarray) -> IKResult:

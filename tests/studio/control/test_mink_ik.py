@@ -88,14 +88,18 @@ class _BlockedSolver:
 
     def __init__(self, real: MinkArmIK) -> None:
         self.real, self.started, self.release = real, threading.Event(), threading.Event()
+        self.ended = threading.Event()
 
     def forward(self, *args, **kwargs):
         return self.real.forward(*args, **kwargs)
 
     def solve(self, target, rot, q_init, q_other=None, iterations=30):
         self.started.set()
-        assert self.release.wait(10.0)
-        return IKResult(np.asarray(q_init) + 0.01, 0.0, 0.0, True)
+        try:
+            assert self.release.wait(10.0)
+            return IKResult(np.asarray(q_init) + 0.01, 0.0, 0.0, True)
+        finally:
+            self.ended.set()
 
 
 def _a_blocked_solve(world) -> tuple[GizmoSource, _BlockedSolver, threading.Thread]:
@@ -126,3 +130,14 @@ def test_a_hold_during_a_solve_wins_over_its_result(headless_world):
     blocked.release.set()
     worker.join(10.0)
     np.testing.assert_array_equal(gizmo.joint_targets_rad, held)
+
+
+def test_the_palm_pose_is_read_while_a_solve_runs(headless_world):
+    gizmo, blocked, worker = _a_blocked_solve(headless_world)
+    try:
+        pos, _ = gizmo.palm_pose("left")  # the 3D view's question: answered, not queued behind the solve
+        assert not blocked.ended.is_set()
+        assert np.all(np.isfinite(pos))
+    finally:
+        blocked.release.set()
+        worker.join(10.0)
