@@ -2,12 +2,15 @@
 
 ``studio bench teleop --during-training`` measures teleoperation while a training job runs beside
 the server (the JSON says ``"job": "train"`` and how much slower its epochs ran).
+``studio bench policy --eipl DIR`` also times EIPL's own SARNN loop from a checkout of it, right
+after ours with the same threads (``"eipl"``, ``"epoch_speedup_vs_eipl"``, ``"infer_p99_speedup_vs_eipl"``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 from studio.commands.exceptions import CommandError
 
@@ -47,10 +50,27 @@ def _policy(args: argparse.Namespace) -> dict | None:
         device = resolve_device(args.device, local_rank=distributed.local_rank())
     except (ValueError, PolicyError) as exc:
         raise CommandError(str(exc)) from exc
+    if args.eipl is not None and device.type != "cpu":
+        raise CommandError("--eipl compares CPU training: EIPL's loop is timed on the CPU (leave out --device)")
     ranks = distributed.from_env(device)  # under torchrun: the epoch time over its processes
     if ranks.distributed:
+        if args.eipl is not None:
+            raise CommandError("--eipl is for one process: run `studio bench policy --eipl DIR` without torchrun")
         return benchmark_distributed(ranks, seed=args.seed, device=device)
-    return benchmark(seed=args.seed, device=device)
+    if args.eipl is not None:
+        from studio.bench.eipl import EiplNotFound, load_eipl, time_eipl
+
+        try:
+            load_eipl(args.eipl)  # a bad folder is refused before anything is timed
+        except EiplNotFound as exc:
+            raise CommandError(str(exc)) from exc
+    result = benchmark(seed=args.seed, device=device)
+    if args.eipl is not None:  # right after ours, with the threads ours ran fastest with
+        eipl = time_eipl(args.eipl, epochs=3, seed=args.seed, threads=result["threads"])
+        result["eipl"] = eipl
+        result["epoch_speedup_vs_eipl"] = round(eipl["epoch_s"] / result["epoch_s"], 2)
+        result["infer_p99_speedup_vs_eipl"] = round(eipl["infer_ms_p99"] / result["infer_ms_p99"], 2)
+    return result
 
 
 def _library(args: argparse.Namespace) -> dict:
@@ -87,6 +107,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "slower its epochs get (about a minute more)")
     parser.add_argument("--device", default=None, metavar="auto|cpu|cuda",
                         help="policy only: where training is timed (default cpu; auto: a GPU where there is one)")
+    parser.add_argument("--eipl", type=Path, default=None, metavar="DIR",
+                        help="policy only: also time EIPL's own SARNN training loop from this checkout of "
+                             "ogata-lab/eipl, same data shape and threads, and print the speed-ups")
     parser.add_argument("--rate-hz", type=_rates, default=None, metavar="R[,R...]",
                         help="teleop only: the pose stream's rates to measure, one row each (e.g. 30,60,120,240)")
     parser.set_defaults(func=_run)
@@ -97,6 +120,8 @@ def _run(args: argparse.Namespace) -> int:
         raise CommandError(f"--during-training is for `studio bench teleop`, not `studio bench {args.which}`")
     if args.rate_hz is not None and (args.which != "teleop" or args.during_training):
         raise CommandError("--rate-hz is for `studio bench teleop` without --during-training")
+    if args.eipl is not None and args.which != "policy":
+        raise CommandError(f"--eipl is for `studio bench policy`, not `studio bench {args.which}`")
     if args.device is not None and args.which != "policy":
         raise CommandError(f"--device is for `studio bench policy`, not `studio bench {args.which}`")
     args.device = args.device or "cpu"
