@@ -95,6 +95,28 @@ def test_dragging_a_hand_gizmo_moves_that_arm_through_ik(server, api):
     assert np.linalg.norm(truth.right_palm_pos_m - target) < 0.02
 
 
+def test_a_hand_gizmo_dragged_into_the_mattress_holds_the_hand_on_its_top(server, api):
+    scene = server.service.scene
+    gizmo = server.service.control.gizmo
+    world = server.service.control.world
+    before = gizmo.joint_targets_rad
+    pos, wxyz = gizmo.palm_pose("left")
+    mattress_top_m = world.bed_height_cm / 100.0
+    for depth_m in np.arange(0.05, pos[2] - mattress_top_m + 0.10, 0.05):  # a drag straight down, past the top
+        _drag(scene, "left", pos - [0.0, 0.0, depth_m], wxyz, phase="update")
+    _drag(scene, "left", pos - [0.0, 0.0, depth_m], wxyz, phase="end")
+    # where the held targets put the hand, in the world's own model (kinematics only)
+    m = world.model
+    data = mujoco.MjData(m)
+    data.qpos[[m.jnt_qposadr[m.joint(f"left_j{i}").id] for i in range(1, 8)]] = gizmo.joint_targets_rad[:7]
+    data.qpos[[m.jnt_qposadr[m.joint(f"right_j{i}").id] for i in range(1, 8)]] = gizmo.joint_targets_rad[7:]
+    mujoco.mj_kinematics(m, data)
+    gap_m = min(mujoco.mj_geomDistance(m, data, m.geom(f"left_{g}").id, m.geom("mattress").id, 1.0, None)
+                for g in ("palm", "fingers", "forearm_geom"))
+    gizmo.hold(before)  # the next test starts from the pose this one began at
+    assert -0.001 <= gap_m <= 0.02, gap_m
+
+
 def test_a_drag_from_a_watching_3d_view_is_refused(server, api):
     scene = server.service.scene
     gizmo = server.service.control.gizmo
