@@ -33,7 +33,12 @@ def api(server):
         holder = client.get("/api/control").json()["holder"]
         if holder:
             client.post("/api/control/release", json={"client_id": holder})
-        client.post("/api/source", json={"source": "gizmo"})
+
+        def back_to_gizmo() -> bool:  # a loaded machine may still be ending the run: ask until it is done
+            return client.post("/api/source", json={"source": "gizmo"}).status_code == 200 and \
+                client.get("/api/state").json()["source"] == "gizmo"
+
+        wait_until(back_to_gizmo, timeout_s=30, period_s=0.2, what="the gizmo source back after the test")
 
 
 def _state(api) -> dict:
