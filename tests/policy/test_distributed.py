@@ -121,16 +121,17 @@ def test_each_process_gets_every_world_size_th_row_and_the_shares_cover_the_batc
 
 def test_the_policy_bench_times_an_epoch_over_two_processes_and_rank_zero_reports(tmp_path):
     script = tmp_path / "bench_two.py"
-    script.write_text("import json\n"
+    # each process writes its own file: two processes' lines on one stdout can interleave
+    script.write_text("import json, os, sys\n"
                       "from policy import distributed\n"
                       "from studio.bench.policy import benchmark_distributed\n"
                       "out = benchmark_distributed(distributed.from_env(), sequences=4, steps=20, epochs=2)\n"
-                      "print('RESULT ' + json.dumps(out))\n")
+                      "open(os.path.join(sys.argv[1], 'rank' + os.environ['RANK'] + '.json'), 'w').write(json.dumps(out))\n")
     done = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
-                           str(script)], capture_output=True, text=True, timeout=600,
+                           str(script), str(tmp_path)], capture_output=True, text=True, timeout=600,
                           env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert done.returncode == 0, done.stderr[-2000:]
-    results = [json.loads(line[len("RESULT "):]) for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    results = [json.loads((tmp_path / f"rank{rank}.json").read_text()) for rank in (0, 1)]
     assert len(results) == 2 and results.count(None) == 1  # rank 1 returns nothing
     figures = next(r for r in results if r is not None)
     assert figures["processes"] == 2 and figures["batch_size"] == 2 and len(figures["epochs_timed"]) == 2
