@@ -74,7 +74,7 @@ class ArmIK:
             err_p = float(np.linalg.norm(e_pos))
             if target_rot is not None:
                 rot = d.site_xmat[self._site].reshape(3, 3)
-                e_rot = _rotation_log(target_rot @ rot.T)
+                e_rot = rotation_log(target_rot @ rot.T)
                 err_r = float(np.linalg.norm(e_rot))
             else:
                 e_rot = np.zeros(3)
@@ -100,8 +100,8 @@ class ArmIK:
         return IKResult(q, err_p, err_r, bool(err_p < 5 * tol_m and err_r < 5 * tol_rad))
 
 
-def _rotation_log(r: np.ndarray) -> np.ndarray:
-    """Axis-angle vector of a rotation matrix (world frame)."""
+def rotation_log(r: np.ndarray) -> np.ndarray:
+    """Axis-angle vector of a rotation matrix (world frame), the angle at most π."""
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, r.ravel())
     if quat[0] < 0:

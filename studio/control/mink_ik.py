@@ -36,7 +36,7 @@ import studio  # noqa: F401  (MUJOCO_GL)
 import mink
 import mujoco
 
-from studio.control.ik import IKResult
+from studio.control.ik import IKResult, rotation_log
 from studio.sim.types import ARM_SIDES, N_ARM_JOINTS
 
 #: the least distance the limit keeps between a hand or forearm and the mattress, a rail or the other arm
@@ -139,6 +139,7 @@ class MinkArmIK:
         data = self.configuration.data
         err_p = err_r = np.inf
         step_s = STEP_S
+        clearance = self.clearance_m()
         for _ in range(iterations):
             err_p, err_r = self._errors(target_pos_m, target_rot)
             if err_p < tol_m and err_r < tol_rad:
@@ -148,12 +149,13 @@ class MinkArmIK:
                                          damping=1e-3, limits=self.limits, constraints=[self.freeze])
             except mink.NoSolutionFound:
                 break  # boxed in (e.g. already at the clearance): hold what was reached
-            before_q, before_clearance = self.configuration.q.copy(), self.clearance_m()
+            before_q, before_clearance = self.configuration.q.copy(), clearance
             self.configuration.integrate_inplace(velocity, step_s)
             clearance = self.clearance_m()
             if clearance < 0.0 and clearance < before_clearance:
                 # the limit is linear in the joints, the distance is not: a step that cuts in is taken back and halved
                 self.configuration.update(before_q)
+                clearance = before_clearance
                 step_s /= 2
                 if step_s < STEP_S / 16:
                     break
@@ -168,11 +170,7 @@ class MinkArmIK:
         if target_rot is None:
             return err_p, 0.0
         rot = data.site_xmat[self._site].reshape(3, 3)
-        err = np.zeros(3)
-        quat = np.zeros(4)
-        mujoco.mju_mat2Quat(quat, (target_rot @ rot.T).ravel())
-        mujoco.mju_quat2Vel(err, quat, 1.0)
-        return err_p, float(np.linalg.norm(err))
+        return err_p, float(np.linalg.norm(rotation_log(target_rot @ rot.T)))
 
     def clearance_m(self) -> float:
         """The least distance now between this arm's hand / forearm and an obstacle or the other arm."""
