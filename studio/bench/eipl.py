@@ -58,12 +58,13 @@ def _batches(seed: int):
             for i in range(0, SEQUENCES, BATCH)]
 
 
-def time_eipl(checkout: Path, epochs: int, seed: int, threads: int) -> dict:
-    """EIPL's epoch (median of ``epochs`` after a warm-up) and step times with ``threads`` threads."""
+def time_eipl(eipl: tuple, epochs: int, seed: int, threads: int) -> dict:
+    """EIPL's epoch (median of ``epochs`` after a warm-up) and step times with ``threads`` threads;
+    ``eipl`` is what :func:`load_eipl` returned."""
     import torch
 
     torch.set_num_threads(threads)
-    SARNN, Trainer = load_eipl(checkout)
+    SARNN, Trainer = eipl
     torch.manual_seed(seed)
     model = SARNN(rec_dim=REC_DIM, joint_dim=JOINTS, k_dim=K_DIM, heatmap_size=0.1, temperature=1e-4)
     trainer = Trainer(model, torch.optim.Adam(model.parameters(), eps=1e-07), loss_weights=LOSS_WEIGHTS)

@@ -61,12 +61,12 @@ def _policy(args: argparse.Namespace) -> dict | None:
         from studio.bench.eipl import EiplNotFound, load_eipl, time_eipl
 
         try:
-            load_eipl(args.eipl)  # a bad folder is refused before anything is timed
+            eipl_classes = load_eipl(args.eipl)  # a bad folder is refused before anything is timed
         except EiplNotFound as exc:
             raise CommandError(str(exc)) from exc
     result = benchmark(seed=args.seed, device=device)
     if args.eipl is not None:  # right after ours, with the threads ours ran fastest with
-        eipl = time_eipl(args.eipl, epochs=3, seed=args.seed, threads=result["threads"])
+        eipl = time_eipl(eipl_classes, epochs=3, seed=args.seed, threads=result["threads"])
         result["eipl"] = eipl
         result["epoch_speedup_vs_eipl"] = round(eipl["epoch_s"] / result["epoch_s"], 2)
         result["infer_p99_speedup_vs_eipl"] = round(eipl["infer_ms_p99"] / result["infer_ms_p99"], 2)

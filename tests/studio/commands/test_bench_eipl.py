@@ -9,7 +9,7 @@ import textwrap
 
 import pytest
 
-from studio.bench.eipl import TUTORIAL_TRAINER, time_eipl
+from studio.bench.eipl import TUTORIAL_TRAINER, load_eipl, time_eipl
 from studio.commands.main import main
 
 _SARNN = '''
@@ -79,7 +79,7 @@ def test_the_harness_times_the_checkouts_trainer_on_the_bench_shape(tmp_path, mo
     monkeypatch.setattr(sys, "path", list(sys.path))
     for name in [m for m in sys.modules if m == "eipl" or m.startswith("eipl.")]:
         monkeypatch.delitem(sys.modules, name)
-    result = time_eipl(checkout, epochs=2, seed=0, threads=1)
+    result = time_eipl(load_eipl(checkout), epochs=2, seed=0, threads=1)
     from eipl.model import SARNN
 
     assert SARNN.instances[-1].joint_dim == 28 and SARNN.instances[-1].rec_dim == 50
