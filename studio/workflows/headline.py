@@ -16,7 +16,8 @@ relabelling (``studio dagger``) with weight averaging (``studio average``), thro
 of the palm-weighted iterations 9 and 10, iteration 11 from that average, iteration 12 on twice
 the scenes, to iteration 13xs on scenes with the mannequin far along the body (``OUT/it13xs``,
 shipped as ``sknet_13xs.pt``), then two improve rounds from it (``OUT/ft1``, ``OUT/ft2``). Only
-the steps that led to the best policy run: the record's iteration 5 (even split), 8 (training),
+the steps that led to the best policy run (``--model baseline``: the same steps from a start
+policy without SKNet, the paper's ablation under this recipe): the record's iteration 5 (even split), 8 (training),
 9 unweighted and 10 with the milder weights were side branches; iteration 8's rollouts are
 recorded, since the later iterations train on them. The shipped 13xs came from the
 demonstrator's earlier descent, over the neck; with today's (``studio/teleop/scripted.py``) a
@@ -45,6 +46,9 @@ LEAD = ("--torque-feedforward", "right", "--beta", "0")
 IMPROVE_EPOCHS = 6
 DEFAULT_ROUNDS = 2
 DEFAULT_THREADS = 2
+#: the start policy's proprioceptive encoder: the shipped policy's, or the paper's ablation without SKNet
+MODELS = ("sknet", "baseline")
+DEFAULT_MODEL = "sknet"
 
 
 def palm_weights(weights: str) -> tuple[str, str]:
@@ -94,8 +98,11 @@ def improve_recipe(out_dir: Path, start: Path, rounds: int = DEFAULT_ROUNDS,
                   checkpoint=out_dir / f"ft{rounds}" / "last.pt", settings={"start": str(start)})
 
 
-def dagger_chain_steps(out_dir: Path, threads: int) -> list[Step]:
-    """From nine demonstrations to iteration 13xs (``OUT/it13xs``), everything in ``OUT/data``."""
+def dagger_chain_steps(out_dir: Path, threads: int, model: str = DEFAULT_MODEL) -> list[Step]:
+    """From nine demonstrations to iteration 13xs (``OUT/it13xs``), everything in ``OUT/data``; the
+    start policy's encoder is ``model`` (every later training fine-tunes it, so keeps it)."""
+    if model not in MODELS:
+        raise ValueError(f"--model must be one of {', '.join(MODELS)}, got {model!r}")
     data = out_dir / "data"
 
     def train(name: str, init: Path, epochs: int, *options: str) -> Training:
@@ -119,7 +126,7 @@ def dagger_chain_steps(out_dir: Path, threads: int) -> list[Step]:
 
     steps: list[Step] = demonstration_steps(data)
     # the start policy from the demonstrations alone
-    steps.append(Training("it0", out_dir / "it0", 100, data, ("--model", "sknet"),
+    steps.append(Training("it0", out_dir / "it0", 100, data, ("--model", model),
                           ("--set", "model.temperature=0.05", "--set", "model.joint_horizon=10", "--threads", str(threads))))
     prev = out_dir / "it0" / "best.pt"
     # iterations 1-4 at the three training heights: number, betas, scenes per height, epochs
@@ -159,8 +166,12 @@ def dagger_chain_steps(out_dir: Path, threads: int) -> list[Step]:
     return steps
 
 
-def headline_recipe(out_dir: Path, threads: int = DEFAULT_THREADS, rounds: int = DEFAULT_ROUNDS) -> Recipe:
-    """``studio headline``: the DAgger chain to 13xs, then ``rounds`` improve rounds from it."""
-    steps = dagger_chain_steps(out_dir, threads) + improve_steps(out_dir, out_dir / "it13xs" / "last.pt",
-                                                                 rounds, threads)
-    return Recipe("headline", out_dir, tuple(steps), checkpoint=out_dir / f"ft{rounds}" / "last.pt")
+def headline_recipe(out_dir: Path, threads: int = DEFAULT_THREADS, rounds: int = DEFAULT_ROUNDS,
+                    model: str = DEFAULT_MODEL) -> Recipe:
+    """``studio headline``: the DAgger chain to 13xs, then ``rounds`` improve rounds from it; with
+    ``model="baseline"`` the same recipe without SKNet (the paper's ablation)."""
+    steps = dagger_chain_steps(out_dir, threads, model) + improve_steps(out_dir, out_dir / "it13xs" / "last.pt",
+                                                                        rounds, threads)
+    # a folder started with one encoder is not resumed with the other (sknet, the default, as before)
+    settings = {} if model == DEFAULT_MODEL else {"model": model}
+    return Recipe("headline", out_dir, tuple(steps), checkpoint=out_dir / f"ft{rounds}" / "last.pt", settings=settings)

@@ -143,6 +143,20 @@ def test_the_headline_chain_trains_what_the_record_says_then_improves_13xs(chain
                                     "--set anchor_weight=0.05 --set drive.torque_feedforward=right")
 
 
+def test_the_baseline_ablation_runs_the_same_chain_from_a_start_policy_without_sknet(chain):
+    out, run = chain
+    done, calls = run("headline", "--model", "baseline")
+    assert done.returncode == 0, done.stderr
+    train_calls = trainings(calls)
+    assert train_calls[0].startswith(f"train --model baseline --data {out}/data --out {out}/it0 --epochs 100 ")
+    # every later training fine-tunes from the one before, so keeps the start policy's encoder
+    assert all(" --model " not in c for c in train_calls[1:]) and len(train_calls) == 15
+    # the folder is the baseline's: going on with the shipped encoder is refused, nothing run
+    refused, calls = run("headline")
+    assert refused.returncode == 2 and calls == []
+    assert "was made by `studio headline --model baseline`" in refused.stderr.splitlines()[-1]
+
+
 def test_the_fine_tune_drives_13xs_then_its_fine_tune_with_the_lead_over_the_same_scenes(chain):
     out, run = chain
     done, calls = run("improve", "--start", START)
