@@ -221,6 +221,8 @@ class EpochLogRow(BaseModel):
             joint = MSE over all 28 channels).
         train_angle_loss, train_torque_loss: The joint MSE over angles and over torques.
         validation_loss: E on the validation sequences (None on epochs without validation).
+        validation_source: Which sequences ``validation_loss`` was measured on: ``validation``
+            (held out), or ``train`` (no validation set: the training sequences, un-augmented).
         validation_joint_loss, validation_angle_loss: Its joint and angle terms.
         train_palm_loss_cm2, validation_palm_loss_cm2: The palm term (mean squared palm
             displacement, cm²) when the run weighs it (``loss_weights.palm``), else None.
@@ -248,6 +250,7 @@ class EpochLogRow(BaseModel):
     train_angle_loss: float | None = None
     train_torque_loss: float | None = None
     validation_loss: float | None = None
+    validation_source: Literal["validation", "train"] | None = None
     validation_joint_loss: float | None = None
     validation_angle_loss: float | None = None
     train_palm_loss_cm2: float | None = None

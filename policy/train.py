@@ -625,6 +625,8 @@ def run_epochs(trainer: Trainer, run_dir: Path, elapsed_s: float = 0.0,
                 train_angle_loss=losses.angle, train_torque_loss=losses.torque,
                 train_palm_loss_cm2=losses.palm if cfg.loss_weights.palm > 0.0 else None,
                 validation_loss=validation.total if validation else None,
+                validation_source=(None if validation is None
+                                   else "validation" if trainer.validation_set is not None else "train"),
                 validation_joint_loss=validation.joint if validation else None,
                 validation_angle_loss=validation.angle if validation else None,
                 validation_palm_loss_cm2=validation.palm if validation and cfg.loss_weights.palm > 0.0 else None,

@@ -37,6 +37,18 @@ function toast(text, kind = "error") {
   setTimeout(() => el.remove(), kind === "error" ? 5000 : 2000);
 }
 
+// a form field that must hold a whole number: it, or null after a one-line refusal ("1e3", "2.5"
+// and a blank field are refused, not read as 1, 2 or a default)
+function wholeNumberField(id, what, min, max) {
+  const raw = $(id).value.trim();
+  const value = Number(raw);
+  if (raw === "" || !Number.isInteger(value) || value < min || value > max) {
+    toast(`${what} must be a whole number from ${min} to ${max}${raw === "" ? " (the field is empty)" : `, not ${raw}`}`);
+    return null;
+  }
+  return value;
+}
+
 class ApiError extends Error {
   constructor(message, status) { super(message); this.status = status; }
 }
@@ -75,8 +87,9 @@ const actions = {
   set_mode: (mode) => api("/api/mode", { mode }),
   record_start: () => {
     const untilStop = $("record-until-stop").checked;
-    const steps = parseInt($("record-steps").value, 10);
-    const body = { max_steps: untilStop ? null : (Number.isFinite(steps) ? steps : 260) };
+    const steps = untilStop ? null : wholeNumberField("record-steps", "steps", 1, 72000);
+    if (!untilStop && steps === null) return Promise.resolve();  // refused above; nothing starts
+    const body = { max_steps: steps };
     if ($("record-reset").checked) body.reset_scene = true;
     return api("/api/record/start", body).then((r) => toast(`recording ${r.episode_id}`, "info"));
   },
@@ -120,6 +133,8 @@ document.addEventListener("keydown", (event) => {
 
 $("help-button").onclick = () => toggleHelp();
 $("help-close").onclick = () => toggleHelp(false);
+// a click outside the box (on the dimmed page) closes it too
+$("help-overlay").addEventListener("click", (event) => { if (event.target === $("help-overlay")) toggleHelp(false); });
 $("record-start").onclick = () => actions.record_start().catch(() => {});
 $("record-stop").onclick = () => actions.record_stop().catch(() => {});
 $("mode-soft").onclick = () => actions.set_mode("soft").catch(() => {});
@@ -160,6 +175,8 @@ function buildJointTable() {
   }
 }
 
+let wasRecording = false;  // the last state's: a recording that ends is announced once
+
 function render(s) {
   if (!s) return;
   const mode = s.impedance_mode;
@@ -180,6 +197,13 @@ function render(s) {
     recBadge.textContent = "not recording";
     recBadge.className = "badge rec-off";
   }
+  if (wasRecording && !s.recording && rec.last_episode_id && rec.last_end_reason !== "stopped") {
+    // ended by something else than Stop (the bed, a reset, another source, its own end): say so
+    const why = { finished: "its steps are done", reset: "the scene was reset", "source changed": "the source changed" };
+    toast(`recording ended — ${why[rec.last_end_reason] || rec.last_end_reason}: saved ${rec.last_episode_id} ` +
+      `(${rec.steps} steps)`, rec.last_end_reason === "write failed" ? "error" : "info");
+  }
+  wasRecording = s.recording;
   $("rec-detail").textContent = rec.last_error ? `error: ${rec.last_error}`
     : rec.last_episode_id ? `last: ${rec.last_episode_id}` : "";
   $("rec-detail").dataset.lastEpisode = rec.last_episode_id || "";

@@ -137,15 +137,21 @@ function onStateForAutonomy(s) {
   if (!run) {
     $("policy-status").textContent = "pick a policy and press Run: it drives from a reset scene (hard mode, 260 steps)";
     $("policy-status").dataset.driver = "";
+    $("policy-verdict").textContent = "";  // the last run's verdict belongs to that run
+    $("policy-verdict").dataset.verdict = "";
     return;
   }
   const status = $("policy-status");
   status.dataset.driver = run.driver;
   status.dataset.step = String(run.step);
-  status.textContent = `step ${run.step}/${run.steps} · ${run.driver === "policy" ? "the policy drives" : "you drive"} · ` +
+  status.dataset.ended = s.source_done ? "1" : "";
+  const who = s.source_done ? "the run has ended (Run starts another)"
+    : run.driver === "policy" ? "the policy drives" : "you drive";
+  status.textContent = `step ${Math.min(run.step, run.steps)}/${run.steps} · ${who} · ` +
     `phase ${run.phase} · left wrist ${run.wrist_torque_nm.toFixed(2)} N·m (1 N·m) · torso ${run.torso_pitch_deg.toFixed(1)}° ` +
     `(20°) · infer ${run.infer_ms === null ? "–" : run.infer_ms.toFixed(1)} ms` + (run.engine ? ` (${run.engine})` : "");
   $("policy-takeover").textContent = run.driver === "operator" ? "Hand back (O)" : "Take over (O)";
+  $("policy-takeover").disabled = s.source_done;
   if (s.images) {
     if (s.images.left) $("policy-eye-left").src = s.images.left;
     if (s.images.right) $("policy-eye-right").src = s.images.right;

@@ -166,8 +166,9 @@ async function selectEpisode(id, { step = 0 } = {}) {
   if (token) download.searchParams.set("token", token);
   $("review-download").href = download.toString();
   $("review-step").max = String(Math.max(0, detail.summary.steps - 1));
+  buildPlots();  // first: the labels' lift band is drawn on this episode's plots, not the last one's
+  for (const id of ["label-tags", "label-notes"]) $(id).classList.remove("invalid");  // another episode's edit
   renderLabels();
-  buildPlots();
   await startReplay(id, step);
   setStep(step, { force: true });
 }
@@ -237,7 +238,8 @@ function setStep(step, { force = false } = {}) {
   slider.value = String(clamped);
   slider.dataset.step = String(clamped);
   const row = ep.series ? ep.series.row.findIndex((r) => r >= clamped) : -1;
-  const time = row >= 0 ? ep.series.time_s[row] : 0;
+  // from the episode's first step (one recorded without a reset starts at the simulation's clock)
+  const time = row >= 0 ? ep.series.time_s[row] - ep.series.time_s[0] : 0;
   $("review-step-text").textContent = `step ${clamped} / ${n - 1} · ${time.toFixed(2)} s`;
   loadImage("left", clamped);
   loadImage("right", clamped);
@@ -365,7 +367,7 @@ function markersPlugin(withBoundary) {
         const boundary = boundaryStep();
         if (withBoundary && boundary !== null) line(boundary, "#e0742b", [6, 4]);
         line(ep.step, "#ffffff", []);
-        u.root.parentElement.dataset.cursorStep = String(ep.step);
+        if (u.root.parentElement) u.root.parentElement.dataset.cursorStep = String(ep.step);  // null once destroyed
       }],
     },
   };
@@ -488,8 +490,10 @@ function renderLabels() {
   $("labels").dataset.revision = String(d.summary.labels_revision);
   $("labels").dataset.deleted = String(d.summary.deleted);
   $("label-split").value = labels.split || "";
-  if (document.activeElement !== $("label-tags")) $("label-tags").value = (labels.tags || []).join(", ");
-  if (document.activeElement !== $("label-notes")) $("label-notes").value = labels.notes;
+  // a field being typed in, or holding a refused edit, keeps its text
+  for (const [id, saved] of [["label-tags", (labels.tags || []).join(", ")], ["label-notes", labels.notes]]) {
+    if (document.activeElement !== $(id) && !$(id).classList.contains("invalid")) $(id).value = saved;
+  }
   const boundary = labels.phase_boundary_step;
   $("label-boundary").textContent = boundary !== null && boundary !== undefined ? `step ${boundary}` : "not marked";
   $("label-trash").textContent = d.summary.deleted ? "Restore" : "Trash";
@@ -555,8 +559,12 @@ async function trashOrRestore({ undoable = true } = {}) {
   if (!d) return;
   const verb = d.summary.deleted ? "restore" : "trash";
   pause();
-  if (verb === "trash") endReplay();
+  if (verb === "trash") {
+    endReplay();
+    $("replay-note").textContent = "trashed: the 3D view is live again (Restore or Undo brings the episode back)";
+  }
   ep.detail = await api(`/api/episodes/${encodeURIComponent(d.summary.id)}/${verb}`, {});
+  if (verb === "restore") await startReplay(d.summary.id, ep.step);  // back in the 3D view where it was
   if (undoable) {
     ep.undo = { kind: "trash", id: d.summary.id };
     $("label-undo").disabled = false;
@@ -583,11 +591,19 @@ for (const radio of document.querySelectorAll("input[name=success]")) {
   };
 }
 $("label-split").onchange = () => saveLabels({ split: $("label-split").value || null }).catch(() => renderLabels());
+// a refused edit (422) stays in its field, marked, for the user to correct; a conflict shows theirs
+function savedOrKept(id, changes) {
+  $(id).classList.remove("invalid");
+  saveLabels(changes).catch((err) => {
+    if (err.status === 422) $(id).classList.add("invalid");
+    else renderLabels();
+  });
+}
 $("label-tags").onchange = () => {
   const tags = $("label-tags").value.split(",").map((t) => t.trim()).filter((t) => t);
-  saveLabels({ tags }).catch(() => renderLabels());
+  savedOrKept("label-tags", { tags });
 };
-$("label-notes").onchange = () => saveLabels({ notes: $("label-notes").value }).catch(() => renderLabels());
+$("label-notes").onchange = () => savedOrKept("label-notes", { notes: $("label-notes").value });
 $("boundary-here").onclick = () => saveLabels({ phase_boundary_step: ep.step }).catch(() => {});
 $("label-trash").onclick = () => trashOrRestore().catch(() => {});
 $("label-undo").onclick = () => undo().catch(() => {});
@@ -604,7 +620,9 @@ $("export-npz").onclick = async () => {
   link.href = url.toString();
   link.textContent = `${result.file} (${result.episodes} episodes × ${result.steps} steps)`;
   link.hidden = false;
-  toast(`exported ${result.episodes} episodes to ${result.file}`, "info");
+  toast(`exported ${result.episodes} episode${result.episodes === 1 ? "" : "s"} to ${result.file}` +
+    (result.longest_steps > result.steps ? ` — every episode cut to ${result.steps} steps (the shortest; the longest ` +
+      `had ${result.longest_steps}): filter to one length to keep them whole` : ""), "info");
 };
 
 // ------------------------------------------------------------------ triage keys

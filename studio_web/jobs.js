@@ -51,10 +51,18 @@ function renderPlan(plan) {
   box.classList.toggle("refused", !!plan.refusal);
   const validation = { labelled: "labelled validation", held_out: "held out", none: "no validation" }[plan.validation];
   box.textContent = plan.refusal ? `cannot start: ${plan.refusal}` :
-    `${plan.episodes} episodes (train ${plan.train_episodes}, validation ${plan.validation_episodes}: ${validation}) · ` +
+    `${plan.episodes} episode${plan.episodes === 1 ? "" : "s"} (train ${plan.train_episodes}, validation ${plan.validation_episodes}: ${validation}) · ` +
     `${plan.epochs} epochs · about ${fmtSeconds(plan.estimate_s)} here (${plan.estimate_basis})` +
     (plan.notes.length ? ` · ${plan.notes.join(" · ")}` : "");
   $("train-start-button").disabled = !!plan.refusal;
+}
+
+function renderPlanError(message) {  // the form itself was refused (422): no plan to show, nothing to start
+  const box = $("train-plan");
+  box.dataset.refused = "true";
+  box.classList.add("refused");
+  box.textContent = `cannot start: ${message}`;
+  $("train-start-button").disabled = true;
 }
 
 function refreshPlan() {
@@ -63,7 +71,7 @@ function refreshPlan() {
     describeFilter();
     const serial = ++jobs.planSerial;
     api("/api/jobs/train/plan", trainForm()).then((plan) => { if (serial === jobs.planSerial) renderPlan(plan); })
-      .catch(() => {});
+      .catch((error) => { if (serial === jobs.planSerial) renderPlanError(error.message); });
   }, 200);
 }
 
@@ -141,7 +149,8 @@ function renderJobs() {
     const actions = row.insertCell();
     const button = (label, fn) => actionButton(actions, label, fn);
     if (job.state === "queued" || job.state === "running") button("Cancel", () => api(`/api/jobs/${job.id}/cancel`, {}).catch(() => {}));
-    if (job.kind === "train" && ["failed", "cancelled", "interrupted"].includes(job.state)) {
+    // a training cancelled while queued never ran: nothing to resume from
+    if (job.kind === "train" && job.started && ["failed", "cancelled", "interrupted"].includes(job.state)) {
       button("Resume", () => api(`/api/jobs/${job.id}/resume`, {}).then((j) => { upsertJob(j); selectJob(j.id); }).catch(() => {}));
     }
     row.onclick = () => selectJob(job.id);
@@ -187,8 +196,11 @@ function drawLoss() {
   const x = rows.map((r) => r.epoch);
   const series = [{ label: "epoch" }];
   const data = [x];
-  for (const [key, label, color] of LOSS_SERIES) {
+  // without validation episodes the run measures its clean training sequences instead: named so
+  const onTrain = rows.some((r) => r.validation_source === "train");
+  for (const [key, name, color] of LOSS_SERIES) {
     if (!rows.some((r) => r[key] !== null && r[key] !== undefined)) continue;
+    const label = key === "validation_loss" && onTrain ? "train, un-augmented (no validation)" : name;
     series.push({ label, stroke: color, width: key === "train_loss" || key === "validation_loss" ? 2 : 1,
       points: { show: rows.length < 40 } });
     data.push(rows.map((r) => (r[key] === undefined ? null : r[key])));
@@ -306,7 +318,8 @@ async function loadPolicies() {
     const actions = row.insertCell();
     const button = (label, fn) => actionButton(actions, label, fn);
     button("Evaluate", () => {
-      const trials = parseInt($("eval-trials").value, 10) || 30;
+      const trials = wholeNumberField("eval-trials", "trials per height", 1, 1000);
+      if (trials === null) return;
       api("/api/jobs/eval", { policy: p.path, trials }).then((job) => { upsertJob(job); selectJob(job.id); }).catch(() => {});
     });
     button("Rename", () => {

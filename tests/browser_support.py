@@ -19,6 +19,8 @@ CANVAS_READY_MS = 150_000
 STATE_MS = 30_000
 # a refused request (409) is logged by Chromium as a failed resource load
 REFUSED_REQUEST = re.compile(r"Failed to load resource: the server responded with a status of 409")
+# ... and a form the server refused (422)
+INVALID_REQUEST = re.compile(r"Failed to load resource: the server responded with a status of 422")
 
 BROWSER_MARKS = [pytest.mark.browser,
                  pytest.mark.skipif(not os.path.exists(CHROMIUM), reason="needs Debian chromium at /usr/bin/chromium")]

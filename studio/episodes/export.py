@@ -19,11 +19,13 @@ class ExportResult:
         path: The ``.npz`` file.
         episode_ids: Episodes in array order.
         steps: ``T``, the common sequence length (episodes longer than that were cut).
+        longest_steps: The longest episode's steps before the cut (``steps`` when none was cut).
     """
 
     path: Path
     episode_ids: tuple[str, ...]
     steps: int
+    longest_steps: int = 0
 
 
 def export_npz(episodes: list[tuple[str, EpisodeData]], out_path: str | os.PathLike,
@@ -67,4 +69,4 @@ def export_npz(episodes: list[tuple[str, EpisodeData]], out_path: str | os.PathL
     with open(temp, "wb") as f:
         np.savez(f, **arrays)
     os.replace(temp, out)
-    return ExportResult(out, tuple(eid for eid, _ in episodes), t)
+    return ExportResult(out, tuple(eid for eid, _ in episodes), t, max(lengths.values()))

@@ -16,7 +16,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from studio.core.clock import utc_now
-from studio.core.validation import validation_error_line
+from studio.core.validation import shown, validation_error_line
 
 LABELS_SUFFIX = ".labels.json"
 TAG_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.:-]{0,39}")
@@ -49,7 +49,7 @@ class EpisodeLabels(BaseModel):
     def _clean_tags(cls, tags: tuple[str, ...]) -> tuple[str, ...]:
         bad = [t for t in tags if not TAG_PATTERN.fullmatch(t)]
         if bad:
-            raise ValueError(f"invalid tag(s) {bad}: use 1-40 letters, digits or _.:- (starting with a letter or digit)")
+            raise ValueError(f"invalid tag(s) {shown(bad)}: use 1-40 letters, digits or _.:- (starting with a letter or digit)")
         return tuple(dict.fromkeys(tags))
 
 

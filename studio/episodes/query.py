@@ -11,6 +11,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from studio.core.validation import shown
 from studio.episodes.labels import TAG_PATTERN
 from studio.episodes.models import EpisodeSummary
 
@@ -58,7 +59,7 @@ class EpisodeQuery(BaseModel):
     @classmethod
     def _check_tag(cls, tag: str | None) -> str | None:
         if tag is not None and not TAG_PATTERN.fullmatch(tag):
-            raise ValueError(f"invalid tag {tag!r}: use 1-40 letters, digits or _.:- (starting with a letter or digit)")
+            raise ValueError(f"invalid tag {shown(tag)}: use 1-40 letters, digits or _.:- (starting with a letter or digit)")
         return tag
 
     @field_validator("bed_height_min_cm", "bed_height_max_cm")

@@ -14,6 +14,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from studio.core.clock import utc_now
+from studio.core.validation import shown
 
 JobKind = Literal["train", "eval", "dagger", "improve"]
 JobState = Literal["queued", "running", "done", "failed", "cancelled", "interrupted"]
@@ -70,7 +71,7 @@ class TrainJobParams(BaseModel):
     def _tags(cls, tags: list[str]) -> list[str]:
         for tag in tags:
             if not tag or len(tag) > 64 or "," in tag or tag != tag.strip() or any(c in tag for c in "\r\n"):
-                raise ValueError(f"a tag is 1-64 characters, no commas or surrounding spaces, got {tag!r}")
+                raise ValueError(f"a tag is 1-64 characters, no commas or surrounding spaces, got {shown(tag)}")
         return tags
 
 

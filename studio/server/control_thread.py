@@ -61,6 +61,8 @@ class RecordingStatus:
     max_steps: int | None = None
     last_episode_id: str | None = None
     last_error: str | None = None
+    #: why the last recording ended: stopped, finished, reset, source changed, write failed, ...
+    last_end_reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -242,7 +244,8 @@ class ControlThread:
         if not record:
             self._publish()
             return None
-        status = self.record_start(None, notes=f"policy {run.checkpoint}", reset_scene=False, model_hash=run.model_hash)
+        status = self._begin_recording(None, notes=f"policy {run.checkpoint}", reset_scene=False,
+                                       model_hash=run.model_hash)
         return status.episode_id
 
     def stop_policy(self) -> None:
@@ -271,6 +274,8 @@ class ControlThread:
         run = self.autonomy
         if self.source_name != POLICY or run is None or run.driver != "operator":
             raise Conflict("the operator is not driving the policy's run: nothing to hand back")
+        if self._source_done:
+            raise Conflict("the policy's run has ended: nothing to hand back (Run starts another)")
         run.hand_back()
         self._publish()
         return run
@@ -335,7 +340,19 @@ class ControlThread:
 
     def record_start(self, max_steps: int | None, operator: str = "", notes: str = "",
                      reset_scene: bool | None = None, model_hash: str | None = None) -> RecordingStatus:
-        """Operation: start recording through the recorder (a demonstration restarts first)."""
+        """Operation: start recording through the recorder (a demonstration restarts first).
+
+        Raises:
+            Conflict: Already recording, no library, a review holds the robot, or the policy is
+                the source (its runs are recorded from their first step by Run, not midway).
+        """
+        if self.source_name == POLICY:
+            raise Conflict("the policy's runs are recorded by Run from their first step (its record switch); "
+                           "pick gizmos, the pose stream or scripted to record yourself")
+        return self._begin_recording(max_steps, operator, notes, reset_scene, model_hash)
+
+    def _begin_recording(self, max_steps: int | None, operator: str = "", notes: str = "",
+                         reset_scene: bool | None = None, model_hash: str | None = None) -> RecordingStatus:
         self._check_live()
         if self._recorder_factory is None:
             raise Conflict("recording is unavailable: the server has no episode library")
@@ -565,7 +582,7 @@ class ControlThread:
         if self.loop is not None:
             self.loop.sink = None
         self._rec_status = replace(self._rec_status, recording=False, steps=handle.steps, episode_id=None,
-                                   last_episode_id=handle.episode_id)
+                                   last_episode_id=handle.episode_id, last_end_reason=reason)
 
         def close() -> RecordingStatus:
             try:

@@ -370,7 +370,10 @@ class LiveScene:
         who = f"driven by {holder.label or holder.client_id}" if holder else "control free"
         if snap.autonomy is not None:
             a = snap.autonomy
-            who = "the policy drives (O: take over)" if a["driver"] == "policy" else "you drive (O: hand back)"
+            if snap.source_done:
+                who = "the run has ended (Run on the page starts another)"
+            else:
+                who = "the policy drives (O: take over)" if a["driver"] == "policy" else "you drive (O: hand back)"
             return f"**Impedance: {mode}** · policy step {a['step']}/{a['steps']} · {a['phase']}  \n{who}"
         if snap.held_for is not None:
             return f"**REVIEW** · {snap.held_for}; the live robot holds still  \nleave review on the page to drive"

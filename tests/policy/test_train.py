@@ -61,6 +61,8 @@ def test_the_log_has_one_json_row_per_epoch(trained):
         assert {"train_loss", "validation_loss", "epoch_s", "elapsed_s", "eta_s", "time", "best"} <= set(r)
         assert r["train_loss"] > 0 and r["epoch_s"] > 0
     assert rows[-1]["validation_loss"] is not None and rows[-1]["eta_s"] == 0
+    # no episode is labelled validation: the row says its "validation" loss is the training sequences'
+    assert rows[-1]["validation_source"] == "train"
     assert read_log(trained)[-1].epoch == 2
 
 

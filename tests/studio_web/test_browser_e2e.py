@@ -79,6 +79,9 @@ def test_the_help_key_opens_and_closes_the_overlay_without_a_page_error(open_pag
     page.keyboard.press("?")
     page.keyboard.press("?")  # the key toggles it closed again
     wait_js(page, "document.getElementById('help-overlay').hidden", "the second ? to close the overlay")
+    page.keyboard.press("?")
+    page.mouse.click(5, 5)  # outside the box, on the dimmed page
+    wait_js(page, "document.getElementById('help-overlay').hidden", "a click outside to close the overlay")
     assert not errors.seen  # the defect this guards: every press of ? threw
 
 
@@ -86,6 +89,13 @@ def test_recording_with_the_keys_lands_in_the_library(open_page, studio_api, stu
     page = open_page()
     click(page, "#take-control")
     wait_js(page, "document.getElementById('control-status').dataset.state === 'mine'", "this page to hold control")
+    # a step count that is not a whole number is refused on the page: nothing starts
+    page.fill("#record-steps", "2.5")
+    focus_page(page)
+    page.keyboard.press("R")
+    wait_js(page, "document.getElementById('last-message').textContent.includes('steps must be a whole number')",
+            "the refused step count")
+    assert not _state(studio_api)["recording"]
     click(page, "#record-until-stop")
     assert page.locator("#record-until-stop").is_checked()
     focus_page(page)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from browser_support import BROWSER_MARKS, browser, click, errors, open_page, wait_js
+from browser_support import BROWSER_MARKS, INVALID_REQUEST, browser, click, errors, open_page, wait_js
 from studio.workflows.demo import record_scripted_episodes
 
 __all__ = ["browser", "errors", "open_page"]  # fixtures used by the tests below
@@ -31,17 +31,25 @@ def _open_jobs(page) -> None:
                   "document.getElementById('jobs-table').dataset.live === 'true'", "the policies list and the jobs socket")
 
 
-def test_train_from_the_page_watch_it_learn_and_cancel_it(open_page, training_data):
+def test_train_from_the_page_watch_it_learn_and_cancel_it(open_page, training_data, errors):
+    errors.expect(INVALID_REQUEST)
     page = open_page()
     _open_jobs(page)
     page.evaluate("(() => { const r = document.querySelector('input[name=recipe][value=scratch]');"
                   " r.checked = true; r.dispatchEvent(new Event('change')); })()")
     page.evaluate("document.querySelector('#train-card details').open = true")  # the advanced options
+    # a form the server refuses leaves no plan behind and nothing to start
+    page.fill("#train-epochs", "0")
+    page.locator("#train-epochs").dispatch_event("change")
+    wait_js(page, "document.getElementById('train-plan').dataset.refused === 'true' && "
+                  "document.getElementById('train-start-button').disabled", "the refused form's plan and Start disabled")
+    assert "cannot start" in page.locator("#train-plan").inner_text()
     page.fill("#train-epochs", "50")
     page.locator("#train-epochs").dispatch_event("change")
     wait_js(page, "document.getElementById('train-plan').dataset.episodes === '2' && "
                   "document.getElementById('train-plan').dataset.epochs === '50' && "
-                  "document.getElementById('train-plan').dataset.refused === 'false'", "the plan: two episodes, 50 epochs")
+                  "document.getElementById('train-plan').dataset.refused === 'false' && "
+                  "!document.getElementById('train-start-button').disabled", "the plan: two episodes, 50 epochs")
     assert "training loss" in page.locator("#train-plan").inner_text()  # no validation: the loss named for what it is
     click(page, "#train-start-button")
     wait_js(page, "!!document.getElementById('job-card').dataset.job", "the new job selected")

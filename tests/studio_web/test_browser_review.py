@@ -113,7 +113,8 @@ def test_trash_and_restore_from_the_page(open_page, studio_api, two_episodes):
     low, high = two_episodes
     page = open_page()
     _open_episodes(page)
-    _select(page, high)
+    _select(page, low)
+    _select(page, high)  # switching episodes redraws the plots without a page error (the fixture checks)
     click(page, "#label-trash")
     wait_js(page, "document.getElementById('labels').dataset.deleted === 'true'", "the episode trashed")
     wait_js(page, f"!document.querySelector(\"#episodes-table tr[data-id='{high}']\")", "its row gone from the list")

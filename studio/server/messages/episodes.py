@@ -80,4 +80,6 @@ class ExportResponse(BaseModel):
     file: str
     episodes: int
     steps: int
+    longest_steps: int = Field(description="the longest episode's steps: above ``steps``, the longer episodes "
+                                           "were cut to the shortest's length (EIPL's arrays are one length)")
     download_url: str

@@ -166,6 +166,9 @@ class RecordingState(_Response):
     max_steps: int | None = None
     last_episode_id: str | None = None
     last_error: str | None = None
+    last_end_reason: str | None = Field(None, description="why the last recording ended: stopped, finished (its "
+                                                          "steps or the demonstration done), reset, source changed, "
+                                                          "write failed")
 
 
 class LoopStats(_Response):

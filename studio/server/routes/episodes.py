@@ -153,7 +153,7 @@ def episodes_router(service: StudioService, view: StateView) -> APIRouter:
         out = library.data_dir / EXPORT_DIR / f"{body.name}.npz"
         result = _guard(lambda: library.export_npz(out, refs=ids, steps=body.steps))
         return e.ExportResponse(file=f"{EXPORT_DIR}/{result.path.name}", episodes=len(result.episode_ids),
-                                steps=result.steps, download_url=f"/api/exports/{result.path.name}")
+                                steps=result.steps, longest_steps=result.longest_steps, download_url=f"/api/exports/{result.path.name}")
 
     @router.get("/api/exports/{name}", response_class=FileResponse, responses=ERRORS)
     def download_export(name: Annotated[str, Path(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\.npz$")]) -> FileResponse:

@@ -167,6 +167,22 @@ def test_export_npz_writes_eipl_arrays(demo_folder, tmp_path, capsys):
     assert np.array_equal(arrays["joints"][2, :, 14:], episode.joint_torques_nm.astype(np.float32))
 
 
+def test_an_export_of_unequal_episodes_cuts_them_to_the_shortest_and_says_how_long_the_longest_was(tmp_path):
+    from types import SimpleNamespace
+
+    from studio.episodes.export import export_npz
+
+    def episode(steps):
+        return SimpleNamespace(steps=steps, images_left=np.zeros((steps, 8, 8, 3), np.uint8),
+                               images_right=np.zeros((steps, 8, 8, 3), np.uint8),
+                               joint_angles_rad=np.zeros((steps, 14)), joint_torques_nm=np.zeros((steps, 14)),
+                               metadata=SimpleNamespace(bed_height_cm=65.0, joint_names=[f"j{i}" for i in range(14)]))
+
+    result = export_npz([("long", episode(12)), ("short", episode(5))], tmp_path / "cut.npz")
+    assert (result.steps, result.longest_steps) == (5, 12)  # the page warns of the cut from these
+    assert np.load(result.path)["joints"].shape == (2, 5, 28)
+
+
 def test_export_of_a_split_with_no_episodes_is_a_clear_error(demo_folder, tmp_path, capsys):
     code, _, err = _run(capsys, "episodes", "export", "--out", str(tmp_path / "x.npz"), "--split", "train",
                         "--data", str(demo_folder))

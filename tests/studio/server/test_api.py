@@ -181,6 +181,7 @@ def test_record_start_stop_writes_an_indexed_episode(server, api):
     wait_until(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 8)
     stopped = api.post("/api/record/stop").json()
     assert stopped["recording"] is False and stopped["last_episode_id"] == episode_id
+    assert stopped["last_end_reason"] == "stopped"
     assert api.post("/api/record/stop").status_code == 409
     with EpisodeLibrary(server.config.data_dir) as library:
         episode = library.get(episode_id)
@@ -193,12 +194,24 @@ def test_recording_stops_by_itself_after_max_steps(server, api):
     episode_id = api.post("/api/record/start", json={"max_steps": 6}).json()["episode_id"]
     state = wait_until(lambda: (s := api.get("/api/state").json())["recording"] is False and s)
     assert state["recording_state"]["last_episode_id"] == episode_id
+    assert state["recording_state"]["last_end_reason"] == "finished"
 
     def indexed():
         with EpisodeLibrary(server.config.data_dir) as library:
             return [e for e in library.list() if e.id == episode_id]
 
     assert wait_until(indexed)[0].steps == 6
+
+
+def test_a_recording_ended_by_the_bed_height_is_saved_and_says_why(server, api):
+    episode_id = api.post("/api/record/start", json={"max_steps": None}).json()["episode_id"]
+    wait_until(lambda: api.get("/api/state").json()["recording_state"]["steps"] >= 3)
+    assert api.post("/api/bed_height", json={"bed_height_cm": 65}).status_code == 200
+    rec = api.get("/api/state").json()["recording_state"]
+    # the page announces an end it did not ask for from this reason (studio_web/app.js)
+    assert rec["recording"] is False and rec["last_episode_id"] == episode_id and rec["last_end_reason"] == "reset"
+    with EpisodeLibrary(server.config.data_dir) as library:
+        assert wait_until(lambda: [e for e in library.list() if e.id == episode_id] or library.refresh())[0].steps >= 3
 
 
 def test_the_scripted_demonstrator_drives_and_keeps_its_own_mode(api):

@@ -85,6 +85,19 @@ def test_the_shipped_policy_reaches_and_lifts_at_65_cm_and_the_rollout_is_a_labe
     assert at["driver"] == "policy" and len(at["points_current_px"]) == len(telemetry["points_current_px"])
     stats = api.get("/api/stats").json()
     assert stats["missed_deadlines"] == 0 or stats["control_steps"] > 0  # reported, judged by the bench
+    # the finished run is neither recorded again from midway (R) nor handed back (O): the scene and
+    # the library stay as the run left them
+    with EpisodeLibrary(server.config.data_dir) as library:
+        episodes = len(library.list())
+    ended = _state(api)
+    again = api.post("/api/record/start", json={"max_steps": None}, headers=DRIVER)
+    assert again.status_code == 409 and "recorded by Run" in again.json()["error"]
+    assert api.post("/api/autonomy/handback", headers=DRIVER).status_code == 409
+    now = _state(api)
+    assert not now["recording"] and now["source_done"] and now["step"] >= ended["step"]
+    assert np.allclose(now["joint_targets_rad"], ended["joint_targets_rad"], atol=1e-6)  # held, not reset
+    with EpisodeLibrary(server.config.data_dir) as library:
+        assert len(library.list()) == episodes
 
 
 def test_a_takeover_does_not_jump_records_who_drove_and_hands_back(api, server):

@@ -194,6 +194,7 @@ def test_the_mcap_downloads_and_the_filter_exports_as_npz(api, review_server):
     assert eid in response.headers["content-disposition"]
     export = api.post("/api/episodes/export", json={"query": {"bed_height_max_cm": 66.0}, "name": "two"}).json()
     assert export["episodes"] == 2 and export["file"] == "exports/two.npz"
+    assert export["steps"] == export["longest_steps"] == STEPS  # one length: nothing cut
     arrays = np.load(io.BytesIO(api.get(export["download_url"]).content))
     assert list(arrays["ids"]) == review_server.ids[:2] and arrays["joints"].shape[:2] == (2, STEPS)
     assert api.post("/api/episodes/export", json={"name": "../escape"}).status_code == 422

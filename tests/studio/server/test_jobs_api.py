@@ -107,6 +107,7 @@ def test_a_real_training_job_runs_streams_events_and_its_checkpoint_joins_the_po
     assert {"progress", "epoch", "state:running"} <= seen
     rows = api.get(f"/api/jobs/{job['id']}/curves").json()["rows"]
     assert [r["epoch"] for r in rows] == [1, 2] and all(r["train_image_loss"] > 0 for r in rows)
+    assert rows[-1]["validation_source"] == "validation"  # a held-out episode: the page names the curve validation
     policies = {p["path"]: p for p in api.get("/api/policies").json()["policies"]}
     mine = next(p for p in policies.values() if p["job_id"] == job["id"])
     assert mine["epochs"] == 2 and mine["episodes"] == 3 and mine["model"] == "sknet" and mine["recipe"] == "scratch"
