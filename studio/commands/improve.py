@@ -36,6 +36,14 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--rounds must be at least 1, got {args.rounds}")
     if not args.start.is_file():
         raise CommandError(f"--start {args.start}: no such checkpoint")
+    from policy.checkpoint import load_checkpoint
+    from policy.exceptions import PolicyError
+    from studio.commands.exceptions import one_line
+
+    try:
+        load_checkpoint(args.start)  # refused before anything is recorded or the folder is claimed
+    except PolicyError as exc:
+        raise CommandError(f"--start: {one_line(exc)}") from exc
     return run_recipe_command(improve_recipe(args.out, args.start, args.rounds, checked_threads(args)), args.json)
 
 

@@ -24,8 +24,8 @@ demonstrator's earlier descent, over the neck; with today's (``studio/teleop/scr
 run is a new, unmeasured draw.
 
 Seeds, epochs, learning rates and loss weights are the recipes' own, not options: they are what
-was measured. A cut-off rollout collection keeps what it recorded and records its scenes again
-when rerun: start over in a fresh folder for the recipe's exact data.
+was measured. A recording step (demonstrations, a rollout collection) cut off and rerun first
+moves what the cut-off attempt recorded to the library's trash, then records the step again.
 """
 
 from __future__ import annotations
@@ -58,8 +58,9 @@ def palm_weights(weights: str) -> tuple[str, str]:
 
 def demonstration_steps(data: Path, suffix: str = "") -> list[Step]:
     """Nine scripted demonstrations (3 per training height), three more for validation, labelled so."""
-    return [Commands(f"demos{suffix}", (("demo", "--episodes", "9", "--data", str(data)),)),
-            Commands(f"validation_demos{suffix}", (("demo", "--episodes", "3", "--seed", "100", "--data", str(data)),)),
+    return [Commands(f"demos{suffix}", (("demo", "--episodes", "9", "--data", str(data)),), data),
+            Commands(f"validation_demos{suffix}", (("demo", "--episodes", "3", "--seed", "100", "--data", str(data)),),
+                     data),
             LabelValidation(f"validation_labels{suffix}", data)]
 
 
@@ -72,9 +73,9 @@ def improve_round(out_dir: Path, n: int, start: Path, threads: int) -> list[Step
                 "--rollouts", str(rollouts), "--seed", str(seed), *along, *LEAD)
 
     return [*demonstration_steps(data, str(n)),
-            Commands(f"anywhere{n}", (dagger(60, 30),)),
-            Commands(f"head_end{n}", (dagger(30, 31, "--min-along-cm", "1.5", "--along-side", "head"),)),
-            Commands(f"foot_end{n}", (dagger(30, 32, "--min-along-cm", "1.5", "--along-side", "feet"),)),
+            Commands(f"anywhere{n}", (dagger(60, 30),), data),
+            Commands(f"head_end{n}", (dagger(30, 31, "--min-along-cm", "1.5", "--along-side", "head"),), data),
+            Commands(f"foot_end{n}", (dagger(30, 32, "--min-along-cm", "1.5", "--along-side", "feet"),), data),
             # the checkpoints name the lead their rollouts were driven with
             Training(f"ft{n}", out_dir / f"ft{n}", IMPROVE_EPOCHS, data, ("--init", str(start)),
                      ("--set", f"learning_rate={LR}", "--threads", str(threads), *palm_weights(PALM2S),
@@ -116,7 +117,7 @@ def dagger_chain_steps(out_dir: Path, threads: int, model: str = DEFAULT_MODEL) 
         return Commands(name, tuple(("dagger", "--checkpoint", str(checkpoint), "--data", str(data),
                                      "--bed-heights", heights, "--rollouts", str(rollouts), "--beta", beta,
                                      "--seed", str(seed), *options)
-                                    for heights, rollouts in groups))
+                                    for heights, rollouts in groups), data)
 
     def soup(name: str, a: Path, b: Path) -> Average:
         return Average(name, out_dir / f"{name}.pt", (a, b))

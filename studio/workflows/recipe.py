@@ -142,14 +142,52 @@ class Step(ABC):
 
 @dataclass(frozen=True)
 class Commands(Step):
-    """``studio`` commands run in order (each a verb and its options)."""
+    """``studio`` commands run in order (each a verb and its options).
+
+    ``data``: the library the commands record into. The episodes it holds when the step starts
+    are noted (``OUT/.steps/NAME.before``); a step cut off and run again first moves what its
+    cut-off attempt recorded to the library's trash, so the rerun records exactly the step's
+    episodes (not a partial demonstration or rollout beside a full set of new ones).
+    """
 
     name: str
     commands: tuple[tuple[str, ...], ...]
+    data: Path | None = None
 
     def run(self, runner: StepRunner) -> None:
+        before = runner.out_dir / STEPS_DIR / f"{self.name}.before"
+        if self.data is not None:
+            if before.exists():
+                self._trash_since(runner, before)
+            else:
+                before.write_text(json.dumps(_episode_ids(runner, self.name, self.data)) + "\n", encoding="utf-8")
         for args in self.commands:
             runner.studio(args)
+        before.unlink(missing_ok=True)
+
+    def _trash_since(self, runner: StepRunner, before: Path) -> None:
+        try:
+            kept = set(json.loads(before.read_text(encoding="utf-8")))
+        except (OSError, ValueError) as exc:
+            raise RecipeError(f"step {self.name}: {before} is unreadable ({exc}); give a fresh --out") from exc
+        partial = [i for i in _episode_ids(runner, self.name, self.data) if i not in kept]
+        if partial:
+            runner.log(f"{self.name}: cut off before; moving its {len(partial)} episode(s) to the trash "
+                       "and recording the step again")
+            runner.studio(["episodes", "delete", *partial, "--data", self.data])
+
+
+def _episode_ids(runner: StepRunner, step: str, data: Path) -> list[str]:
+    """The live episodes of ``data``, oldest first (``studio episodes list --json``); none before
+    the folder exists (the first recording makes it)."""
+    if not Path(data).exists():
+        return []
+    listed = runner.studio(["episodes", "list", "--data", data, "--json"], capture=True)
+    try:
+        return [str(e["id"]) for e in json.loads(listed.stdout)["episodes"]]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise RecipeError(f"step {step}: `studio episodes list --json` printed no episode list "
+                          f"({type(exc).__name__}: {exc})") from exc
 
 
 @dataclass(frozen=True)
@@ -197,14 +235,7 @@ class LabelValidation(Step):
     training_episodes: int = 9
 
     def run(self, runner: StepRunner) -> None:
-        listed = runner.studio(["episodes", "list", "--data", self.data, "--json"], capture=True)
-        try:
-            episodes = json.loads(listed.stdout)["episodes"]
-            ids = [str(e["id"]) for e in episodes[self.training_episodes:]]
-        except (ValueError, KeyError, TypeError) as exc:
-            raise RecipeError(f"step {self.name}: `studio episodes list --json` printed no episode list "
-                              f"({type(exc).__name__}: {exc})") from exc
-        for episode_id in ids:
+        for episode_id in _episode_ids(runner, self.name, self.data)[self.training_episodes:]:
             runner.studio(["episodes", "label", episode_id, "--split", "validation", "--data", self.data])
 
 

@@ -27,9 +27,10 @@ START = "policy/pretrained/sknet_13xs.pt"  # relative: the recipes pass it on as
 # exits FAKE_RESUME_RC (0: resumed; otherwise refused, as for changed episodes).
 FAKE_STUDIO = r"""#!/usr/bin/env bash
 echo "$*" >> "$FAKE_LOG"
-out=; resume=0; prev=
+out=; data=; resume=0; prev=
 for a in "$@"; do
     [ "$prev" = --out ] && out=$a
+    [ "$prev" = --data ] && data=$a
     [ "$a" = --resume ] && resume=1
     prev=$a
 done
@@ -40,6 +41,7 @@ case "$1" in
         [ "$out" = "${FAKE_CUT:-}" ] && { echo "training cut off" >&2; exit 1; }
         exit 0 ;;
     average) touch "$out" ;;
+    demo|dagger) mkdir -p "$data" ;;
     episodes) [ "$2" = list ] && echo '{"episodes": []}' ;;
 esac
 exit 0
@@ -121,8 +123,9 @@ def test_the_headline_chain_trains_what_the_record_says_then_improves_13xs(chain
     out, run = chain
     done, calls = run("headline", "--threads", "1")
     assert done.returncode == 0, done.stderr
-    assert calls[:3] == [f"demo --episodes 9 --data {out}/data", f"demo --episodes 3 --seed 100 --data {out}/data",
-                         f"episodes list --data {out}/data --json"]
+    listing = f"episodes list --data {out}/data --json"  # each recording step notes the library first
+    assert calls[:4] == [f"demo --episodes 9 --data {out}/data", listing,  # (none before the folder exists)
+                         f"demo --episodes 3 --seed 100 --data {out}/data", listing]
     names = [c.split(" --out ")[1].split()[0].removeprefix(f"{out}/") for c in trainings(calls)]
     assert names == ["it0", "it1", "it2", "it3", "it4", "it5b", "it6", "it7", "it9w", "it10s", "it11s", "it12",
                      "it13xs", "ft1", "ft2"]
@@ -208,14 +211,17 @@ def test_one_round_of_the_fine_tune_stops_after_round_one_and_other_counts_are_r
 
 def test_a_missing_start_another_start_or_bad_threads_are_refused_in_one_line(chain, tmp_path):
     out, run = chain
+    text = tmp_path / "ls.txt"
+    text.write_text("not a checkpoint\n")
     for args, message in ((("--start", str(tmp_path / "none.pt")), "--start"),
+                          (("--start", str(text)), "--start: "),  # read before anything is recorded
                           (("--start", START, "--threads", "0"), "--threads must be at least 1")):
         refused, calls = run("improve", *args)
         assert refused.returncode == 2 and calls == []
         assert len(refused.stderr.splitlines()) == 1 and message in refused.stderr
     run("improve", "--start", START, "--rounds", "1")
     other = tmp_path / "other.pt"
-    other.touch()
+    other.write_bytes((ROOT / START).read_bytes())
     # the folder's steps were driven by the first start: going on from another would mix two recipes
     refused, calls = run("improve", "--start", str(other))
     assert refused.returncode == 2 and calls == []
@@ -252,6 +258,7 @@ def test_the_validation_labels_go_to_the_episodes_after_the_first_nine(tmp_path)
                     f"[ \"$1 $2\" = 'episodes list' ] && echo '{json.dumps({'episodes': [{'id': i} for i in ids]})}'\n"
                     "exit 0\n")
     fake.chmod(0o755)
+    (tmp_path / "data").mkdir()
     recipe = Recipe("labels", tmp_path / "run", (LabelValidation("validation_labels", tmp_path / "data"),),
                     checkpoint=tmp_path / "none.pt")
     summary = run_recipe(recipe, command=[str(fake)], log=lambda _: None)
@@ -295,3 +302,34 @@ def test_real_studio_children_record_and_label_a_demonstration(tmp_path, monkeyp
                             capture_output=True, text=True, check=True, timeout=120)
     splits = [e["labels"]["split"] for e in json.loads(listed.stdout)["episodes"]]
     assert splits == [None, "validation"]
+
+
+def test_a_recording_step_cut_off_and_rerun_trashes_its_partial_episodes_first(tmp_path, monkeypatch):
+    # real `studio` children: the first attempt records one demonstration, then fails (a cut-off step);
+    # the rerun moves that one to the trash and records the step's two, so the library holds exactly those
+    monkeypatch.delenv(COMMAND_ENV, raising=False)
+    monkeypatch.setenv("PYTHONPATH", str(ROOT))
+    monkeypatch.chdir(ROOT)
+    data, run_dir = tmp_path / "data", tmp_path / "run"
+    demo = ("demo", "--steps", "5", "--data", str(data))
+    cut = Recipe("real", run_dir, (Commands("demos", ((*demo, "--episodes", "1"), ("nothing",)), data),),
+                 checkpoint=tmp_path / "none.pt")
+    with pytest.raises(RecipeError, match="step demos"):
+        run_recipe(cut, log=lambda _: None)
+
+    def listed(*flags):
+        out = subprocess.run([sys.executable, "-m", "studio", "episodes", "list", "--data", str(data), "--json", *flags],
+                             capture_output=True, text=True, check=True, timeout=120).stdout
+        return [e["id"] for e in json.loads(out)["episodes"]]
+
+    partial = listed()
+    assert len(partial) == 1
+    lines = []
+    rerun = Recipe("real", run_dir, (Commands("demos", ((*demo, "--episodes", "2"),), data),),
+                   checkpoint=tmp_path / "none.pt")
+    assert run_recipe(rerun, log=lines.append).ran == 1
+    live = listed()
+    assert len(live) == 2 and partial[0] not in live and listed("--trashed") == partial
+    assert any("moving its 1 episode(s) to the trash" in line for line in lines)
+    assert not (run_dir / ".steps" / "demos.before").exists() and (run_dir / ".steps" / "demos").exists()
+
