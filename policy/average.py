@@ -105,6 +105,9 @@ def save_average(out: str | os.PathLike, paths: Sequence[str | os.PathLike],
     if out.exists():
         raise CheckpointError(f"{out} exists; choose another --out (an average never overwrites a file)")
     averaged = average_checkpoints(paths, weights)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(out, averaged.build_model(), averaged.metadata)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(out, averaged.build_model(), averaged.metadata)
+    except OSError as exc:
+        raise CheckpointError(f"--out {out}: cannot write it ({exc.strerror or exc})") from exc
     return averaged

@@ -573,7 +573,10 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if anchor is not None:
         trainer.set_anchor(anchor.state_dict)
     if ranks.main:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise RunDirError(f"--out {run_dir}: cannot make the run folder ({exc.strerror or exc})") from exc
         (run_dir / CONFIG_FILE).write_text(trainer.config.model_dump_json(indent=2) + "\n")
     run_epochs(trainer, run_dir, elapsed, on_epoch if ranks.main else None, on_step if ranks.main else None)
     return TrainResult(run_dir=run_dir, best_checkpoint=best_path, last_checkpoint=last_path,

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 from studio.commands.exceptions import CommandError
+from studio.commands.options import seed_number
 
 
 def _sim(args: argparse.Namespace) -> dict:
@@ -101,7 +102,7 @@ DURING_TRAINING = frozenset({"teleop"})
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("which", choices=sorted(BENCHES), help="what to measure")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_number, default=0)
     parser.add_argument("--during-training", action="store_true",
                         help="teleop only: measure while a training job runs on the same machine, and how much "
                              "slower its epochs get (about a minute more)")

@@ -17,7 +17,7 @@ from studio.commands.exceptions import CommandError, option_error
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from studio.commands.options import add_drive_arguments, add_noise_arguments, add_scene_arguments
+    from studio.commands.options import add_drive_arguments, add_noise_arguments, add_scene_arguments, seed_number
     from studio.episodes.library import DEFAULT_DATA_DIR
     from studio.workflows.dagger import RolloutSettings
 
@@ -32,7 +32,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--beta", type=float, default=defaults.beta, metavar="B",
                         help="share of the demonstrator in the executed command, 0..1 "
                              f"(default {defaults.beta:g}; 0: the policy alone)")
-    parser.add_argument("--seed", type=int, default=defaults.seed, help="seeds the scenes")
+    parser.add_argument("--seed", type=seed_number, default=defaults.seed, help="seeds the scenes")
     add_scene_arguments(parser, "scenes")
     add_noise_arguments(parser, "each rollout", "; DART-style noise injection, the demonstrator's episode "
                                                 "recorded without it")

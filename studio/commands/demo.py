@@ -6,7 +6,7 @@ import argparse
 import json
 
 from studio.commands.exceptions import CommandError, one_line
-from studio.commands.options import open_library, parse_bed_heights
+from studio.commands.options import open_library, parse_bed_heights, seed_number
 from studio.episodes.library import DEFAULT_DATA_DIR
 from studio.core.progress import bar
 from studio.workflows.demo import TRAINING_BED_HEIGHTS_CM, record_scripted_episodes
@@ -20,7 +20,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                         metavar="CM,CM,..", help="bed heights to cycle through (default: 59,65,71)")
     parser.add_argument("--data", default=DEFAULT_DATA_DIR, metavar="DIR",
                         help=f"data folder (default: {DEFAULT_DATA_DIR}/)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode i uses seed+i)")
+    parser.add_argument("--seed", type=seed_number, default=0, help="seed of the first episode (episode i uses seed+i)")
     parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help=f"steps per episode (default {EPISODE_STEPS})")
     parser.add_argument("--operator", default="", help="name written into the episodes' metadata")
     parser.add_argument("--json", action="store_true", help='print {"episodes": [...]} when done')

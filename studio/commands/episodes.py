@@ -85,6 +85,8 @@ def _run(args: argparse.Namespace, action) -> int:
     library = open_library(args.data)
     try:
         return action(library)
+    except BrokenPipeError:
+        raise  # the reader left early (`| head`): main's quiet exit, not an error of ours
     except (EpisodeLibraryError, RecordingError, ValidationError, ValueError, OSError) as exc:
         raise CommandError(one_line(exc)) from exc
     finally:

@@ -10,7 +10,12 @@ from pathlib import Path
 from studio.core.progress import ProgressLines, bar
 
 
+#: the most control steps a trial may run (60 s at 20 Hz; the task takes 13)
+MAX_TRIAL_STEPS = 1200
+
+
 def _heights(text: str) -> tuple[float, ...]:
+    from studio.sim.exceptions import InvalidSetting
     from studio.sim.world import check_bed_height
 
     try:
@@ -19,16 +24,18 @@ def _heights(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"bed heights must be numbers in cm, e.g. 56,59,62 (got {text!r})") from exc
     if not values:
         raise argparse.ArgumentTypeError("give at least one bed height")
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"each bed height once (got {text!r}): a height given twice is counted twice")
     for v in values:
         try:
             check_bed_height(v)
-        except ValueError as exc:
+        except (ValueError, InvalidSetting) as exc:
             raise argparse.ArgumentTypeError(str(exc)) from exc
     return values
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    from studio.commands.options import add_drive_arguments, add_noise_arguments, add_scene_arguments
+    from studio.commands.options import add_drive_arguments, add_noise_arguments, add_scene_arguments, seed_number
 
     src = parser.add_mutually_exclusive_group(required=True)
     src.add_argument("--policy", choices=["scripted"], help="evaluate the scripted demonstrator")
@@ -42,7 +49,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--trials", type=int, default=30, help="trials per bed height (default 30)")
     parser.add_argument("--bed-heights", type=_heights, default=(56.0, 59.0, 62.0, 65.0, 68.0, 71.0),
                         help="comma-separated cm (default 56,59,62,65,68,71; known: 59,65,71)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=seed_number, default=0,
                         help="seeds mannequin placement, demonstrator variation and the --noise-rad push")
     parser.add_argument("--workers", type=int, default=None, help="parallel processes (default: CPU count)")
     parser.add_argument("--steps", type=int, default=260, help="control steps per trial (default 260 = 13 s)")
@@ -89,6 +96,12 @@ def run(args: argparse.Namespace) -> int:
         raise option_error(exc, SCENE_OPTION_NAMES, model_level="min_along_body_m") from exc
     if args.plots is not None:
         _check_plots_dir(args.plots)
+    if args.trials_out is not None:
+        _check_trials_file(args.trials_out)
+    if not 1 <= args.steps <= MAX_TRIAL_STEPS:
+        raise CommandError(f"--steps must be 1-{MAX_TRIAL_STEPS} control steps, got {args.steps}")
+    if args.workers is not None and args.workers < 1:
+        raise CommandError(f"--workers must be at least 1, got {args.workers}")
     if args.ensemble and args.checkpoint is None:
         raise CommandError("--ensemble needs --checkpoint (the first policy of the ensemble)")
     if args.checkpoint is not None:
@@ -207,6 +220,16 @@ def _check_plots_dir(path: Path) -> None:
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise CommandError(f"--plots: cannot write into {parent}")
+
+
+def _check_trials_file(path: Path) -> None:
+    """Refuse, before any trial, a --trials-out file that cannot be written (not after the trials)."""
+    from studio.commands.exceptions import CommandError
+
+    if path.is_dir():
+        raise CommandError(f"--trials-out: {path} is a folder; give a file (e.g. {path / 'trials.jsonl'})")
+    if not path.parent.is_dir() or not os.access(path.parent, os.W_OK | os.X_OK):
+        raise CommandError(f"--trials-out: cannot write into {path.parent} (it must be an existing, writable folder)")
 
 
 def _check_ensemble(paths) -> None:

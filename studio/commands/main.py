@@ -46,12 +46,13 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     command = argv[0] if argv and argv[0] in COMMANDS else None
-    parser = build_parser(only=command) if command else _help_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0 if not argv else 2
     try:
+        # building the parser imports the command's module: a Ctrl-C then is an interrupt too
+        parser = build_parser(only=command) if command else _help_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 0 if not argv else 2
         return int(args.func(args) or 0)
     except CommandError as exc:
         print(f"studio {command}: error: {exc}", file=sys.stderr)

@@ -36,6 +36,22 @@ def comma_separated(convert, what: str):
     return parse
 
 
+#: the largest seed: numpy's generators take 0 .. 2**32 - 1, and the episode index stores it
+SEED_MAX = 2**32 - 1
+
+
+def seed_number(text: str) -> int:
+    """An argparse ``type`` for ``--seed``: a whole number from 0 to :data:`SEED_MAX` (a larger one
+    would be written into an episode and then fail every read of the library's index)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number from 0 to {SEED_MAX}, got {text!r}") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number from 0 to {SEED_MAX}, got {text}")
+    return value
+
+
 def open_library(data_dir: str, command: str = "episodes", create: bool = False) -> EpisodeLibrary:
     """Open (and recover) the data folder, printing its warnings and recoveries on stderr."""
     from studio.episodes.exceptions import EpisodeLibraryError

@@ -21,6 +21,7 @@ from typing import Any
 
 from policy.config import CONFIG_FILE, TrainConfig
 from studio.commands.exceptions import CommandError
+from studio.commands.options import seed_number
 from studio.commands.settings import (
     check_path,
     format_settings,
@@ -59,7 +60,7 @@ def register(parser: argparse.ArgumentParser) -> None:
                              f"--init CKPT --tag takeover --imitate operator (default {defaults.imitate})")
     parser.add_argument("--epochs", type=int, metavar="N",
                         help=f"epochs (default {defaults.epochs}; with --resume: the new total)")
-    parser.add_argument("--seed", type=int, metavar="N", help=f"seeds initialisation, shuffling and augmentation "
+    parser.add_argument("--seed", type=seed_number, metavar="N", help=f"seeds initialisation, shuffling and augmentation "
                                                  f"(default {defaults.seed})")
     parser.add_argument("--out", metavar="RUN_DIR",
                         help="run folder: config.json, log.jsonl, best.pt, last.pt, epoch_NNNN.pt snapshots")

@@ -39,7 +39,7 @@ class EpisodeSummary(BaseModel):
     steps: int
     bed_height_cm: float
     source: str
-    seed: int | None = None
+    seed: int | None = Field(default=None, ge=0, le=2**63 - 1)  # SQLite's integer
     operator: str = ""
     software_version: str = ""
     model_hash: str | None = None

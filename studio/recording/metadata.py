@@ -66,7 +66,8 @@ class EpisodeMetadata(_McapRecord):
     episode_id: str
     bed_height_cm: float
     source: str
-    seed: int | None = None
+    # SQLite's integer (the library's index); numpy's generators take at most 2**32 - 1
+    seed: int | None = Field(default=None, ge=0, le=2**63 - 1)
     operator: str = ""
     software_version: str
     model_hash: str | None = None

@@ -286,7 +286,10 @@ def run_recipe(recipe: Recipe, command: Sequence[str] | None = None, log: Callab
     """
     log = log or stderr_log(recipe.name)
     steps_dir = recipe.out_dir / STEPS_DIR
-    steps_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        steps_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise RecipeError(f"--out {recipe.out_dir}: cannot make the run folder ({exc.strerror or exc})") from exc
     _claim(recipe, steps_dir / IDENTITY_FILE)
     runner = StepRunner(recipe.out_dir, command or studio_command(), log)
     started = time.monotonic()

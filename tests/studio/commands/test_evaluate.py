@@ -182,6 +182,23 @@ def test_eval_plots_into_a_file_is_refused_before_any_trial(tmp_path):
     assert taken.read_text() == "mine" and not (tmp_path / "trials.jsonl").exists()
 
 
+@pytest.mark.parametrize("args, message", [
+    (("--trials-out", "{tmp}"), "--trials-out: {tmp} is a folder"),  # was a traceback after every trial
+    (("--trials-out", "{tmp}/no/such/trials.jsonl"), "--trials-out: cannot write into"),
+    (("--bed-heights", "59,59"), "each bed height once"),  # was counted twice
+    (("--bed-heights", "10"), "bed height must be within 54-73 cm"),
+    (("--steps", "0"), "--steps must be 1-1200"),
+    (("--workers", "0"), "--workers must be at least 1"),
+])
+def test_bad_eval_options_are_refused_in_one_line_before_any_trial(tmp_path, args, message):
+    args = tuple(a.format(tmp=tmp_path) for a in args)
+    proc = _studio("eval", "--policy", "scripted", "--trials", "1", "--bed-heights", "59", "--json", *args)
+    assert proc.returncode == 2 and proc.stdout == ""
+    # one line of error (argparse's own refusals print the usage above it)
+    assert message.format(tmp=tmp_path) in proc.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in proc.stderr
+
+
 def test_eval_of_the_shipped_policy_plots_its_a_b_per_modality_too(tmp_path):
     """The shipped SKNet policy, one trial at 65 cm: all three PNGs, and the trial's record holds a
     and b = 1 - a per step for the angle and torque modalities."""

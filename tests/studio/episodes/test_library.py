@@ -199,6 +199,15 @@ def test_show_reports_metadata_and_labels(demo_folder, capsys):
     assert shown["phase_changes"] == [{"step": 1, "phase": "reach"}]
 
 
+@pytest.mark.parametrize("seed", ["99999999999999999999", "-1", "1e20"])
+def test_demo_refuses_a_seed_out_of_range_and_writes_nothing(tmp_path, capsys, seed):
+    # such a seed was written into the episode, then failed every read of the folder's index
+    with pytest.raises(SystemExit) as exit_:
+        _run(capsys, "demo", "--episodes", "1", "--seed", seed, "--data", str(tmp_path))
+    assert exit_.value.code == 2 and "a seed is a whole number from 0 to 4294967295" in capsys.readouterr().err
+    assert list(tmp_path.glob("*.mcap")) == []
+
+
 def test_demo_refuses_bed_heights_out_of_range(tmp_path, capsys):
     code, _, err = _run(capsys, "demo", "--episodes", "1", "--bed-heights", "59,90", "--data", str(tmp_path))
     assert code == 2 and "90" in err and len(err.strip().splitlines()) == 1

@@ -333,3 +333,11 @@ def test_a_recording_step_cut_off_and_rerun_trashes_its_partial_episodes_first(t
     assert any("moving its 1 episode(s) to the trash" in line for line in lines)
     assert not (run_dir / ".steps" / "demos.before").exists() and (run_dir / ".steps" / "demos").exists()
 
+
+
+def test_a_run_folder_that_cannot_be_made_is_refused_in_one_line(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    recipe = Recipe("r", blocker / "run", (Commands("first", (("nothing",),)),), checkpoint=tmp_path / "x.pt")
+    with pytest.raises(RecipeError, match=r"--out .*/a_file/run: cannot make the run folder"):
+        run_recipe(recipe, command=["false"], log=lambda _: None)
