@@ -537,7 +537,7 @@ def train(config: TrainConfig, run_dir: str | os.PathLike, resume: bool = False,
     if own_library:
         from studio.episodes import EpisodeLibrary
 
-        library = EpisodeLibrary(config.data_dir)
+        library = EpisodeLibrary(config.data_dir, create=False)  # a mistyped --data is refused, not made
     try:
         if previous is not None:
             meta = previous.metadata

@@ -167,6 +167,21 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return validated(TrainConfig, data, sources, LIST_HINT)
 
 
+def _same_data(args: argparse.Namespace) -> bool:
+    """``--data`` names the folder the run in ``--out`` was started on (its config.json), or is not given."""
+    from pathlib import Path
+
+    from pydantic import ValidationError
+
+    if args.data is None:
+        return True
+    try:
+        saved = TrainConfig.model_validate_json((Path(args.out) / CONFIG_FILE).read_text()).data_dir
+    except (OSError, ValidationError, TypeError):
+        return False
+    return Path(saved).resolve() == Path(args.data).resolve()
+
+
 def _saved_kind(run_dir: str) -> str | None:
     """The model kind of the run in ``run_dir`` (its config.json), for the progress bar; None if unreadable."""
     from pathlib import Path
@@ -206,13 +221,28 @@ def _train(args: argparse.Namespace) -> int:
     from studio.recording import RecordingError
 
     if args.resume:
-        if args.config or args.overrides or args.imitate:
-            raise CommandError("a resumed run keeps the drive it names and the rest of the settings it was "
-                               "started with (its config.json): give --config, --set and --imitate to a new run")
+        # everything but the epoch total is the run's own (its config.json): an option that would change
+        # it is refused rather than silently dropped
+        given = [flag for flag, value in (("--config", args.config), ("--set", args.overrides),
+                                          ("--imitate", args.imitate), ("--model", args.model), ("--init", args.init),
+                                          ("--data", args.data if not _same_data(args) else None),
+                                          ("--episodes", args.episodes),
+                                          ("--validation-episodes", args.validation_episodes),
+                                          ("--success-only", args.success_only), ("--tag", args.tag),
+                                          ("--source", args.source), ("--seed", args.seed))
+                 if value is not None and value is not False and value != []]
+        if given:
+            raise CommandError(f"a resumed run keeps the drive it names, its data, model and the rest of the "
+                               f"settings it was started with (its config.json); {', '.join(given)} would change "
+                               f"them: give "
+                               f"{'it' if len(given) == 1 else 'them'} to a new run (only --epochs changes on a resume)")
         # only the epoch total is taken on a resume (policy.train.train); the rest is the run's
         config = TrainConfig(epochs=args.epochs) if args.epochs is not None else TrainConfig()
         kind = _saved_kind(args.out) or config.model.kind
         done = len(read_log(args.out))
+        if args.epochs is not None and args.epochs < done:
+            raise CommandError(f"--epochs {args.epochs}: the run in {args.out} has trained {done} epochs already "
+                               "(--epochs is the new total: give a larger one to go on)")
     else:
         config = config_from_args(args)
         kind = config.model.kind

@@ -55,6 +55,8 @@ def export_npz(episodes: list[tuple[str, EpisodeData]], out_path: str | os.PathL
     out = Path(out_path)
     if out.suffix != ".npz":
         out = out.with_name(out.name + ".npz")
+    if out.is_dir():
+        raise ValueError(f"{out} is a folder; give a file to export into (e.g. {out / 'train.npz'})")
     out.parent.mkdir(parents=True, exist_ok=True)
     arrays = {
         "images_left": np.stack([d.images_left[:t] for _, d in episodes]),
@@ -66,7 +68,10 @@ def export_npz(episodes: list[tuple[str, EpisodeData]], out_path: str | os.PathL
         "joint_names": np.asarray(episodes[0][1].metadata.joint_names),
     }
     temp = out.with_name(f".{out.name}.tmp")
-    with open(temp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(temp, out)
+    try:
+        with open(temp, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(temp, out)
+    finally:
+        temp.unlink(missing_ok=True)  # a failed write leaves nothing behind
     return ExportResult(out, tuple(eid for eid, _ in episodes), t, max(lengths.values()))

@@ -166,6 +166,10 @@ def test_input_mixing_attention_and_right_point_options_reach_the_run_and_the_mo
 
 
 def test_train_errors_are_one_line(tmp_path, capsys):
+    # a mistyped data folder is refused, and not made
+    assert studio_main(["train", "--data", str(tmp_path / "typo"), "--out", str(tmp_path / "run")]) == 2
+    assert "data folder" in capsys.readouterr().err and not (tmp_path / "typo").exists()
+    (tmp_path / "empty").mkdir()
     assert studio_main(["train", "--data", str(tmp_path / "empty"), "--out", str(tmp_path / "run")]) == 2
     assert "no training episodes" in capsys.readouterr().err
     assert studio_main(["train", "--data", str(tmp_path / "empty"), "--episodes", "nope", "--out",
@@ -559,6 +563,14 @@ def test_drive_options_given_to_train_are_named_by_its_checkpoints_over_the_star
                         "drive.torque_feedforward=none"]) == 2
     err = capsys.readouterr().err
     assert "keeps the drive it names" in err and len(err.strip().splitlines()) == 1
+    assert len(read_log(run_dir)) == 2
+    # the options that name data or a model were dropped on a resume, silently; now refused too
+    assert studio_main(["train", "--resume", "--epochs", "3", "--out", str(run_dir), "--model", "baseline",
+                        "--data", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--model, --data would change them" in err and len(err.strip().splitlines()) == 1
+    assert studio_main(["train", "--resume", "--epochs", "1", "--out", str(run_dir)]) == 2  # fewer than it has
+    assert "has trained 2 epochs already" in capsys.readouterr().err
     assert len(read_log(run_dir)) == 2
     assert studio_main([*base, "--out", str(tmp_path / "bad"), "--set", "drive.temporal_ensemble=0.5"]) == 2
     err = capsys.readouterr().err

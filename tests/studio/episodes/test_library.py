@@ -178,6 +178,10 @@ def test_an_export_of_unequal_episodes_cuts_them_to_the_shortest_and_says_how_lo
                                joint_angles_rad=np.zeros((steps, 14)), joint_torques_nm=np.zeros((steps, 14)),
                                metadata=SimpleNamespace(bed_height_cm=65.0, joint_names=[f"j{i}" for i in range(14)]))
 
+    (tmp_path / "taken.npz").mkdir()
+    with pytest.raises(ValueError, match="is a folder"):
+        export_npz([("long", episode(12))], tmp_path / "taken.npz")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.npz"]  # nothing left half-written
     result = export_npz([("long", episode(12)), ("short", episode(5))], tmp_path / "cut.npz")
     assert (result.steps, result.longest_steps) == (5, 12)  # the page warns of the cut from these
     assert np.load(result.path)["joints"].shape == (2, 5, 28)
