@@ -196,6 +196,9 @@ def _label(args: argparse.Namespace) -> int:
             changes["notes"] = args.notes
         if args.split is not None:
             changes["split"] = None if args.split == "unset" else args.split
+        both = sorted(set(args.tag) & set(args.untag))
+        if both:
+            raise CommandError(f"--tag and --untag both name {', '.join(both)}: give each tag to one of them")
         if args.tag or args.untag:
             tags = [t for t in current.labels.tags if t not in args.untag]
             changes["tags"] = tuple(tags + [t for t in args.tag if t not in tags])
@@ -212,9 +215,13 @@ def _delete_or_restore(args: argparse.Namespace) -> int:
     def action(library: EpisodeLibrary) -> int:
         summaries = [library.get(ref) for ref in args.episodes]  # all valid before touching any
         for s in summaries:
-            if args.action == "delete":
+            if args.action == "delete" and s.deleted:
+                print(f"{s.id} is in the trash already ({library.trash_dir}; studio episodes restore {s.id})")
+            elif args.action == "delete":
                 library.delete(s.id)
                 print(f"deleted {s.id} (moved to {library.trash_dir}; studio episodes restore {s.id})")
+            elif not s.deleted:
+                print(f"{s.id} is not in the trash: nothing to restore")
             else:
                 library.restore(s.id)
                 print(f"restored {s.id}")
@@ -234,8 +241,11 @@ def _reindex(args: argparse.Namespace) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     def action(library: EpisodeLibrary) -> int:
-        refs = [r for r in (args.ids or "").split(",") if r.strip()]
-        result = library.export_npz(args.out, refs=[r.strip() for r in refs] or None, split=args.split,
+        refs = [r.strip() for r in (args.ids or "").split(",") if r.strip()]
+        twice = sorted({r for r in refs if refs.count(r) > 1})
+        if twice:
+            raise CommandError(f"--ids names {', '.join(twice)} twice: each episode once")
+        result = library.export_npz(args.out, refs=refs or None, split=args.split,
                                     success_only=args.success_only, steps=args.steps)
         if args.json:
             print(json.dumps({"path": str(result.path), "episodes": list(result.episode_ids), "steps": result.steps}))

@@ -161,7 +161,13 @@ def add_scene_arguments(parser: argparse.ArgumentParser, what: str) -> None:
 
 
 def scene_options(args: argparse.Namespace) -> dict:
-    """The parsed scene options as :class:`~studio.evaluation.scenes.SceneDraw` fields (metres)."""
+    """The parsed scene options as :class:`~studio.evaluation.scenes.SceneDraw` fields (metres); the
+    placement's range is checked here, in the option's own centimetres."""
+    from studio.evaluation.scenes import MAX_PLACEMENT_XY_M
+
+    most_cm = MAX_PLACEMENT_XY_M * 100
+    if not 0.0 <= args.placement_cm <= most_cm:  # also refuses nan
+        raise CommandError(f"--placement-cm must be within 0-{most_cm:g} cm, got {args.placement_cm:g}")
     return {"placement_xy_m": args.placement_cm / 100, "min_along_body_m": args.min_along_cm / 100,
             "along_side": args.along_side}
 

@@ -85,16 +85,29 @@ def test_bad_labels_are_refused_in_one_line_and_change_nothing(data, capsys):
     assert _digests(data) == before
 
 
+def test_a_tag_both_added_and_removed_or_an_id_exported_twice_is_refused(data, capsys, tmp_path):
+    first = _list_json(capsys, data)[0]["id"]
+    code, _, err = _run(capsys, "episodes", "label", first, "--tag", "x", "--untag", "x", "--data", str(data))
+    assert code == 2 and "--tag and --untag both name x" in err
+    assert "x" not in _list_json(capsys, data)[0]["labels"]["tags"]
+    code, _, err = _run(capsys, "episodes", "export", "--ids", f"{first},{first}", "--out", str(tmp_path / "e.npz"),
+                        "--data", str(data))
+    assert code == 2 and "twice" in err and not (tmp_path / "e.npz").exists()
+
+
 def test_delete_moves_to_trash_and_restore_brings_it_back_unchanged(data, capsys):
     episodes = _list_json(capsys, data)
     victim = episodes[1]["id"]
     digest = hashlib.sha256((data / f"{victim}.mcap").read_bytes()).hexdigest()
     assert _run(capsys, "episodes", "label", victim, "--data", str(data), "--notes", "keep me")[0] == 0
 
+    assert _run(capsys, "episodes", "restore", victim, "--data", str(data))[1] == f"{victim} is not in the trash: nothing to restore\n"
     assert _run(capsys, "episodes", "delete", victim, "--data", str(data))[0] == 0
     assert victim not in [e["id"] for e in _list_json(capsys, data)]
     assert [e["id"] for e in _list_json(capsys, data, "--deleted")] == [victim]
     assert (data / "trash" / f"{victim}.mcap").is_file()
+    code, out, _ = _run(capsys, "episodes", "delete", victim, "--data", str(data))  # again: says so, not "deleted"
+    assert code == 0 and out.startswith(f"{victim} is in the trash already")
 
     (data / "episodes.sqlite").unlink()  # still deleted after a rebuild: the trash folder says so
     assert victim not in [e["id"] for e in _list_json(capsys, data)]

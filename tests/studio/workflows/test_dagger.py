@@ -375,7 +375,7 @@ def test_dagger_cli_records_scenes_and_refuses_bad_settings(collected, checkpoin
     (scene,) = json.loads(capsys.readouterr().out)["scenes"]
     assert scene["drive"] == {"velocity_feedforward": True, "temporal_ensemble": None, "torque_feedforward": "right"}
     for args, message in ((["--beta", "1.5"], "--beta"), (["--rollouts", "0"], "--rollouts"),
-                          (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm"),
+                          (["--bed-heights", "20"], "--bed-heights"), (["--placement-cm", "6"], "--placement-cm must be within 0-5 cm, got 6"),
                           (["--placement-cm", "-1"], "--placement-cm"), (["--placement-cm", "nan"], "--placement-cm"),
                           (["--min-along-cm", "2.5"], "at most 0.8"), (["--min-along-cm", "-1"], "--min-along-cm"),
                           (["--min-along-cm", "nan"], "--min-along-cm"),
