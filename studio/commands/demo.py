@@ -21,7 +21,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", default=DEFAULT_DATA_DIR, metavar="DIR",
                         help=f"data folder (default: {DEFAULT_DATA_DIR}/)")
     parser.add_argument("--seed", type=seed_number, default=0, help="seed of the first episode (episode i uses seed+i)")
-    parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help=f"steps per episode (default {EPISODE_STEPS})")
+    parser.add_argument("--steps", type=int, default=EPISODE_STEPS, help=f"at most this many steps per episode (default {EPISODE_STEPS}); a demonstration "
+                             "ends earlier when the demonstrator has finished the task")
     parser.add_argument("--operator", default="", help="name written into the episodes' metadata")
     parser.add_argument("--json", action="store_true", help='print {"episodes": [...]} when done')
     parser.set_defaults(func=_demo)

@@ -231,8 +231,10 @@ def _delete_or_restore(args: argparse.Namespace) -> int:
 
 def _reindex(args: argparse.Namespace) -> int:
     def action(library: EpisodeLibrary) -> int:
+        known = len(library.warnings)  # printed already when the folder was opened
         count = library.reindex()
-        for line in library.warnings:
+        shown = set(library.warnings[:known])
+        for line in dict.fromkeys(w for w in library.warnings[known:] if w not in shown):  # each one once
             print(f"studio episodes: warning: {line}", file=sys.stderr)
         print(json.dumps({"episodes": count}) if args.json else f"indexed {count} episodes in {library.data_dir}")
         return 0

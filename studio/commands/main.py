@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "improve": ("studio.commands.improve", "rounds of demonstrator-relabelled rollouts and an anchored fine-tune (resumable)"),
     "headline": ("studio.commands.headline", "the shipped policy's whole recipe, from nine demonstrations (resumable)"),
     "probe": ("studio.commands.probe", "which inputs a trained policy's next step follows (images or joints)"),
-    "bench": ("studio.commands.bench", "benchmarks printing one JSON object (sim, teleop, policy)"),
+    "bench": ("studio.commands.bench", "benchmarks printing one JSON object (sim, teleop, policy, library, autonomy, ik)"),
     "stream-bvh": ("studio.commands.stream_bvh", "replay a BVH motion file as an IMU-style pose stream"),
 }
 

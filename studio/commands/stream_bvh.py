@@ -47,8 +47,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--calibrate-pose", choices=CALIBRATE_POSES, default="measured",
                         help="what the calibration frame stands for: measured (default: the robot pose matching the "
                              "file's bone directions in that frame), tpose, apose (the performer holds one, palms "
-                             "down), initial (the frame is in the robot's initial pose), frame0 (measured on frame 0: "
-                             "the default)")
+                             "down), initial (the frame is in the robot's initial pose), frame0 (measured on frame 0, "
+                             "whatever --calibrate-frame says)")
     parser.add_argument("--url", default=DEFAULT_URL, help=f"pose-stream WebSocket (default {DEFAULT_URL})")
     parser.add_argument("--loop", action="store_true", help="start over at the end, until interrupted")
     parser.add_argument("--rate-scale", type=float, default=1.0, metavar="X",

@@ -65,6 +65,11 @@ def test_labels_survive_a_reindex_and_a_lost_index(data, capsys):
 
     assert _run(capsys, "episodes", "reindex", "--data", str(data))[0] == 0
     assert _list_json(capsys, data)[0]["labels"] == expected
+    junk = data / "not-an-id!.mcap"  # a warning is printed once, not once per pass over the folder
+    junk.write_bytes(b"junk")
+    code, _, err = _run(capsys, "episodes", "reindex", "--data", str(data))
+    junk.unlink()
+    assert code == 0 and err.count("skipping not-an-id!.mcap") == 1, err
 
     (data / "episodes.sqlite").unlink()  # the index is only a cache
     assert _list_json(capsys, data)[0]["labels"] == expected
