@@ -233,6 +233,15 @@ def _with_query(url: str, **params: str | None) -> str:
     return urlunsplit(parts._replace(query=urlencode(query)))
 
 
+def _reply_code(raw: str | bytes) -> str | None:
+    """A server reply's ``code`` (``calibrated``, ``not_calibrated``, ...), None where it has none."""
+    try:
+        reply = json.loads(raw)
+    except (ValueError, TypeError):
+        return None
+    return reply.get("code") if isinstance(reply, dict) else None
+
+
 def _describe_reply(raw: str | bytes) -> str | None:
     """A line for a server reply worth showing (errors), None for status chatter."""
     try:
@@ -289,9 +298,12 @@ async def _stream(motion, mapping, facing, calibrate_frame: int, calibrate_json:
         raise CommandError(f"cannot connect to {shown_url}: {reason}") from None
 
     async def print_replies() -> None:
+        calibrated = False  # the calibration frame goes out before the calibrate: its "not calibrated" is expected
         try:
             async for raw in ws:
-                line = _describe_reply(raw)
+                code = _reply_code(raw)
+                calibrated = calibrated or code == "calibrated"
+                line = None if code == "not_calibrated" and not calibrated else _describe_reply(raw)
                 if line:
                     print(line, file=sys.stderr, flush=True)
         except ConnectionClosed:

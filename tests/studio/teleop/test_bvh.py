@@ -240,6 +240,11 @@ class PoseServer(LoopbackServer):
                     raise PoseMessageError(f"frame {self.reject_seq} rejected by the test server")
             except PoseMessageError as exc:
                 await ws.send(json.dumps({"type": "error", "code": "invalid", "error": str(exc)}))
+            # as the studio server: a frame before the calibrate is held and says so, the calibrate is answered
+            if json.loads(raw).get("type") == "calibrate":
+                await ws.send(json.dumps({"type": "status", "code": "calibrated", "error": "", "detail": {}}))
+            elif not self.source.status["calibrated"]:
+                await ws.send(json.dumps({"type": "error", "code": "not_calibrated", "error": "frame held: not calibrated"}))
             await ws.send(json.dumps({"type": "status", "code": "status", "error": "", "detail": {}}))
             if self.close_after is not None and len(self.raw) >= self.close_after:
                 await ws.close(1008, "test server says stop")
@@ -291,6 +296,7 @@ def test_stream_bvh_prints_server_error_replies(tiny_bvh, capsys):
     err = capsys.readouterr().err
     assert "server error [invalid]: frame 4 rejected by the test server" in err
     assert "status" not in err  # status chatter is not printed
+    assert "not_calibrated" not in err  # the calibration frame is held before the calibrate, as it must be
 
 
 def test_stream_bvh_loops_until_the_server_hangs_up(tiny_bvh, capsys):
