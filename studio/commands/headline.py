@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 
 from studio.commands.improve import add_recipe_arguments, checked_threads, run_recipe_command
-from studio.workflows.headline import DEFAULT_MODEL, MODELS
+from studio.workflows.headline import DEFAULT_MODEL, MODELS, headline_recipe
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -27,6 +27,4 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from studio.workflows.headline import headline_recipe
-
     return run_recipe_command(headline_recipe(args.out, checked_threads(args), model=args.model), args.json)

@@ -233,25 +233,20 @@ def _with_query(url: str, **params: str | None) -> str:
     return urlunsplit(parts._replace(query=urlencode(query)))
 
 
-def _reply_code(raw: str | bytes) -> str | None:
-    """A server reply's ``code`` (``calibrated``, ``not_calibrated``, ...), None where it has none."""
+def _describe_reply(raw: str | bytes) -> tuple[str | None, str | None]:
+    """A server reply's ``code`` (``calibrated``, ``not_calibrated``, ...; None where it has none)
+    and a line for it worth showing (errors; None for status chatter)."""
     try:
         reply = json.loads(raw)
     except (ValueError, TypeError):
-        return None
-    return reply.get("code") if isinstance(reply, dict) else None
-
-
-def _describe_reply(raw: str | bytes) -> str | None:
-    """A line for a server reply worth showing (errors), None for status chatter."""
-    try:
-        reply = json.loads(raw)
-    except (ValueError, TypeError):
-        return f"server: {raw!r}"
-    if isinstance(reply, dict) and (reply.get("type") == "error" or "error" in reply and reply["error"]):
-        code = f" [{reply['code']}]" if reply.get("code") else ""
-        return f"server error{code}: {reply.get('error') or reply}"
-    return None
+        return None, f"server: {raw!r}"
+    if not isinstance(reply, dict):
+        return None, None
+    code = reply.get("code")
+    if reply.get("type") == "error" or "error" in reply and reply["error"]:
+        shown = f" [{code}]" if code else ""
+        return code, f"server error{shown}: {reply.get('error') or reply}"
+    return code, None
 
 
 def _frames(motion, mapping, facing, calibrate_frame: int, loop: bool):
@@ -301,10 +296,9 @@ async def _stream(motion, mapping, facing, calibrate_frame: int, calibrate_json:
         calibrated = False  # the calibration frame goes out before the calibrate: its "not calibrated" is expected
         try:
             async for raw in ws:
-                code = _reply_code(raw)
+                code, line = _describe_reply(raw)
                 calibrated = calibrated or code == "calibrated"
-                line = None if code == "not_calibrated" and not calibrated else _describe_reply(raw)
-                if line:
+                if line and not (code == "not_calibrated" and not calibrated):
                     print(line, file=sys.stderr, flush=True)
         except ConnectionClosed:
             pass

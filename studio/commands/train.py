@@ -167,31 +167,23 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
     return validated(TrainConfig, data, sources, LIST_HINT)
 
 
-def _same_data(args: argparse.Namespace) -> bool:
-    """``--data`` names the folder the run in ``--out`` was started on (its config.json), or is not given."""
+def _saved_config(run_dir: str | None) -> TrainConfig | None:
+    """The settings the run in ``run_dir`` was started with (its config.json); None if unreadable."""
     from pathlib import Path
 
     from pydantic import ValidationError
 
-    if args.data is None:
-        return True
     try:
-        saved = TrainConfig.model_validate_json((Path(args.out) / CONFIG_FILE).read_text()).data_dir
+        return TrainConfig.model_validate_json((Path(run_dir) / CONFIG_FILE).read_text())
     except (OSError, ValidationError, TypeError):
-        return False
-    return Path(saved).resolve() == Path(args.data).resolve()
+        return None
 
 
-def _saved_kind(run_dir: str) -> str | None:
-    """The model kind of the run in ``run_dir`` (its config.json), for the progress bar; None if unreadable."""
+def _same_data(args: argparse.Namespace, saved: TrainConfig | None) -> bool:
+    """``--data`` names the folder the run was started on (``saved``, its settings), or is not given."""
     from pathlib import Path
 
-    from pydantic import ValidationError
-
-    try:
-        return TrainConfig.model_validate_json((Path(run_dir) / CONFIG_FILE).read_text()).model.kind
-    except (OSError, ValidationError):
-        return None
+    return args.data is None or (saved is not None and Path(saved.data_dir).resolve() == Path(args.data).resolve())
 
 
 def _list_settings(args: argparse.Namespace) -> int:
@@ -223,9 +215,10 @@ def _train(args: argparse.Namespace) -> int:
     if args.resume:
         # everything but the epoch total is the run's own (its config.json): an option that would change
         # it is refused rather than silently dropped
+        saved = _saved_config(args.out)
         given = [flag for flag, value in (("--config", args.config), ("--set", args.overrides),
                                           ("--imitate", args.imitate), ("--model", args.model), ("--init", args.init),
-                                          ("--data", args.data if not _same_data(args) else None),
+                                          ("--data", args.data if not _same_data(args, saved) else None),
                                           ("--episodes", args.episodes),
                                           ("--validation-episodes", args.validation_episodes),
                                           ("--success-only", args.success_only), ("--tag", args.tag),
@@ -238,7 +231,7 @@ def _train(args: argparse.Namespace) -> int:
                                f"{'it' if len(given) == 1 else 'them'} to a new run (only --epochs changes on a resume)")
         # only the epoch total is taken on a resume (policy.train.train); the rest is the run's
         config = TrainConfig(epochs=args.epochs) if args.epochs is not None else TrainConfig()
-        kind = _saved_kind(args.out) or config.model.kind
+        kind = saved.model.kind if saved is not None else config.model.kind
         done = len(read_log(args.out))
         if args.epochs is not None and args.epochs < done:
             raise CommandError(f"--epochs {args.epochs}: the run in {args.out} has trained {done} epochs already "

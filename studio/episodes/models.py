@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from studio.episodes.labels import EpisodeLabels
+from studio.recording.metadata import SEED_MAX_STORED
 
 EpisodeStatus = Literal["complete", "recovered"]
 
@@ -39,7 +40,7 @@ class EpisodeSummary(BaseModel):
     steps: int
     bed_height_cm: float
     source: str
-    seed: int | None = Field(default=None, ge=0, le=2**63 - 1)  # SQLite's integer
+    seed: int | None = Field(default=None, ge=0, le=SEED_MAX_STORED)
     operator: str = ""
     software_version: str = ""
     model_hash: str | None = None

@@ -29,6 +29,11 @@ def datetime_to_ns(moment: datetime) -> int:
     return (moment - _EPOCH) // timedelta(microseconds=1) * 1000
 
 
+#: the largest seed an episode may carry: SQLite's integer, the library index's column (numpy's
+#: generators take at most 2**32 - 1: the commands' own bound)
+SEED_MAX_STORED = 2**63 - 1
+
+
 class _McapRecord(BaseModel):
     model_config = ConfigDict(extra="ignore")
 
@@ -66,8 +71,7 @@ class EpisodeMetadata(_McapRecord):
     episode_id: str
     bed_height_cm: float
     source: str
-    # SQLite's integer (the library's index); numpy's generators take at most 2**32 - 1
-    seed: int | None = Field(default=None, ge=0, le=2**63 - 1)
+    seed: int | None = Field(default=None, ge=0, le=SEED_MAX_STORED)
     operator: str = ""
     software_version: str
     model_hash: str | None = None

@@ -93,9 +93,7 @@ class StateView:
             impedance_mode=obs.impedance_mode.value,
             operator_mode=snap.operator_mode.value,
             recording=rec.recording,
-            recording_state=m.RecordingState(recording=rec.recording, episode_id=rec.episode_id, steps=rec.steps,
-                                             max_steps=rec.max_steps, last_episode_id=rec.last_episode_id,
-                                             last_error=rec.last_error, last_end_reason=rec.last_end_reason),
+            recording_state=m.RecordingState(**rec.__dict__),  # as the record routes answer it
             source=snap.source, source_done=snap.source_done, bed_height_cm=snap.bed_height_cm,
             control=self.control_lock(),
             pose_stream=m.PoseStreamState(connections=service.pose_connections, status=snap.pose_status),
