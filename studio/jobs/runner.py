@@ -369,13 +369,14 @@ class JobRunner:
         else:
             state = "failed"
             error = job.error_line or (describe_exit(code) if code < 0 else job.last_line) or describe_exit(code)
-        record = self.store.update(job.job_id, state=state, ended=utc_now(), exit_code=code, last_error_line=error,
-                                   progress=job.progress, result=job.result)
+        # the log is complete before the job is seen ended: a reader that sees it finished reads the footer too
         try:
-            with open(Path(record.run_dir) / LOG_FILE, "ab") as out:
+            with open(Path(self.store.get(job.job_id).run_dir) / LOG_FILE, "ab") as out:
                 out.write(f"--- job {job.job_id} {state} ({describe_exit(code)})\n".encode())
         except OSError:
             pass
+        record = self.store.update(job.job_id, state=state, ended=utc_now(), exit_code=code, last_error_line=error,
+                                   progress=job.progress, result=job.result)
         with self._cond:
             self._running.pop(job.job_id, None)
             self._queue_changed = True
